@@ -1,0 +1,82 @@
+"""cembond_jax: liquid-to-solid bonding in drying brine-wetted granular media, in JAX.
+
+The public API is re-exported here. Submodules load on first use, so that importing the
+package (and ``cembond --help``) does not start JAX; JAX is configured for float64 when it
+does start.
+
+Layers (each its own module): parameters → physics (bond laws, upscaling) → kinetics (MOL
+operator, exact propagator, diffrax, continuum series) → strength → simulate; and on top,
+``cembond_jax.data``, ``cembond_jax.calibration``, ``cembond_jax.design``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+__version__ = "0.1.0"
+
+_API = {
+    # parameters
+    "Params": "._params",
+    "Packing": "._params",
+    "Grains": "._params",
+    "UserError": "._errors",
+    # kinetics
+    "RadialOperator": ".kinetics",
+    "radial_operator": ".kinetics",
+    "KineticsSolution": ".kinetics",
+    "ExponentialSurface": ".kinetics",
+    "PiecewiseRateSurface": ".kinetics",
+    "solve_exact": ".kinetics",
+    "solve_diffrax": ".kinetics",
+    "axis_time": ".kinetics",
+    "series_index": ".kinetics",
+    "series_field": ".kinetics",
+    "product_index": ".kinetics",
+    "product_field": ".kinetics",
+    "front_position": ".kinetics",
+    # physics
+    "bond_force": ".physics",
+    "smooth_heaviside": ".physics",
+    "capillary_force": ".physics",
+    "empirical_index": ".physics",
+    "upscaling_prefactor": ".physics",
+    "sigma_L_kPa": ".physics",
+    "sigma_from_load_kPa": ".physics",
+    # strength
+    "strength_ratio_field": ".strength",
+    "strength_ratio_front": ".strength",
+    "third_regime_ratio": ".strength",
+    "DEFAULT_SMOOTHING": ".strength",
+    # one-call simulation
+    "Simulation": "._simulate",
+    "simulate": "._simulate",
+}
+
+__all__ = sorted(_API)
+
+
+def __getattr__(name: str):
+    mod = _API.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'cembond_jax' has no attribute {name!r}")
+    value = getattr(importlib.import_module(mod, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(list(globals()) + __all__)
+
+
+if TYPE_CHECKING:  # static tools see the explicit re-exports
+    from ._errors import UserError as UserError
+    from ._params import Grains as Grains
+    from ._params import Packing as Packing
+    from ._params import Params as Params
+    from ._simulate import Simulation as Simulation
+    from ._simulate import simulate as simulate
+    from .kinetics import *  # noqa: F403
+    from .physics import *  # noqa: F403
+    from .strength import *  # noqa: F403

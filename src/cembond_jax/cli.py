@@ -1,0 +1,66 @@
+"""The ``cembond`` command line: thin wrappers that parse, read, compute and write.
+
+JAX and the numerical modules are imported inside each command, so ``cembond --help``
+answers without starting JAX. Every user mistake ends as ``error: <one line>`` on stderr with
+exit code 2 and no traceback (see :func:`main`).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+app = typer.Typer(
+    name="cembond",
+    help=(
+        "Liquid-to-solid bonding in drying brine-wetted granular media: kinetics of the "
+        "crystallization index, compressive strength, Bayesian calibration and design of "
+        "drying conditions. Units: hours, millimetres, mm^2/h, kPa."
+    ),
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+
+
+def _register() -> None:
+    from ._cli_simulate import register as reg_simulate
+
+    reg_simulate(app)
+
+
+_register()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI on ``argv`` (default: ``sys.argv[1:]``) and return the exit status."""
+    import click
+
+    from ._errors import UserError
+
+    try:
+        rv = app(args=argv, prog_name="cembond", standalone_mode=False)
+    except click.exceptions.UsageError as exc:
+        msg = exc.format_message().replace("\n", " ")
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except click.exceptions.Abort:
+        print("error: aborted", file=sys.stderr)
+        return 1
+    except FileNotFoundError as exc:
+        print(f"error: {exc.filename}: no such file", file=sys.stderr)
+        return 2
+    return int(rv or 0)
+
+
+def run() -> None:
+    """Console-script entry: ``sys.exit(main())``."""
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    run()

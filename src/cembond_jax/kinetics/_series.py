@@ -1,0 +1,76 @@
+"""Continuum references: the exact Duhamel series and the paper's product form.
+
+With ``j_n`` the roots of ``J₀`` (physics-notes §2.1; the paper's ``αJ₁(αR) = J₀(αR)`` is a
+typo for the Dirichlet problem) and ``φ_n`` of eq. E1 with ``μ_n = j_n²``:
+
+    i(ρ, s) = g(s) − 2 Σ_n J₀(j_n ρ)/(j_n J₁(j_n)) φ_n(s)          (C1)
+    I(s)    = g(s) − Σ_n 4/j_n² φ_n(s)                               (C2)
+
+The paper's product form (its eqs. Bessel and Ic_Global, with J₀ roots)
+
+    i_P(ρ, s) = g(s) {1 − 2 Σ_n e^{−j_n² s} J₀(j_n ρ)/(j_n J₁(j_n))}   (C3)
+    I_P(s)    = g(s) {1 − 4 Σ_n e^{−j_n² s}/j_n²}                      (C4)
+
+is not a solution of the PDE with a time-varying boundary value; it is kept as the paper's
+approximation (it overestimates i_c by up to ~0.2).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import scipy.special as sp
+
+from .._jax import jax, jnp
+from .._params import Params
+from ._exact import duhamel_phi
+
+
+@functools.lru_cache(maxsize=8)
+def bessel_roots(n_terms: int) -> np.ndarray:
+    """First ``n_terms`` positive roots ``j_n`` of ``J₀``."""
+    return sp.jn_zeros(0, n_terms)
+
+
+def _field_coeffs(rho, n_terms):
+    j = bessel_roots(n_terms)
+    rho = np.atleast_1d(np.asarray(rho, dtype=float))
+    return jnp.asarray(j), jnp.asarray(2.0 * sp.j0(np.outer(rho, j)) / (j * sp.j1(j)))
+
+
+def series_index(params: Params, t_h, n_terms: int = 2000) -> jax.Array:
+    """Exact continuum ``I_c(t)`` by the Duhamel series (eq. C2). Truncation ≈ n_terms⁻³."""
+    j = jnp.asarray(bessel_roots(n_terms))
+    s = params.s(jnp.atleast_1d(jnp.asarray(t_h, dtype=float)))
+    g = -jnp.expm1(-params.b * s)
+    return g - jnp.sum(4.0 / j**2 * duhamel_phi(params.b, s, j**2), axis=-1)
+
+
+def series_field(params: Params, t_h, r_mm, n_terms: int = 4000) -> jax.Array:
+    """Exact continuum ``i_c(r, t)`` (T, len(r)) by the Duhamel series (eq. C1).
+
+    ``r_mm`` must be concrete (the Bessel values are tabulated with scipy).
+    """
+    rho = np.asarray(r_mm, dtype=float) / float(params.R)
+    j, coef = _field_coeffs(rho, n_terms)
+    s = params.s(jnp.atleast_1d(jnp.asarray(t_h, dtype=float)))
+    g = -jnp.expm1(-params.b * s)
+    return g[:, None] - duhamel_phi(params.b, s, j**2) @ coef.T
+
+
+def product_index(params: Params, t_h, n_terms: int = 2000) -> jax.Array:
+    """The paper's product form of ``I_c(t)`` with J₀ roots (eq. C4): an approximation."""
+    j = jnp.asarray(bessel_roots(n_terms))
+    s = params.s(jnp.atleast_1d(jnp.asarray(t_h, dtype=float)))
+    g = -jnp.expm1(-params.b * s)
+    return g * (1.0 - jnp.sum(4.0 / j**2 * jnp.exp(-(j**2) * s[:, None]), axis=-1))
+
+
+def product_field(params: Params, t_h, r_mm, n_terms: int = 4000) -> jax.Array:
+    """The paper's product form of ``i_c(r, t)`` with J₀ roots (eq. C3): an approximation."""
+    rho = np.asarray(r_mm, dtype=float) / float(params.R)
+    j, coef = _field_coeffs(rho, n_terms)
+    s = params.s(jnp.atleast_1d(jnp.asarray(t_h, dtype=float)))
+    g = -jnp.expm1(-params.b * s)
+    return g[:, None] * (1.0 - jnp.exp(-(j**2) * s[:, None]) @ coef.T)

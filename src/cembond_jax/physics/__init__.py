@@ -1,0 +1,11 @@
+"""Pure physical laws: bond adhesion, capillary force, upscaling (docs/model.md §5–§6)."""
+
+from ._bond import bond_force as bond_force
+from ._bond import capillary_force as capillary_force
+from ._bond import cemented_excess as cemented_excess
+from ._bond import empirical_index as empirical_index
+from ._bond import smooth_heaviside as smooth_heaviside
+from ._upscaling import mean_capillary_force as mean_capillary_force
+from ._upscaling import sigma_from_load_kPa as sigma_from_load_kPa
+from ._upscaling import sigma_L_kPa as sigma_L_kPa
+from ._upscaling import upscaling_prefactor as upscaling_prefactor
