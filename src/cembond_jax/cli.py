@@ -24,6 +24,11 @@ app = typer.Typer(
 )
 
 
+@app.callback()
+def _root() -> None:
+    """Liquid-to-solid bonding in drying granular media (units: h, mm, mm^2/h, kPa)."""
+
+
 def _register() -> None:
     from ._cli_simulate import register as reg_simulate
 
@@ -33,27 +38,38 @@ def _register() -> None:
 _register()
 
 
+def _usage_error_class():
+    # typer >= 0.2x vendors click; find its UsageError through a public subclass.
+    return next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI on ``argv`` (default: ``sys.argv[1:]``) and return the exit status."""
-    import click
-
     from ._errors import UserError
 
+    usage_error = _usage_error_class()
     try:
         rv = app(args=argv, prog_name="cembond", standalone_mode=False)
-    except click.exceptions.UsageError as exc:
+    except usage_error as exc:
         msg = exc.format_message().replace("\n", " ")
         print(f"error: {msg}", file=sys.stderr)
         return 2
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except click.exceptions.Abort:
-        print("error: aborted", file=sys.stderr)
-        return 1
     except FileNotFoundError as exc:
         print(f"error: {exc.filename}: no such file", file=sys.stderr)
         return 2
+    except typer.Exit as exc:
+        return int(exc.exit_code)
+    except (typer.Abort, KeyboardInterrupt):
+        print("error: aborted", file=sys.stderr)
+        return 1
+    except Exception as exc:
+        if any(c.__name__ == "Abort" for c in type(exc).__mro__):
+            print("error: aborted", file=sys.stderr)
+            return 1
+        raise
     return int(rv or 0)
 
 
