@@ -1,0 +1,100 @@
+"""A lognormal truncated to ``[low, high]``, unconstrained on a log scale.
+
+NumPyro maps an interval support to the real line with a sigmoid on the *linear* scale,
+which crowds a positive parameter spanning three decades into one end of the interval.
+:class:`BoundedLogNormal` declares its own constraint, :data:`log_interval`, whose
+bijection is ``x = exp(ln low + (ln high − ln low) · sigmoid(u))``: NUTS sees ``u``, a
+log-scale coordinate that cannot leave the bounds.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpyro.distributions as dist
+from jax.scipy.special import log_ndtr, ndtr, ndtri
+from numpyro.distributions import constraints, transforms
+from numpyro.distributions.util import promote_shapes
+
+
+class _LogInterval(constraints._Interval):
+    """An interval ``[low, high]`` of positive numbers, transformed on the log scale."""
+
+
+def log_interval(low, high):
+    return _LogInterval(low, high)
+
+
+@transforms.biject_to.register(_LogInterval)
+def _transform_log_interval(constraint):
+    lo = jnp.log(constraint.lower_bound)
+    hi = jnp.log(constraint.upper_bound)
+    return transforms.ComposeTransform(
+        [
+            transforms.SigmoidTransform(),
+            transforms.AffineTransform(lo, hi - lo, domain=constraints.unit_interval),
+            transforms.ExpTransform(domain=constraints.interval(lo, hi)),
+        ]
+    )
+
+
+class BoundedLogNormal(dist.Distribution):
+    """``ln x ~ Normal(loc, scale)`` truncated to ``low ≤ x ≤ high`` (``0 < low < high``)."""
+
+    arg_constraints = {
+        "loc": constraints.real,
+        "scale": constraints.positive,
+        "low": constraints.positive,
+        "high": constraints.positive,
+    }
+    reparametrized_params = ["loc", "scale"]
+
+    def __init__(self, loc, scale, low, high, *, validate_args=None):
+        self.loc, self.scale, self.low, self.high = promote_shapes(
+            jnp.asarray(loc, float), jnp.asarray(scale, float), jnp.asarray(low, float),
+            jnp.asarray(high, float)
+        )
+        batch_shape = jax.lax.broadcast_shapes(
+            jnp.shape(self.loc), jnp.shape(self.scale), jnp.shape(self.low), jnp.shape(self.high)
+        )
+        self._support = log_interval(self.low, self.high)
+        super().__init__(batch_shape=batch_shape, validate_args=validate_args)
+
+    @constraints.dependent_property(is_discrete=False, event_dim=0)
+    def support(self):
+        return self._support
+
+    def _z(self, x):
+        return (jnp.log(x) - self.loc) / self.scale
+
+    @property
+    def _log_mass(self):
+        za, zb = self._z(self.low), self._z(self.high)
+        # log(Φ(zb) − Φ(za)), stable in both tails
+        return jnp.where(
+            za > 0,
+            log_ndtr(-za) + jnp.log1p(-jnp.exp(log_ndtr(-zb) - log_ndtr(-za))),
+            log_ndtr(zb) + jnp.log1p(-jnp.exp(log_ndtr(za) - log_ndtr(zb))),
+        )
+
+    def sample(self, key, sample_shape=()):
+        shape = sample_shape + self.batch_shape
+        u = jax.random.uniform(key, shape, minval=1e-12, maxval=1.0 - 1e-12)
+        pa, pb = ndtr(self._z(self.low)), ndtr(self._z(self.high))
+        z = ndtri(pa + u * (pb - pa))
+        return jnp.clip(jnp.exp(self.loc + self.scale * z), self.low, self.high)
+
+    def log_prob(self, value):
+        z = self._z(value)
+        lp = (
+            -0.5 * z**2
+            - jnp.log(self.scale)
+            - 0.5 * jnp.log(2 * jnp.pi)
+            - jnp.log(value)
+            - self._log_mass
+        )
+        inside = (value >= self.low) & (value <= self.high)
+        return jnp.where(inside, lp, -jnp.inf)
+
+    def tree_flatten(self):  # pragma: no cover - numpyro internals
+        return super().tree_flatten()
