@@ -33,6 +33,7 @@ def _register() -> None:
     from ._cli_simulate import register as reg_simulate
 
     reg_simulate(app)
+    __import__("cembond_jax.data._cli", fromlist=["register"]).register(app)
 
 
 _register()

@@ -67,3 +67,31 @@ class Campaign:
     metadata: dict
     ic: IcTable
     strength: StrengthTable
+    samples: SampleTable | None = None  # the raw records, when the campaign has them
+
+
+@dataclasses.dataclass(frozen=True)
+class SampleTable:
+    """Raw laboratory records, one row per tested sample (``samples.csv``).
+
+    Masses in g, load in N, diameter in mm, time in h, temperature in °C; ``w_L`` is the
+    initial liquid content (brine mass / grain mass) as a fraction. ``T_C`` is NaN where the
+    file has no temperature column. ``line`` holds the line number of each row in the file
+    (for messages).
+    """
+
+    sample_id: np.ndarray
+    series: np.ndarray
+    t_h: np.ndarray
+    m_grains_g: np.ndarray
+    w_L: np.ndarray
+    m_initial_g: np.ndarray
+    m_final_g: np.ndarray
+    F_N: np.ndarray
+    diameter_mm: np.ndarray
+    T_C: np.ndarray
+    line: np.ndarray
+    source: str = ""
+
+    def __len__(self) -> int:
+        return len(self.t_h)
