@@ -44,6 +44,7 @@ _API = {
     "upscaling_prefactor": ".physics",
     "sigma_L_kPa": ".physics",
     "sigma_from_load_kPa": ".physics",
+    "DryingMap": ".physics",
     # strength
     "strength_ratio_field": ".strength",
     "strength_ratio_front": ".strength",

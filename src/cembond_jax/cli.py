@@ -30,10 +30,13 @@ def _root() -> None:
 
 
 def _register() -> None:
+    # Each command module imports only typer at top level; the numerics load in the bodies.
     from ._cli_simulate import register as reg_simulate
+    from .data._cli import register as reg_data
+    from .design._cli import register as reg_design
 
-    reg_simulate(app)
-    __import__("cembond_jax.data._cli", fromlist=["register"]).register(app)
+    for reg in (reg_simulate, reg_data, reg_design):
+        reg(app)
 
 
 _register()

@@ -1,7 +1,8 @@
 """A fixed set of posterior draws for design (the calibration's ``posterior.nc`` contract).
 
-``posterior.nc`` is ArviZ InferenceData. Its ``posterior`` group holds ``i_T``, ``k``, ``D_mm2_per_h``
-and ``t_T_h`` (the last two with an extra dim ``series``) and optionally ``sigma_L_kPa``; its
+``posterior.nc`` is ArviZ InferenceData. Its ``posterior`` group holds ``i_T``, ``k``,
+``D_mm2_per_h`` and ``t_T_h`` (the last two with an extra dim ``series``) and optionally
+``sigma_L_kPa``; its
 attrs hold the reference drying conditions ``R_mm``, ``T_C``, ``RH`` (default 12.5 mm, 20 °C,
 0.43). Design expectations are taken over ``n_draws`` draws chosen once with a fixed seed, so
 the objective is a deterministic, differentiable function of the design.
@@ -27,7 +28,7 @@ class PosteriorDraws(eqx.Module):
     """Posterior draws of one series, with the reference conditions they were calibrated at.
 
     Attributes:
-        params: :class:`Params` whose fields are arrays (n_draws,); ``R`` is the reference R.
+        params: :class:`Params` whose fields are arrays (n_draws,); ``R`` holds the reference R.
         sigma_L_kPa: capillary strength per draw (n_draws,) or ``None``.
         T_ref, RH_ref, R_ref: reference drying conditions (°C, fraction, mm).
         series: name of the series the draws belong to.
@@ -56,8 +57,9 @@ def _attr(attrs, name, default):
     return v
 
 
-def draws_from_inference_data(idata, *, series: str | None = None, n_draws: int = 64,
-                              seed: int = 0, source: str = "posterior") -> PosteriorDraws:
+def draws_from_inference_data(
+    idata, *, series: str | None = None, n_draws: int = 64, seed: int = 0, source: str = "posterior"
+) -> PosteriorDraws:
     """Pick ``n_draws`` draws (without replacement when possible, seeded) of one series."""
     if not hasattr(idata, "posterior"):
         raise UserError(f"{source}: no posterior group")
@@ -96,8 +98,9 @@ def draws_from_inference_data(idata, *, series: str | None = None, n_draws: int 
         if not np.all(np.isfinite(arr)):
             raise UserError(f"{source}: variable {v} has non-finite draws")
     attrs = dict(getattr(post, "attrs", {}))
-    attrs.update({k: v for k, v in dict(getattr(idata, "attrs", {}) or {}).items()
-                  if k not in attrs})
+    attrs.update(
+        {k: v for k, v in dict(getattr(idata, "attrs", {}) or {}).items() if k not in attrs}
+    )
     R_ref = _attr(attrs, "R_mm", 12.5)
     T_ref = _attr(attrs, "T_C", 20.0)
     RH_ref = _attr(attrs, "RH", 0.43)
@@ -106,15 +109,16 @@ def draws_from_inference_data(idata, *, series: str | None = None, n_draws: int 
         D=jnp.asarray(sel["D_mm2_per_h"]),
         t_T=jnp.asarray(sel["t_T_h"]),
         k=jnp.asarray(sel["k"]),
-        R=R_ref,
+        R=jnp.full(n_draws, R_ref),
     )
     sL = jnp.asarray(sel["sigma_L_kPa"]) if "sigma_L_kPa" in sel else None
     chosen = series if series is not None else (names[0] if names else "")
     return PosteriorDraws(params, sL, T_ref, RH_ref, R_ref, chosen)
 
 
-def load_posterior(path: str | os.PathLike, *, series: str | None = None, n_draws: int = 64,
-                   seed: int = 0) -> PosteriorDraws:
+def load_posterior(
+    path: str | os.PathLike, *, series: str | None = None, n_draws: int = 64, seed: int = 0
+) -> PosteriorDraws:
     """Read ``posterior.nc`` (ArviZ InferenceData) and pick a fixed, seeded set of draws.
 
     Args:
@@ -136,5 +140,4 @@ def load_posterior(path: str | os.PathLike, *, series: str | None = None, n_draw
             idata = az.from_netcdf(path)
         except Exception as exc:  # noqa: BLE001 - any reader failure is a bad file
             raise UserError(f"{path}: not a readable InferenceData file ({exc})") from None
-    return draws_from_inference_data(idata, series=series, n_draws=n_draws, seed=seed,
-                                     source=path)
+    return draws_from_inference_data(idata, series=series, n_draws=n_draws, seed=seed, source=path)

@@ -9,3 +9,10 @@ from ._upscaling import mean_capillary_force as mean_capillary_force
 from ._upscaling import sigma_from_load_kPa as sigma_from_load_kPa
 from ._upscaling import sigma_L_kPa as sigma_L_kPa
 from ._upscaling import upscaling_prefactor as upscaling_prefactor
+from ._drying import DryingMap as DryingMap
+from ._drying import check_drying as check_drying
+from ._drying import drive_ratio as drive_ratio
+from ._drying import evaporation_flux as evaporation_flux
+from ._drying import p_sat_pa as p_sat_pa
+from ._drying import vapour_diffusivity as vapour_diffusivity
+from ._drying import water_activity_nacl as water_activity_nacl

@@ -95,8 +95,9 @@ def check_drying(T_C, RH, flow=1.0) -> None:
     """
     if not (_concrete(T_C) and _concrete(RH) and _concrete(flow)):
         return
-    for T, h, f in np.broadcast(np.asarray(T_C, float), np.asarray(RH, float),
-                                np.asarray(flow, float)):
+    for T, h, f in np.broadcast(
+        np.asarray(T_C, float), np.asarray(RH, float), np.asarray(flow, float)
+    ):
         if not (math.isfinite(T) and 0.0 <= T <= 60.0):
             raise UserError(f"temperature {T:g} °C is outside the 0-60 °C range of the fits")
         if not (math.isfinite(h) and 0.0 <= h < 1.0):

@@ -1,0 +1,77 @@
+"""Gradient-based design of drying conditions (docs/design.md).
+
+Conditions → kinetics (:class:`DryingMap`, eqs. D1–D7), piecewise schedules solved with
+diffrax or the exact piecewise propagator, objectives over fixed posterior draws (min-time,
+max-strength, uniform), an optax optimiser and a brute-force grid for checks.
+
+Names load on first use, so that ``cembond --help`` (which registers ``design._cli``) does
+not start JAX.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+_API = {
+    "DryingMap": "..physics._drying",
+    "check_drying": "..physics._drying",
+    "drive_ratio": "..physics._drying",
+    "DEFAULT_BOUNDS": "._conditions",
+    "VARIABLES": "._conditions",
+    "DesignSpace": "._conditions",
+    "OBJECTIVES": "._objectives",
+    "DesignProblem": "._objectives",
+    "soft_quantile": "._objectives",
+    "DesignResult": "._optimize",
+    "grid_search": "._optimize",
+    "optimize_design": "._optimize",
+    "PosteriorDraws": "._posterior",
+    "draws_from_inference_data": "._posterior",
+    "load_posterior": "._posterior",
+    "Schedule": "._schedule",
+    "PiecewiseStates": "._schedule",
+    "piecewise_states": "._schedule",
+    "schedule_clock": "._schedule",
+    "solve_schedule": "._schedule",
+    "solve_schedule_exact": "._schedule",
+}
+
+__all__ = sorted(_API)
+
+
+def __getattr__(name: str):
+    mod = _API.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'cembond_jax.design' has no attribute {name!r}")
+    value = getattr(importlib.import_module(mod, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(list(globals()) + __all__)
+
+
+if TYPE_CHECKING:
+    from ..physics._drying import DryingMap as DryingMap
+    from ..physics._drying import check_drying as check_drying
+    from ..physics._drying import drive_ratio as drive_ratio
+    from ._conditions import DEFAULT_BOUNDS as DEFAULT_BOUNDS
+    from ._conditions import VARIABLES as VARIABLES
+    from ._conditions import DesignSpace as DesignSpace
+    from ._objectives import OBJECTIVES as OBJECTIVES
+    from ._objectives import DesignProblem as DesignProblem
+    from ._objectives import soft_quantile as soft_quantile
+    from ._optimize import DesignResult as DesignResult
+    from ._optimize import grid_search as grid_search
+    from ._optimize import optimize_design as optimize_design
+    from ._posterior import PosteriorDraws as PosteriorDraws
+    from ._posterior import draws_from_inference_data as draws_from_inference_data
+    from ._posterior import load_posterior as load_posterior
+    from ._schedule import PiecewiseStates as PiecewiseStates
+    from ._schedule import Schedule as Schedule
+    from ._schedule import piecewise_states as piecewise_states
+    from ._schedule import schedule_clock as schedule_clock
+    from ._schedule import solve_schedule as solve_schedule
+    from ._schedule import solve_schedule_exact as solve_schedule_exact

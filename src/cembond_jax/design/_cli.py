@@ -1,0 +1,196 @@
+"""``cembond design``: gradient-based design of drying conditions (docs/design.md §6)."""
+
+from __future__ import annotations
+
+import math
+
+import typer
+
+from .._errors import UserError
+
+
+def design_cmd(
+    posterior: str = typer.Option(..., "--posterior", help="Calibration's posterior.nc."),
+    objective: str = typer.Option(
+        "min-time", "--objective", help="min-time | max-strength | uniform"
+    ),
+    target_ratio: float = typer.Option(
+        None, "--target-ratio", help="Target strength ratio sigma/sigma_L (> 1)."
+    ),
+    target_kpa: float = typer.Option(
+        None, "--target-kpa", help="Target strength in kPa (needs sigma_L_kPa in the posterior)."
+    ),
+    prob: float = typer.Option(0.9, "--prob", help="Probability p of reaching the target."),
+    vary: str = typer.Option("T,RH", "--vary", help="Design variables: T,RH,R,flow,time."),
+    bounds: str = typer.Option(
+        None, "--bounds", help="e.g. 'T=10:40,RH=0.1:0.7,R=5:25,flow=0.5:4,time=0.1:72'."
+    ),
+    fix: str = typer.Option(
+        None,
+        "--fix",
+        help="Fixed values (and start points), e.g. 'T=25,R=10,time=6'. "
+        "Default: the posterior's reference conditions.",
+    ),
+    time_h: float = typer.Option(
+        None, "--time", help="Drying time (h) for max-strength/uniform; schedule horizon."
+    ),
+    schedule_steps: int = typer.Option(
+        0, "--schedule-steps", help="K > 1: piecewise-constant T(t), RH(t) in K equal steps."
+    ),
+    series: str = typer.Option(None, "--series", help="Posterior series (default: the first)."),
+    draws: int = typer.Option(64, "--draws", help="Posterior draws in the expectations."),
+    seed: int = typer.Option(0, "--seed", help="Seed choosing the draws."),
+    iters: int = typer.Option(400, "--iters", help="Optimiser step budget."),
+    lr: float = typer.Option(0.1, "--lr", help="Adam step on the unconstrained variables."),
+    d_law: str = typer.Option("vapour", "--d-law", help="D vs conditions: vapour | drive | fixed"),
+    sensitivity: float = typer.Option(
+        1.0, "--sensitivity", help="Calibration exponent gamma on the drive ratio (eq. D6)."
+    ),
+    solver: str = typer.Option("exact", "--solver", help="exact | diffrax (schedules)"),
+    n_nodes: int = typer.Option(64, "--n-nodes", help="Radial cells of the MOL grid."),
+    out: str = typer.Option("design.json", "--out", help="Output JSON."),
+    figure: str = typer.Option(
+        None, "--figure", help="Figure path (default: --out with .png; 'none' to skip)."
+    ),
+) -> None:
+    """Optimise drying conditions for a strength target under the calibration's posterior.
+
+    Writes the optimum, its objective with a 5-95 % band over the posterior draws, whether
+    each constraint holds and the steps taken to --out (JSON), and a figure of the strength
+    band over time at the optimum against the reference conditions.
+    """
+    from ._conditions import parse_assignments, parse_vary
+
+    names = parse_vary(vary)
+    b = parse_assignments(bounds, "--bounds", pairs=True)
+    fx = parse_assignments(fix, "--fix", pairs=False)
+    if time_h is not None:
+        if not (math.isfinite(time_h) and time_h > 0):
+            raise UserError(f"--time must be > 0 h, got {time_h}")
+        fx["time"] = time_h
+    if schedule_steps < 0 or schedule_steps == 1:
+        raise UserError(f"--schedule-steps must be 0 (constant) or >= 2, got {schedule_steps}")
+    if objective in ("max-strength", "uniform") and "time" not in fx and "time" not in names:
+        raise UserError(f"{objective} needs a drying time: --time H (or vary time)")
+    if schedule_steps >= 2 and objective == "min-time" and "time" not in fx and "time" not in names:
+        raise UserError("a min-time schedule needs its horizon: --time H (or vary time)")
+
+    import json
+    import os
+    import warnings
+
+    from .._io import atomic_path, atomic_write_text
+    from ..physics._drying import DryingMap
+    from ._conditions import DesignSpace
+    from ._objectives import DesignProblem
+    from ._optimize import optimize_design
+    from ._posterior import load_posterior
+
+    d = load_posterior(posterior, series=series, n_draws=draws, seed=seed)
+    fixed = {"T": d.T_ref, "RH": d.RH_ref, "R": d.R_ref, "flow": 1.0}
+    fixed.update(fx)
+    space = DesignSpace(names, bounds=b, fixed=fixed, steps=max(schedule_steps, 1))
+    dmap = DryingMap(d.T_ref, d.RH_ref, 1.0, sensitivity, d_law)
+    problem = DesignProblem(
+        d,
+        space,
+        objective,
+        target_ratio=target_ratio,
+        target_kPa=target_kpa,
+        prob=prob,
+        dmap=dmap,
+        solver=solver,
+        n_nodes=n_nodes,
+    )
+    res = optimize_design(problem, lr=lr, max_iter=iters)
+    res.settings = {
+        "posterior": os.path.abspath(posterior),
+        "series": d.series,
+        "draws": draws,
+        "seed": seed,
+        "objective": objective,
+        "target_ratio": target_ratio,
+        "target_kPa": target_kpa,
+        "prob": prob,
+        "vary": list(names),
+        "bounds": {k: list(v) for k, v in space.bounds.items()},
+        "schedule_steps": space.steps,
+        "solver": solver,
+        "n_nodes": n_nodes,
+        "mapping": {
+            "T_ref_C": d.T_ref,
+            "RH_ref": d.RH_ref,
+            "flow_ref": 1.0,
+            "sensitivity": sensitivity,
+            "d_law": d_law,
+        },
+    }
+    text = json.dumps(res.to_dict(), indent=2, default=float) + "\n"
+
+    fig_path = figure if figure is not None else os.path.splitext(out)[0] + ".png"
+    if fig_path.lower() != "none":
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            fig = _figure(problem, res)
+        with atomic_path(fig_path) as tmp:
+            fig.savefig(tmp, format="png", dpi=120)
+    atomic_write_text(out, text)
+    rep = res.report
+    for c in rep["constraints"]:
+        if not c["holds"]:
+            typer.echo(
+                f"warning: constraint {c['name']} does not hold at the optimum "
+                f"(probability {c['value']:.3g}): the target is out of reach within the bounds",
+                err=True,
+            )
+    if not res.converged:
+        typer.echo(f"warning: not converged in {res.iterations} steps (--iters)", err=True)
+    typer.echo(
+        f"{objective}: {rep['name']} {rep['value']:.4g} {rep['unit']} "
+        f"(band {rep['band'][0]:.3g}-{rep['band'][2]:.3g}; reference "
+        f"{res.reference['value']:.4g}); steps {res.iterations}, "
+        f"converged {res.converged}; wrote {out}"
+    )
+
+
+def _figure(problem, res):
+    """Strength band (5-50-95 %) over time at the optimum and at the reference conditions."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from .._jax import jnp
+
+    space = problem.space
+    dj = res.design
+    x = {"T": dj["T_C"], "RH": dj["RH"], "R": dj["R_mm"], "flow": dj["flow"], "time": dj["time_h"]}
+    x = {k: jnp.asarray(v, dtype=float) for k, v in x.items()}
+    t_end = max(res.report["time_h"], res.reference["time_h"])
+    t_end = 1.3 * (t_end if np.isfinite(t_end) else space.bounds["time"][1])
+    t = np.linspace(0.0, t_end, 64)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, xx, color in (
+        ("optimum", x, "C0"),
+        ("reference", problem.reference_design(x), "C7"),
+    ):
+        S = problem.curves(xx, t)
+        lo, med, hi = np.percentile(S, [5, 50, 95], axis=0)
+        ax.fill_between(t, lo, hi, color=color, alpha=0.3, lw=0)
+        ax.plot(t, med, color=color, label=f"{label} (median, 5-95 %)")
+    if problem.target_ratio is not None:
+        ax.axhline(problem.target_ratio, color="k", ls="--", lw=0.8, label="target")
+    for rep, color in ((res.report, "C0"), (res.reference, "C7")):
+        if np.isfinite(rep["time_h"]):
+            ax.axvline(rep["time_h"], color=color, ls=":", lw=1.0)
+    ax.set_xlabel("drying time t (h)")
+    ax.set_ylabel("strength ratio σ/σ_L")
+    ax.set_title(f"design: {problem.objective}")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def register(app: typer.Typer) -> None:
+    app.command("design")(design_cmd)

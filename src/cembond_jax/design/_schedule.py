@@ -1,0 +1,196 @@
+"""Piecewise-constant drying schedules RH(t), T(t) solved with diffrax (docs/design.md §3).
+
+On piece ``k`` (``t_{k−1} ≤ t < t_k``) the conditions give a surface rate ``β_k`` and a
+diffusion coefficient ``D_k`` (eqs. D6–D7). Because ``D`` changes with ``T``, the kinetics are
+solved in the *diffusion clock* ``τ(t) = ∫₀ᵗ D(t')/R² dt'`` (eq. SC1): in ``τ`` the MOL system
+is the parameter-free ``du/dτ = A u + e g``, and the surface history is again first order with
+piecewise-constant rates ``b_k = β_k R²/D_k`` and breaks ``τ(t_k)`` (eq. SC2). That is the
+kinetics layer's :class:`PiecewiseRateSurface`, integrated by :func:`solve_diffrax` (which
+steps exactly to the breaks). With one piece, ``τ = D t/R²`` and ``b = βR²/D``: the
+constant-condition solution, which the exact propagator computes too.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+
+from .._errors import UserError
+from .._jax import jax, jnp
+from .._params import Params
+from ..kinetics import PiecewiseRateSurface, radial_operator, solve_diffrax
+from ..kinetics._exact import _expm1_ratio
+from ..kinetics._solution import KineticsSolution
+from ..physics._drying import DryingMap, check_drying
+
+
+class Schedule(eqx.Module):
+    """Piecewise-constant drying conditions.
+
+    Attributes:
+        t_breaks: interior break times (K − 1,), ascending (h).
+        T_C: temperature on each piece (K,) (°C).
+        RH: relative humidity on each piece (K,) (fraction).
+        flow: air-flow factor (scalar).
+    """
+
+    t_breaks: jax.Array
+    T_C: jax.Array
+    RH: jax.Array
+    flow: jax.Array | float = 1.0
+
+    def __init__(self, t_breaks, T_C, RH, flow=1.0):
+        self.t_breaks = jnp.atleast_1d(jnp.asarray(t_breaks, dtype=float))
+        K = self.t_breaks.shape[0] + 1
+        self.T_C = jnp.broadcast_to(jnp.asarray(T_C, dtype=float), (K,))
+        self.RH = jnp.broadcast_to(jnp.asarray(RH, dtype=float), (K,))
+        self.flow = flow
+        check_drying(self.T_C, self.RH, flow)
+
+    @classmethod
+    def equal_steps(cls, horizon_h, T_C, RH, flow=1.0) -> Schedule:
+        """``K = len(RH)`` (or ``len(T_C)``) equal steps over ``[0, horizon_h]``; the last
+        one is held after the horizon."""
+        T = jnp.atleast_1d(jnp.asarray(T_C, dtype=float))
+        H = jnp.atleast_1d(jnp.asarray(RH, dtype=float))
+        K = max(T.shape[0], H.shape[0])
+        if K < 1:
+            raise UserError("a schedule needs at least one step")
+        breaks = jnp.asarray(horizon_h, dtype=float) * jnp.arange(1, K) / K
+        return cls(breaks, T, H, flow)
+
+
+def schedule_clock(params: Params, schedule: Schedule, dmap: DryingMap, R=None):
+    """Diffusion clock and surface of a schedule (eqs. SC1–SC2).
+
+    Returns:
+        ``(clock, surface)``: ``clock`` is a :class:`PiecewiseRateSurface` whose
+        ``cumulative_rate(t)`` is ``τ(t)``; ``surface`` is the surface history in ``τ``.
+    """
+    R = params.R if R is None else R
+    f_beta = dmap.rate_factor(schedule.T_C, schedule.RH, schedule.flow)
+    f_D = dmap.diffusion_factor(schedule.T_C, schedule.RH, schedule.flow)
+    beta = params.beta * f_beta
+    c = params.D * f_D / jnp.asarray(R) ** 2  # dτ/dt on each piece (1/h)
+    clock = PiecewiseRateSurface(schedule.t_breaks, c)
+    tau_breaks = clock.cumulative_rate(schedule.t_breaks)
+    return clock, PiecewiseRateSurface(tau_breaks, beta / c)
+
+
+def solve_schedule(
+    params: Params,
+    schedule: Schedule,
+    t_h,
+    *,
+    dmap: DryingMap | None = None,
+    R=None,
+    op=None,
+    **diffrax_options,
+) -> KineticsSolution:
+    """Kinetics under a drying schedule, integrated by diffrax (eqs. SC1–SC2).
+
+    Args:
+        params: parameters calibrated at the reference conditions of ``dmap``.
+        schedule: the piecewise-constant conditions.
+        t_h: output times (T,) in hours, ascending, > 0.
+        dmap: the conditions → kinetics mapping (default :class:`DryingMap`).
+        R: sample radius (mm); default ``params.R``.
+        op: MOL operator (default 64 cells).
+        **diffrax_options: passed to :func:`solve_diffrax` (``rtol``, ``atol``, ``adjoint``…).
+    """
+    dmap = DryingMap() if dmap is None else dmap
+    op = radial_operator() if op is None else op
+    R = params.R if R is None else R
+    clock, surface = schedule_clock(params, schedule, dmap, R)
+    t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
+    # In the diffusion clock the time scale is 1: D = R = 1 in the unit parameters.
+    unit = Params(i_T=params.i_T, D=1.0, t_T=1.0, k=params.k, R=1.0)
+    sol = solve_diffrax(unit, clock.cumulative_rate(t), op, surface=surface, **diffrax_options)
+    return KineticsSolution(t=t, I_c=sol.I_c, field=sol.field, r=op.rho * R, ok=sol.ok)
+
+
+def _psi(b, s, mu):
+    """``(e^{−bs} − e^{−μs})/(μ − b)`` for all ``mu``, stable (``s e^{−bs}`` at ``μ = b``)."""
+    b = jnp.asarray(b)[..., None]
+    s = jnp.asarray(s)[..., None]
+    return s * jnp.exp(-jnp.minimum(b, mu) * s) * _expm1_ratio(jnp.abs(mu - b) * s)
+
+
+class PiecewiseStates(eqx.Module):
+    """Modal states at the start of every schedule piece (eq. SC3), for fast evaluation.
+
+    Attributes:
+        clock: the diffusion clock ``τ(t)`` (a :class:`PiecewiseRateSurface` of ``D_k/R²``).
+        tau_breaks: breaks in ``τ`` (K − 1,); b: surface rates in ``τ`` (K,).
+        v_starts: modal states ``v(τ_k)`` (K, N); B_starts: ``B(τ_k)`` (K,).
+    """
+
+    clock: PiecewiseRateSurface
+    tau_breaks: jax.Array
+    b: jax.Array
+    v_starts: jax.Array
+    B_starts: jax.Array
+
+    def field(self, t_h, op) -> jax.Array:
+        """Nodal field (T, N + 1) at times ``t_h`` (h), any order."""
+        mu, a = op.mu, op.a
+        tau = self.clock.cumulative_rate(jnp.atleast_1d(jnp.asarray(t_h, dtype=float)))
+        tau_starts = jnp.concatenate([jnp.zeros(1), self.tau_breaks])
+        k = jnp.searchsorted(self.tau_breaks, tau, side="right")
+        sig = jnp.maximum(tau - tau_starts[k], 0.0)
+        b = self.b[k]
+        c = jnp.exp(-self.B_starts[k])[:, None]
+        e = jnp.exp(-mu * sig[:, None])
+        v = self.v_starts[k] * e + a * (1.0 - e) - c * mu * a * _psi(b, sig, mu)
+        g = 1.0 - c[:, 0] * jnp.exp(-b * sig)
+        return jnp.concatenate([v @ op.P.T, g[:, None]], axis=-1)
+
+
+def piecewise_states(params: Params, schedule: Schedule, dmap: DryingMap, R, op) -> PiecewiseStates:
+    """Propagate the modes exactly from piece to piece (eq. SC3).
+
+    See :func:`solve_schedule_exact`; ``.field(t, op)`` evaluates the result at any time.
+    """
+    clock, surface = schedule_clock(params, schedule, dmap, R)
+    tau_b = surface.t_breaks  # (K−1,)
+    b = surface.betas  # (K,)
+    mu, a = op.mu, op.a
+
+    def advance(carry, piece):
+        v, B = carry
+        b_k, dtau = piece
+        c = jnp.exp(-B)
+        e = jnp.exp(-mu * dtau)
+        v_new = v * e + a * (1.0 - e) - c * mu * a * _psi(b_k, dtau, mu)
+        return (v_new, B + b_k * dtau), (v, B)
+
+    dtaus = jnp.diff(jnp.concatenate([jnp.zeros(1), tau_b]))
+    # States at the start of every piece (the last piece's start comes out of the carry).
+    (v_last, B_last), (v_starts, B_starts) = jax.lax.scan(
+        advance, (jnp.zeros_like(mu), jnp.zeros(())), (b[:-1], dtaus)
+    )
+    v_starts = jnp.concatenate([v_starts, v_last[None]], axis=0)  # (K, N)
+    B_starts = jnp.concatenate([B_starts, B_last[None]])
+    return PiecewiseStates(clock, tau_b, b, v_starts, B_starts)
+
+
+def solve_schedule_exact(
+    params: Params, schedule: Schedule, t_h, *, dmap: DryingMap | None = None, R=None, op=None
+) -> KineticsSolution:
+    """Kinetics under a drying schedule by the exact piecewise eigen propagator (eq. SC3).
+
+    In the modes ``v = P⁻¹u`` of the MOL operator, on a piece that starts at clock ``τ_k``
+    with surface ``g = 1 − c_k e^{−b_k σ}`` (``σ = τ − τ_k``, ``c_k = e^{−B(τ_k)}``):
+
+        ``v(σ) = v(τ_k) e^{−μσ} + a (1 − e^{−μσ}) − c_k μ a (e^{−b_k σ} − e^{−μσ})/(μ − b_k)``,
+
+    exact for the semi-discrete system (the MOL steady state is ``u = 1``, so ``P⁻¹e = μ a``).
+    Same arguments as :func:`solve_schedule`.
+    """
+    dmap = DryingMap() if dmap is None else dmap
+    op = radial_operator() if op is None else op
+    R = params.R if R is None else R
+    t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
+    field = piecewise_states(params, schedule, dmap, R, op).field(t, op)
+    return KineticsSolution(
+        t=t, I_c=field @ op.weights, field=field, r=op.rho * R, ok=jnp.asarray(True)
+    )
