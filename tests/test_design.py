@@ -233,6 +233,60 @@ def test_optimum_matches_grid_search(mintime, optimum):
     assert rep["band"][0] <= rep["band"][1] <= rep["band"][2]
 
 
+def test_interior_optimum_matches_grid_search(draws):
+    """A two-variable case whose optimum is interior (docs/design.md §5, "interior check").
+
+    Min-time alone runs to the bounds (drier air and more flow are always faster), so a
+    linear conditioning cost (eq. O8) on dry air and on air flow sets a trade-off: the
+    optimum is where the marginal gain in ln t equals the cost. The optimiser must find it
+    within one grid cell of the brute force, at least 2 cells away from every bound.
+    """
+    n = 21
+    cost = {"RH": -2.5, "flow": 0.4}
+    pr = DesignProblem(
+        draws,
+        DesignSpace(("RH", "flow")),
+        "min-time",
+        target_ratio=TARGET,
+        prob=0.9,
+        cost=cost,
+        n_nodes=32,  # both sides minimise the same loss; a coarser MOL grid compiles faster
+    )
+    res = optimize_design(pr, progress=False)
+    grid = grid_search(pr, n=n)
+    assert res.converged and res.in_bounds
+    (rh_lo, rh_hi), (f_lo, f_hi) = pr.space.bounds["RH"], pr.space.bounds["flow"]
+    # Cells in grid units: RH on a linear grid, flow on a log grid (as the bijector, eq. O1).
+    to_cells = {
+        "RH": lambda v: (v - rh_lo) / ((rh_hi - rh_lo) / (n - 1)),
+        "flow": lambda v: np.log(v / f_lo) / (np.log(f_hi / f_lo) / (n - 1)),
+    }
+    opt = {"RH": res.design["RH"], "flow": res.design["flow"]}
+    for name, cells in to_cells.items():
+        c_opt, c_grid = cells(opt[name]), cells(grid["design"][name])
+        assert abs(c_opt - c_grid) <= 1.0, (name, c_opt, c_grid)
+        for c in (c_opt, c_grid):
+            assert 2.0 <= c <= n - 1 - 2.0, (name, c)  # interior: >= 2 cells from each bound
+    assert min(res.loss_history) <= grid["loss"] + 1e-9  # no worse than the best node
+    # Without the cost the same grid's optimum is the fast corner (RH 0.1, flow 4): the
+    # interior optimum is the trade-off's, not the bounds'.
+    rh = np.asarray(grid["grid"]["RH"])[:, None]
+    fl = np.asarray(grid["grid"]["flow"])[None, :]
+    free = grid["losses"] - cost["RH"] * rh - cost["flow"] * fl
+    assert np.unravel_index(np.argmin(free), free.shape) == (0, n - 1)
+    rep = res.report
+    print(  # shown with pytest -s: the numbers quoted in docs/design.md §5
+        f"\ninterior: optimiser RH {opt['RH']:.4f}, flow {opt['flow']:.4f} "
+        f"(cells {to_cells['RH'](opt['RH']):.2f}, {to_cells['flow'](opt['flow']):.2f}; "
+        f"{res.iterations} steps, loss {min(res.loss_history):.6f}, t_0.9 {rep['value']:.3f} h, "
+        f"P {rep['constraints'][0]['value']:.3f}); grid RH {grid['design']['RH']:.4f}, "
+        f"flow {grid['design']['flow']:.4f} (loss {grid['loss']:.6f}); cell RH "
+        f"{(rh_hi - rh_lo) / (n - 1):.4f}, flow x{(f_hi / f_lo) ** (1 / (n - 1)):.4f}"
+    )
+    assert rep["constraints"][0]["holds"]
+    assert rep["loss"] == pytest.approx(np.log(rep["soft_value"]) + rep["cost"])
+
+
 def test_bounds_respected(mintime, optimum):
     sp = mintime.space
     for u in (np.full(2, 1e3), np.full(2, -1e3), np.array([50.0, -50.0])):
@@ -294,6 +348,7 @@ def test_cli_round_trip(post_path, tmp_path, optimum, capsys):
         (["--vary", "T,XX"], "unknown variable"),
         (["--objective", "fastest"], "--objective must be one of"),
         (["--target-kpa", "5", "--target-ratio", "3"], "at most one"),
+        (["--cost", "XX=1"], "--cost: expected NAME=VALUE"),
     ],
 )
 def test_cli_errors(post_path, tmp_path, capsys, args, msg):

@@ -31,6 +31,12 @@ def design_cmd(
         help="Fixed values (and start points), e.g. 'T=25,R=10,time=6'. "
         "Default: the posterior's reference conditions.",
     ),
+    cost: str = typer.Option(
+        None,
+        "--cost",
+        help="Linear conditioning cost added to the loss, weight per unit, e.g. "
+        "'RH=-2.5,flow=0.4' (negative: low values cost). Default: none.",
+    ),
     time_h: float = typer.Option(
         None, "--time", help="Drying time (h) for max-strength/uniform; schedule horizon."
     ),
@@ -64,6 +70,7 @@ def design_cmd(
     names = parse_vary(vary)
     b = parse_assignments(bounds, "--bounds", pairs=True)
     fx = parse_assignments(fix, "--fix", pairs=False)
+    cost_w = parse_assignments(cost, "--cost", pairs=False)
     if time_h is not None:
         if not (math.isfinite(time_h) and time_h > 0):
             raise UserError(f"--time must be > 0 h, got {time_h}")
@@ -101,6 +108,7 @@ def design_cmd(
         dmap=dmap,
         solver=solver,
         n_nodes=n_nodes,
+        cost=cost_w,
     )
     res = optimize_design(problem, lr=lr, max_iter=iters)
     res.settings = {
@@ -117,6 +125,7 @@ def design_cmd(
         "schedule_steps": space.steps,
         "solver": solver,
         "n_nodes": n_nodes,
+        "cost": dict(problem.cost),
         "mapping": {
             "T_ref_C": d.T_ref,
             "RH_ref": d.RH_ref,

@@ -1,4 +1,4 @@
-"""Design objectives over a fixed set of posterior draws (docs/design.md §4, eqs. O2–O6).
+"""Design objectives over a fixed set of posterior draws (docs/design.md §4, eqs. O2–O6, O8).
 
 For every draw ``i`` the design ``x`` gives kinetics (eqs. D6–D7, SC1–SC3) and a strength curve
 ``S_i(t) = σ/σ_L`` (the exact field average, model.md eq. S1). Three objectives:
@@ -13,6 +13,10 @@ For every draw ``i`` the design ``x`` gives kinetics (eqs. D6–D7, SC1–SC3) a
 - ``uniform``: the smallest radial spread (area-weighted standard deviation) of ``i_c`` at
   time ``t``, averaged over draws (eq. O5), optionally with ``P(S(t) ≥ target) ≥ p``, i.e.
   ``q_p(ln t_i) ≤ ln t``, added as a quadratic penalty (eq. O6).
+
+Optionally a linear conditioning cost ``Σ_v w_v x_v`` is added to any of them (eq. O8): all
+three objectives improve monotonically with drying speed, so without a cost (or bounds the
+user imposes) their optima sit on bounds; the cost states the trade-off explicitly.
 
 The soft quantile (eq. O2) solves ``mean σ((q − x_i)/τ) = p`` for ``q`` (bisection, then one
 Newton step whose derivative is the implicit-function one), so it is smooth in the draws;
@@ -33,7 +37,7 @@ from ..kinetics import radial_operator
 from ..kinetics._exact import exact_field
 from ..physics._drying import DryingMap
 from ..strength import DEFAULT_SMOOTHING, strength_ratio_field
-from ._conditions import DesignSpace
+from ._conditions import VARIABLES, DesignSpace
 from ._posterior import PosteriorDraws
 from ._schedule import Schedule, piecewise_states, solve_schedule
 
@@ -103,6 +107,10 @@ class DesignProblem(eqx.Module):
         n_nodes: MOL cells.
         smoothing: Heaviside width of the strength law (model.md eq. B2).
         n_grid: output times of the diffrax path for crossing times (log-spaced).
+        cost: ``{name: weight}``: a linear conditioning cost ``Σ_v w_v · x_v`` added to the
+            loss, in the loss's units (eq. O8; ``x_v`` averaged over schedule steps). A
+            positive weight penalises high values (heating, flow), a negative one low values
+            (dry air). Empty (the default): no cost.
     """
 
     draws: PosteriorDraws
@@ -119,6 +127,7 @@ class DesignProblem(eqx.Module):
     smoothing: float = eqx.field(static=True)
     n_grid: int = eqx.field(static=True)
     diffrax_options: tuple = eqx.field(static=True)
+    cost: tuple = eqx.field(static=True)
 
     def __init__(
         self,
@@ -137,6 +146,7 @@ class DesignProblem(eqx.Module):
         smoothing: float = DEFAULT_SMOOTHING,
         n_grid: int = 128,
         diffrax_options: dict | None = None,
+        cost: dict | None = None,
     ):
         if objective not in OBJECTIVES:
             raise UserError(
@@ -164,6 +174,14 @@ class DesignProblem(eqx.Module):
                 "min-time finds the drying time itself: remove time from --vary "
                 "(with --schedule-steps, time is the schedule's horizon)"
             )
+        cost = dict(cost or {})
+        for name, w in cost.items():
+            if name not in VARIABLES:
+                raise UserError(
+                    f"--cost: unknown variable {name!r}; choose from {', '.join(VARIABLES)}"
+                )
+            if not math.isfinite(float(w)):
+                raise UserError(f"--cost: {name} needs a finite weight, got {w!r}")
         self.draws = draws
         self.space = space
         self.dmap = DryingMap(draws.T_ref, draws.RH_ref) if dmap is None else dmap
@@ -178,6 +196,7 @@ class DesignProblem(eqx.Module):
         self.smoothing = float(smoothing)
         self.n_grid = int(n_grid)
         self.diffrax_options = tuple(sorted((diffrax_options or {}).items()))
+        self.cost = tuple((k, float(cost[k])) for k in VARIABLES if k in cost and cost[k] != 0)
 
     # --- building blocks -------------------------------------------------------------
     @property
@@ -301,8 +320,21 @@ class DesignProblem(eqx.Module):
         return jax.vmap(one)(self.draws.params)
 
     # --- the loss ------------------------------------------------------------------------
+    def cost_x(self, x: dict) -> jax.Array:
+        """The conditioning cost ``Σ_v w_v · mean(x_v)`` (eq. O8; 0 without ``cost``)."""
+        x = self.space.complete(x)
+        out = jnp.zeros(())
+        for name, w in self.cost:
+            out = out + w * jnp.mean(x[name])
+        return out
+
     def loss_x(self, x: dict) -> jax.Array:
-        """The scalar minimised (eqs. O2–O6), for a design ``x`` in physical units."""
+        """The scalar minimised (eqs. O2–O6, O8), for a design ``x`` in physical units."""
+        x = self.space.complete(x)
+        return self.objective_loss_x(x) + self.cost_x(x)
+
+    def objective_loss_x(self, x: dict) -> jax.Array:
+        """The objective's own smooth loss (eqs. O2–O6), without the cost of eq. O8."""
         x = self.space.complete(x)
         if self.objective == "min-time":
             return soft_quantile(self.log_crossing_times(x), self.prob, self.tau)
@@ -386,6 +418,9 @@ class DesignProblem(eqx.Module):
             if self.draws.sigma_L_kPa is not None:
                 out["strength_band_kPa"] = _band(S * np.asarray(self.draws.sigma_L_kPa))
         out["constraints"] = cons
+        if self.cost:
+            out["cost"] = float(ev["cost"])
+            out["loss"] = float(ev["loss"] + ev["cost"])
         return out
 
     def curves(self, x: dict, t, n_pad: int = 64) -> np.ndarray:
@@ -401,9 +436,11 @@ class DesignProblem(eqx.Module):
         return np.concatenate(out, axis=1)
 
     def _evaluate(self, x: dict) -> dict:
+        # "loss" is the objective's own soft value (no cost); "cost" is eq. O8.
+        loss, cost = self.objective_loss_x(x), self.cost_x(x)
         if self.objective == "min-time":
-            return {"lt": self.log_crossing_times(x), "loss": self.loss_x(x)}
-        out = {"S": self.strength_curves(x, x["time"])[:, 0], "loss": self.loss_x(x)}
+            return {"lt": self.log_crossing_times(x), "loss": loss, "cost": cost}
+        out = {"S": self.strength_curves(x, x["time"])[:, 0], "loss": loss, "cost": cost}
         if self.objective == "uniform":
             out["spread"] = self.spreads(x)
         return out
