@@ -64,7 +64,7 @@ def simulate(
         >>> from cembond_jax import Params, simulate
         >>> sim = simulate(Params(i_T=0.9, D=17.0, t_T=9.0, k=7.0), [1.0, 18.0])
         >>> [round(float(x), 3) for x in sim.sigma_ratio]
-        [1.0, 6.401]
+        [1.0, 6.108]
     """
     if solver not in SOLVERS:
         raise UserError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")

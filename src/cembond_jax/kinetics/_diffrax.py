@@ -3,12 +3,25 @@
 The ODE is solved in dimensionless time ``s = Dt/R²``: ``du/ds = A u + e g(s R²/D)``. The
 operator is parameter-free; the parameters (``R²/D`` and the surface history) travel in
 ``args``, so the compiled solve is reused for every parameter value.
+
+Two bases for the same system (eq. M5):
+
+* ``"nodal"`` integrates the nodal values ``u`` with the dense operator ``A``: the implicit
+  stages factorise an N×N Jacobian. It shares nothing with the eigen propagator, which
+  makes it the independent reference.
+* ``"modal"`` (default) integrates the modal amplitudes ``c = P⁻¹u``:
+  ``dc/ds = −μ ⊙ c + P⁻¹e g``. The Jacobian is diagonal, so every implicit stage is an O(N)
+  division instead of an LU factorisation; the field is ``u = P c``. Same system, same
+  solver and error control, several times cheaper per step.
 """
 
 from __future__ import annotations
 
 import diffrax
+import jax.tree_util as jtu
+import lineax as lx
 
+from .._errors import UserError
 from .._jax import jnp
 from .._params import Params
 from ._boundary import ExponentialSurface, PiecewiseRateSurface
@@ -21,7 +34,32 @@ def _vector_field(s, u, args):
     return A @ u + e * surface(s * time_scale)
 
 
+def _modal_field(s, c, args):
+    mu, q, surface, time_scale = args
+    return -mu * c + q * surface(s * time_scale)
+
+
 _TERM = diffrax.ODETerm(_vector_field)
+_MODAL_TERM = diffrax.ODETerm(_modal_field)
+
+
+class _KnownDiagonal(lx.Diagonal):
+    """Diagonal linear solve for an operator known (not tagged) to be diagonal.
+
+    diffrax hands the root finder an untagged Jacobian; in the modal basis it is diagonal by
+    construction, so one matrix-vector product with ones recovers it exactly.
+    """
+
+    def init(self, operator, options):
+        ones = jtu.tree_map(lambda x: jnp.ones(x.shape, x.dtype), operator.in_structure())
+        return super().init(lx.DiagonalLinearOperator(operator.mv(ones)), options)
+
+
+def _modal_solver():
+    root_finder = diffrax.with_stepsize_controller_tols(diffrax.VeryChord)(
+        linear_solver=_KnownDiagonal()
+    )
+    return diffrax.Kvaerno5(root_finder=root_finder)
 
 
 def solve_diffrax(
@@ -32,8 +70,9 @@ def solve_diffrax(
     surface=None,
     rtol: float = 1e-7,
     atol: float = 1e-10,
-    max_steps: int = 4096,
+    max_steps: int = 16384,
     adjoint: str = "forward",
+    basis: str = "modal",
     solver=None,
 ) -> KineticsSolution:
     """Integrate the MOL kinetics with an implicit adaptive solver (Kvaerno5 + PID).
@@ -49,7 +88,10 @@ def solve_diffrax(
         max_steps: step budget; exceeding it marks the solution as failed.
         adjoint: ``"forward"`` (forward-mode sensitivities, best with few parameters, and
             needed for ``jax.jvp``/``jacfwd``) or ``"reverse"`` (checkpointed reverse mode).
-        solver: a diffrax solver (default ``Kvaerno5()``).
+        basis: ``"modal"`` (diagonal system, fast) or ``"nodal"`` (dense operator, the
+            independent reference); see the module docstring.
+        solver: a diffrax solver (default ``Kvaerno5()``; in the modal basis with a
+            diagonal linear solve).
 
     Returns:
         A :class:`KineticsSolution`. A failed solve is not an exception: ``ok`` is ``False``
@@ -66,28 +108,42 @@ def solve_diffrax(
     controller = diffrax.PIDController(rtol=rtol, atol=atol)
     if jump_ts is not None:
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jump_ts)
-    adj = {
-        "forward": diffrax.ForwardMode(),
-        "reverse": diffrax.RecursiveCheckpointAdjoint(),
-    }[adjoint]
+    adjoints = {"forward": diffrax.ForwardMode, "reverse": diffrax.RecursiveCheckpointAdjoint}
+    if adjoint not in adjoints:
+        raise UserError(f"adjoint must be 'forward' or 'reverse', got {adjoint!r}")
+    if basis == "modal":
+        term, args = _MODAL_TERM, (op.mu, _modal_input(op), surface, time_scale)
+        solver = _modal_solver() if solver is None else solver
+    elif basis == "nodal":
+        term, args = _TERM, (op.A, op.e, surface, time_scale)
+        solver = diffrax.Kvaerno5() if solver is None else solver
+    else:
+        raise UserError(f"basis must be 'modal' or 'nodal', got {basis!r}")
     s1 = s_out[-1]
     sol = diffrax.diffeqsolve(
-        _TERM,
-        diffrax.Kvaerno5() if solver is None else solver,
+        term,
+        solver,
         t0=0.0,
         t1=s1,
         dt0=jnp.clip(0.1 * s1, 1e-12, 1e-4),
         y0=jnp.zeros(op.n),
-        args=(op.A, op.e, surface, time_scale),
+        args=args,
         saveat=diffrax.SaveAt(ts=s_out),
         stepsize_controller=controller,
-        adjoint=adj,
+        adjoint=adjoints[adjoint](),
         max_steps=max_steps,
         throw=False,
     )
     ok = sol.result == diffrax.RESULTS.successful
+    ys = sol.ys @ op.P.T if basis == "modal" else sol.ys
     g = surface(t)
-    field = jnp.concatenate([sol.ys, g[:, None]], axis=-1)
+    field = jnp.concatenate([ys, g[:, None]], axis=-1)
     field = jnp.where(ok, field, jnp.nan)
     return KineticsSolution(t=t, I_c=field @ op.weights, field=field, r=op.rho * params.R, ok=ok)
 
+
+
+def _modal_input(op: RadialOperator):
+    """``P⁻¹e = Qᵀ M^{1/2} e``: the surface coupling of each mode."""
+    # P⁻¹ = Qᵀ M^{1/2} and P = M^{-1/2} Q, so P⁻¹ = Pᵀ M with M = diag(V) = diag(w/2).
+    return op.P.T @ (0.5 * op.weights[:-1] * op.e)

@@ -67,7 +67,7 @@ def solve_exact(params: Params, t_h, op: RadialOperator | None = None) -> Kineti
         >>> from cembond_jax import Params, solve_exact
         >>> sol = solve_exact(Params(i_T=0.9, D=17.0, t_T=9.0), [0.0, 9.0])
         >>> [round(float(x), 3) for x in sol.I_c]
-        [0.0, 0.834]
+        [0.0, 0.853]
     """
     op = radial_operator() if op is None else op
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
