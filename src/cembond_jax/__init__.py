@@ -11,8 +11,9 @@ operator, exact propagator, diffrax, continuum series) → strength → simulate
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from ._lazy import lazy_exports
 
 __version__ = "0.1.0"
 
@@ -55,20 +56,7 @@ _API = {
     "simulate": "._simulate",
 }
 
-__all__ = sorted(_API)
-
-
-def __getattr__(name: str):
-    mod = _API.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'cembond_jax' has no attribute {name!r}")
-    value = getattr(importlib.import_module(mod, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(list(globals()) + __all__)
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _API, globals())
 
 
 if TYPE_CHECKING:  # static tools see the explicit re-exports

@@ -10,8 +10,9 @@ not start JAX.
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from .._lazy import lazy_exports
 
 _API = {
     "DryingMap": "..physics._drying",
@@ -37,20 +38,7 @@ _API = {
     "solve_schedule_exact": "._schedule",
 }
 
-__all__ = sorted(_API)
-
-
-def __getattr__(name: str):
-    mod = _API.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'cembond_jax.design' has no attribute {name!r}")
-    value = getattr(importlib.import_module(mod, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(list(globals()) + __all__)
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _API, globals())
 
 
 if TYPE_CHECKING:
