@@ -32,10 +32,11 @@ def _root() -> None:
 def _register() -> None:
     # Each command module imports only typer at top level; the numerics load in the bodies.
     from ._cli_simulate import register as reg_simulate
+    from .calibration._cli import register as reg_calibration
     from .data._cli import register as reg_data
     from .design._cli import register as reg_design
 
-    for reg in (reg_simulate, reg_data, reg_design):
+    for reg in (reg_simulate, reg_data, reg_calibration, reg_design):
         reg(app)
 
 

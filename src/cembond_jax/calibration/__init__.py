@@ -1,0 +1,49 @@
+"""Bayesian calibration of the model on drying and strength data (docs/calibration.md).
+
+``calibrate(ic, strength, metadata=..., config=...)`` runs NUTS on the joint model and
+returns a :class:`Calibration` (ArviZ InferenceData, summary, diagnostics);
+``write_outputs`` writes posterior.nc, summary.csv, diagnostics.txt and figures.
+``load_posterior`` + ``time_bands`` / ``sigma_vs_ic_band`` / ``profile_bands`` give
+prediction bands. Submodules load on first use (NumPyro and ArviZ are heavy).
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_API = {
+    "calibrate": "._calibrate",
+    "write_outputs": "._calibrate",
+    "load_config": "._calibrate",
+    "Calibration": "._calibrate",
+    "RunConfig": "._runner",
+    "configure_devices": "._runner",
+    "run_nuts": "._runner",
+    "calibration_model": "._model",
+    "prepare_data": "._model",
+    "ModelData": "._model",
+    "default_priors": "._priors",
+    "build_priors": "._priors",
+    "Prior": "._priors",
+    "load_posterior": "._predict",
+    "time_bands": "._predict",
+    "sigma_vs_ic_band": "._predict",
+    "profile_bands": "._predict",
+    "write_predictions": "._predict",
+    "synthetic_tables": "._synthetic",
+}
+
+__all__ = sorted(_API)
+
+
+def __getattr__(name: str):
+    mod = _API.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'cembond_jax.calibration' has no attribute {name!r}")
+    value = getattr(importlib.import_module(mod, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(list(globals()) + __all__)

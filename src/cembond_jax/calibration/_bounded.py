@@ -38,6 +38,20 @@ def _transform_log_interval(constraint):
     )
 
 
+def _log_mass_np(loc, scale, low, high):
+    import numpy as np
+    from scipy.special import log_ndtr as lnd
+
+    loc, scale, low, high = (np.asarray(x, dtype=float) for x in (loc, scale, low, high))
+    za, zb = (np.log(low) - loc) / scale, (np.log(high) - loc) / scale
+    with np.errstate(divide="ignore"):
+        return np.where(
+            za > 0,
+            lnd(-za) + np.log1p(-np.exp(lnd(-zb) - lnd(-za))),
+            lnd(zb) + np.log1p(-np.exp(lnd(za) - lnd(zb))),
+        )
+
+
 class BoundedLogNormal(dist.Distribution):
     """``ln x ~ Normal(loc, scale)`` truncated to ``low ≤ x ≤ high`` (``0 < low < high``)."""
 
@@ -58,6 +72,10 @@ class BoundedLogNormal(dist.Distribution):
             jnp.shape(self.loc), jnp.shape(self.scale), jnp.shape(self.low), jnp.shape(self.high)
         )
         self._support = log_interval(self.low, self.high)
+        try:  # constant parameters (the priors table): the normaliser in NumPy, once
+            self._log_mass_const = _log_mass_np(loc, scale, low, high)
+        except (TypeError, jax.errors.ConcretizationTypeError):
+            self._log_mass_const = None
         super().__init__(batch_shape=batch_shape, validate_args=validate_args)
 
     @constraints.dependent_property(is_discrete=False, event_dim=0)
@@ -69,6 +87,8 @@ class BoundedLogNormal(dist.Distribution):
 
     @property
     def _log_mass(self):
+        if self._log_mass_const is not None:
+            return self._log_mass_const
         za, zb = self._z(self.low), self._z(self.high)
         # log(Φ(zb) − Φ(za)), stable in both tails
         return jnp.where(
@@ -98,3 +118,19 @@ class BoundedLogNormal(dist.Distribution):
 
     def tree_flatten(self):  # pragma: no cover - numpyro internals
         return super().tree_flatten()
+
+
+class ConstBeta(dist.Beta):
+    """``Beta(a, b)`` with constant parameters: the normaliser computed once in NumPy, so
+    that the compiled log density stays small (lgamma is costly to compile)."""
+
+    def __init__(self, a: float, b: float, *, validate_args=None):
+        from scipy.special import betaln
+
+        super().__init__(a, b, validate_args=validate_args)
+        self._a, self._b = float(a), float(b)
+        self._lbeta = float(betaln(self._a, self._b))
+
+    def log_prob(self, value):
+        return (self._a - 1.0) * jnp.log(value) + (self._b - 1.0) * jnp.log1p(-value) \
+            - self._lbeta

@@ -198,7 +198,9 @@ def _numpyro_dist(p: Prior):
         return BoundedLogNormal(0.5 * (math.log(a["low"]) + math.log(a["high"])), 1e6,
                                 a["low"], a["high"])
     if p.dist == "beta":
-        return dist.Beta(a["a"], a["b"])
+        from ._bounded import ConstBeta
+
+        return ConstBeta(a["a"], a["b"])
     if p.dist == "halfnormal":
         return dist.HalfNormal(a["scale"])
     raise UserError(f"unknown prior family {p.dist!r}")  # pragma: no cover
@@ -214,3 +216,57 @@ def prior_draws(p: Prior, n: int, seed: int = 0) -> np.ndarray:
 
     d = _numpyro_dist(p)
     return np.asarray(d.sample(jax.random.PRNGKey(seed), (n,)))
+
+
+def numpy_draws(p: Prior, shape, rng: np.random.Generator) -> np.ndarray:
+    """Draws of a prior with NumPy (no JAX compilation), for starting points and SBC."""
+    from scipy.special import ndtr, ndtri
+
+    a = p.args
+    if p.dist in ("lognormal", "normal"):
+        loc, sc = ((math.log(a["median"]), a["sd_log"]) if p.dist == "lognormal"
+                   else (a["mean"], a["sd"]))
+        lo, hi = a.get("low"), a.get("high")
+        tr = (math.log if p.dist == "lognormal" else float)
+        za = -np.inf if lo is None else (tr(lo) - loc) / sc
+        zb = np.inf if hi is None else (tr(hi) - loc) / sc
+        u = rng.uniform(ndtr(za), ndtr(zb), size=shape)
+        z = loc + sc * ndtri(np.clip(u, 1e-15, 1 - 1e-15))
+        x = np.exp(z) if p.dist == "lognormal" else z
+        if lo is not None:
+            x = np.clip(x, lo, hi)
+        return x
+    if p.dist == "uniform":
+        return rng.uniform(a["low"], a["high"], size=shape)
+    if p.dist == "loguniform":
+        return np.exp(rng.uniform(math.log(a["low"]), math.log(a["high"]), size=shape))
+    if p.dist == "beta":
+        return np.clip(rng.beta(a["a"], a["b"], size=shape), 1e-9, 1 - 1e-9)
+    if p.dist == "halfnormal":
+        return np.abs(rng.normal(0.0, a["scale"], size=shape)) + 1e-12
+    raise UserError(f"unknown prior family {p.dist!r}")  # pragma: no cover
+
+
+def numpy_unconstrain(p: Prior, x) -> np.ndarray:
+    """The unconstrained coordinate NUTS uses for a prior's values (NumPy)."""
+    a = p.args
+    x = np.asarray(x, float)
+
+    def logit(y):
+        y = np.clip(y, 1e-12, 1 - 1e-12)
+        return np.log(y) - np.log1p(-y)
+
+    if p.dist == "lognormal":
+        lo, hi = a.get("low", 0.0), a.get("high", math.inf)
+        if lo > 0 and math.isfinite(hi):
+            return logit((np.log(x) - math.log(lo)) / (math.log(hi) - math.log(lo)))
+        return np.log(x)
+    if p.dist == "loguniform":
+        return logit((np.log(x) - math.log(a["low"])) / (math.log(a["high"]) - math.log(a["low"])))
+    if p.dist in ("uniform", "normal"):
+        return logit((x - a["low"]) / (a["high"] - a["low"]))
+    if p.dist == "beta":
+        return logit(x)
+    if p.dist == "halfnormal":
+        return np.log(x)
+    raise UserError(f"unknown prior family {p.dist!r}")  # pragma: no cover

@@ -1,0 +1,233 @@
+"""The only module that talks to ArviZ (pinned ``>=0.22,<1``: the 0.x InferenceData API).
+
+ArviZ 0.23 warns on import (FutureWarning about 1.0): filtered here. ``az.hdi`` on a bare
+NumPy array ignores ``hdi_prob`` in 0.x, so HDIs are computed on InferenceData (through
+``az.summary``) or by :func:`hdi` below.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+
+SUMMARY_COLUMNS = ("mean", "sd", "hdi_5%", "hdi_95%", "r_hat", "ess_bulk", "ess_tail")
+PARAM_ORDER = ("i_T", "D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa", "sigma_Ic", "sigma_log",
+               "I_c_true")
+
+DIMS = {
+    "D_mm2_per_h": ["series"],
+    "t_T_h": ["series"],
+    "I_c_true": ["latent_obs"],
+    "Ic_obs": ["ic_obs"],
+    "Ic_sample_obs": ["strength_ic_obs"],
+    "sigma_obs": ["strength_obs"],
+}
+
+
+def az():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        import arviz
+
+    return arviz
+
+
+def hdi(x: np.ndarray, prob: float, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Highest-density interval of samples along ``axis`` (shortest interval, unimodal)."""
+    x = np.sort(np.moveaxis(np.asarray(x), axis, 0), axis=0)
+    n = x.shape[0]
+    m = max(1, int(np.floor(prob * n)))
+    widths = x[m:] - x[: n - m]
+    i = np.argmin(widths, axis=0)
+    lo = np.take_along_axis(x, i[None], 0)[0]
+    hi = np.take_along_axis(x, (i + m)[None], 0)[0]
+    return lo, hi
+
+
+def coords_of(data) -> dict:
+    return {
+        "series": list(data.series),
+        "ic_obs": np.arange(data.ic_obs.size),
+        "strength_obs": np.arange(data.st_sigma.size),
+        "strength_ic_obs": np.asarray(data.st_ic_rows),
+        "latent_obs": np.asarray(data.latent_rows),
+    }
+
+
+def build_idata(result, *, log_lik: dict, post_pred: dict, attrs: dict):
+    """InferenceData with posterior, sample_stats, log_likelihood, posterior_predictive,
+    observed_data and constant_data (dims and coords named)."""
+    arviz = az()
+    data = result.data
+    coords = coords_of(data)
+    posterior = {k: v for k, v in result.samples.items() if k in PARAM_ORDER}
+    stats = {
+        "diverging": result.extra["diverging"].astype(bool),
+        "n_steps": result.extra["num_steps"].astype(np.int64),
+        "tree_depth": np.floor(np.log2(np.maximum(result.extra["num_steps"], 1))).astype(np.int64)
+        + 1,
+        "acceptance_rate": result.extra["accept_prob"],
+        "energy": result.extra["energy"],
+        "lp": -result.extra["potential_energy"],
+    }
+    observed = {"Ic_obs": data.ic_obs, "sigma_obs": data.st_sigma}
+    if data.st_ic_rows.size:
+        observed["Ic_sample_obs"] = data.st_ic_obs[data.st_ic_rows]
+    observed = {k: v for k, v in observed.items() if k in log_lik or k == "sigma_obs"}
+    constant = {
+        "ic_t_h": (data.ic_t, "ic_obs"),
+        "ic_series": (np.asarray(data.series)[data.ic_series], "ic_obs"),
+        "ic_se": (data.ic_sd, "ic_obs"),
+        "strength_t_h": (data.st_t, "strength_obs"),
+        "strength_series": (np.asarray(data.series)[data.st_series], "strength_obs"),
+        "strength_I_c": (data.st_ic_obs, "strength_obs"),
+        "strength_n": (data.st_n, "strength_obs"),
+    }
+    dims = dict(DIMS)
+    dims.update({k: [d] for k, (_, d) in constant.items()})
+    used = {d for k, v in dims.items() for d in v}
+    coords = {k: v for k, v in coords.items() if k in used}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        idata = arviz.from_dict(
+            posterior=posterior,
+            sample_stats=stats,
+            log_likelihood=log_lik,
+            posterior_predictive=post_pred,
+            observed_data=observed,
+            constant_data={k: v for k, (v, _) in constant.items()},
+            coords=coords,
+            dims=dims,
+            attrs=_clean_attrs(attrs),
+            posterior_attrs=_clean_attrs(attrs),
+        )
+    return idata
+
+
+def _clean_attrs(attrs: dict) -> dict:
+    """netCDF attributes are strings and numbers only: JSON-encode the rest."""
+    out = {}
+    for k, v in attrs.items():
+        if isinstance(v, bool):
+            out[k] = int(v)
+        elif isinstance(v, (int, float, str)):
+            out[k] = v
+        else:
+            out[k] = json.dumps(v, default=str)
+    return out
+
+
+def to_netcdf(idata, path) -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        idata.to_netcdf(str(path), engine="h5netcdf")
+
+
+def from_netcdf(path):
+    arviz = az()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        idata = arviz.from_netcdf(str(path), engine="h5netcdf")
+    return idata
+
+
+def summary_frame(idata, prob: float = 0.9):
+    """One row per parameter (name first), columns :data:`SUMMARY_COLUMNS` (90 % HDI)."""
+    arviz = az()
+    names = [n for n in PARAM_ORDER if n in idata.posterior.data_vars]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        df = arviz.summary(idata, var_names=names, hdi_prob=prob, round_to="none", kind="all")
+    lo, hi = f"hdi_{(1 - prob) / 2 * 100:g}%", f"hdi_{(1 + prob) / 2 * 100:g}%"
+    df = df.rename(columns={lo: "hdi_5%", hi: "hdi_95%"})
+    df = df[list(SUMMARY_COLUMNS)]
+    df.index.name = "parameter"
+    return df
+
+
+def diagnostics_text(idata, summary, *, wall_s: float, chain_method: str, cfg) -> tuple[str, dict]:
+    """The diagnostics report and its numbers: divergences, max R-hat, min ESS, E-BFMI,
+    tree-depth saturation, and what to do about each warning."""
+    arviz = az()
+    st = idata.sample_stats
+    n_div = int(st["diverging"].values.sum())
+    n_tot = int(st["diverging"].size)
+    depth_sat = int((st["tree_depth"].values > cfg.max_tree_depth).sum())
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            bfmi = np.atleast_1d(arviz.bfmi(idata))
+        except Exception:  # pragma: no cover - degenerate energy
+            bfmi = np.array([np.nan])
+    rhat = summary["r_hat"].to_numpy(float)
+    ess_b = summary["ess_bulk"].to_numpy(float)
+    ess_t = summary["ess_tail"].to_numpy(float)
+    def worst(x, fn, argfn):
+        if not np.any(np.isfinite(x)):
+            return float("nan"), "n/a"
+        return float(fn(x)), str(summary.index[int(argfn(x))])
+
+    max_rhat, worst_rhat = worst(rhat, np.nanmax, np.nanargmax)
+    min_essb, worst_essb = worst(ess_b, np.nanmin, np.nanargmin)
+    nums = {
+        "divergences": n_div,
+        "transitions": n_tot,
+        "max_r_hat": max_rhat,
+        "worst_r_hat": worst_rhat,
+        "min_ess_bulk": min_essb,
+        "worst_ess_bulk": worst_essb,
+        "min_ess_tail": worst(ess_t, np.nanmin, np.nanargmin)[0],
+        "min_bfmi": float(np.nanmin(bfmi)),
+        "tree_depth_saturated": depth_sat,
+        "wall_s": float(wall_s),
+    }
+    lines = [
+        "cembond calibrate: sampler diagnostics",
+        f"chains: {cfg.chains} ({chain_method}), warmup {cfg.warmup}, draws {cfg.draws}, "
+        f"seed {cfg.seed}, solver {cfg.solver}, n_nodes {cfg.n_nodes}",
+        f"wall time (compilation included): {wall_s:.1f} s",
+        f"divergences: {n_div} of {n_tot} transitions",
+        f"max R-hat: {nums['max_r_hat']:.4f} ({nums['worst_r_hat']})",
+        f"min ESS bulk: {nums['min_ess_bulk']:.0f} ({nums['worst_ess_bulk']}); "
+        f"min ESS tail: {nums['min_ess_tail']:.0f}",
+        f"min E-BFMI: {nums['min_bfmi']:.3f}",
+        f"tree depth saturated: {depth_sat} transitions (max_tree_depth {cfg.max_tree_depth})",
+        "",
+    ]
+    warn = []
+    if n_div:
+        warn.append(
+            f"WARNING {n_div} divergent transitions: the sampler met curvature it could not "
+            "follow; the posterior may be biased. Raise target_accept (config [sampler] "
+            "target_accept = 0.95), check for parameters pinned at a prior bound in the pair "
+            "plot, or tighten the priors of unidentified parameters."
+        )
+    if cfg.chains < 2:
+        warn.append("WARNING one chain: R-hat cannot be computed; run >= 4 chains before "
+                    "trusting convergence.")
+    if nums["max_r_hat"] > 1.01:
+        warn.append(
+            f"WARNING R-hat {nums['max_r_hat']:.3f} > 1.01 ({nums['worst_r_hat']}): the chains "
+            "disagree. Run longer (--warmup/--draws), look at the trace plot for a chain stuck "
+            "in another mode, and do not use the results until R-hat <= 1.01."
+        )
+    if not (nums["min_ess_bulk"] >= 400 and nums["min_ess_tail"] >= 400):
+        warn.append(
+            "WARNING ESS < 400 for some parameter: Monte Carlo error of means and HDIs is "
+            "large. Increase --draws (ESS grows linearly) or --chains."
+        )
+    if nums["min_bfmi"] < 0.3:  # NaN compares False
+        warn.append(
+            f"WARNING E-BFMI {nums['min_bfmi']:.2f} < 0.3: poor exploration of the energy "
+            "distribution (heavy tails or a funnel, often a noise scale near 0). Consider "
+            "dense_mass = true or a tighter noise-scale prior."
+        )
+    if depth_sat:
+        warn.append(
+            f"WARNING {depth_sat} transitions hit max_tree_depth: efficiency, not validity. "
+            "Raise max_tree_depth or use dense_mass = true for correlated parameters."
+        )
+    lines += warn or ["OK: no warnings (R-hat <= 1.01, ESS >= 400, no divergences)."]
+    return "\n".join(lines) + "\n", nums

@@ -1,0 +1,174 @@
+"""``cembond calibrate`` and ``cembond predict`` (issue 4). Heavy imports stay inside the
+command bodies so that ``cembond --help`` does not start JAX."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import typer
+
+from .._errors import UserError
+
+
+def _parse_times(text: str, option: str) -> list[float]:
+    """``"0.5,1,2"`` or an even grid ``"start:stop:n"`` (hours)."""
+    text = text.strip()
+    if text.count(":") == 2 and "," not in text:
+        a, b, n = text.split(":")
+        try:
+            a, b, n = float(a), float(b), int(n)
+        except ValueError:
+            raise UserError(f"{option}: {text!r} is not start:stop:n") from None
+        if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b and n >= 2):
+            raise UserError(f"{option}: need 0 <= start < stop and n >= 2, got {text!r}")
+        return [a + (b - a) * i / (n - 1) for i in range(n)]
+    out = []
+    for item in text.split(","):
+        item = item.strip()
+        if not item:
+            continue
+        try:
+            v = float(item)
+        except ValueError:
+            raise UserError(f"{option}: {item!r} is not a number") from None
+        if not math.isfinite(v) or v < 0:
+            raise UserError(f"{option}: times must be finite and >= 0 h, got {item}")
+        out.append(v)
+    if not out:
+        raise UserError(f"{option}: no times given")
+    return out
+
+
+def load_inputs(campaign, ic, strength, samples, config_path):
+    """Read data and config (NumPy only): (ic, strength, metadata, config). Raises UserError."""
+    from ._calibrate import load_config
+    from ._model import resolution_floor  # noqa: F401
+
+    config = load_config(config_path) if config_path else {}
+    n_opts = sum(x is not None for x in (campaign, samples)) + (ic is not None or
+                                                               strength is not None)
+    if n_opts > 1:
+        raise UserError("give one data source: --campaign, --samples, or --ic/--strength")
+    from .. import data as dmod
+
+    for p in (campaign, ic, strength, samples):
+        if p is not None and not Path(p).exists():
+            raise UserError(f"{p}: no such file or folder")
+    if campaign is not None:
+        return (*_campaign_inputs(campaign), config)
+    if samples is not None:
+        T_C = config.get("campaign", {}).get("T_C")
+        sm = dmod.read_samples(samples)
+        conv = dmod.convert_samples(sm, T_C=T_C)
+        meta = {"ic_sd_floor": resolution_floor(sm, 0.01, 20.0 if T_C is None else T_C)}
+        return conv.ic, conv.strength, meta, config
+    if strength is None:
+        if ic is not None:
+            raise UserError("--ic needs --strength: I_c(t) alone identifies only D/R^2 and "
+                            "-ln(1-i_T)/t_T, not i_T and k (docs/calibration.md §4)")
+        return (*_campaign_inputs(dmod.reference_campaign_path()), config)
+    st = dmod.read_strength(strength)
+    if ic is not None:
+        ict = dmod.read_ic(ic)
+    else:
+        import numpy as np
+
+        from ..data._tables import IcTable
+
+        e = np.zeros(0)
+        ict = IcTable(e, e, e, e, np.zeros(0, dtype=str))
+    return ict, st, {}, config
+
+
+def _campaign_inputs(path):
+    from ..data._campaign import read_campaign_full
+    from ._model import resolution_floor
+
+    camp, _ = read_campaign_full(path)
+    meta = dict(camp.metadata)
+    if camp.samples is not None:
+        meta["ic_sd_floor"] = resolution_floor(
+            camp.samples, float(meta.get("mass_resolution_g", 0.01)), float(meta.get("T_C", 20)))
+    return camp.ic, camp.strength, meta
+
+
+def calibrate_cmd(
+    campaign: str = typer.Option(None, "--campaign", help="Campaign folder (campaign.toml)."),
+    ic: str = typer.Option(None, "--ic", help="I_c(t) CSV (ic_time format)."),
+    strength: str = typer.Option(None, "--strength", help="Strength CSV (sigma vs I_c)."),
+    samples: str = typer.Option(None, "--samples", help="Raw samples CSV (converted first)."),
+    config: str = typer.Option(None, "--config", help="TOML config: [sampler] [model] "
+                               "[campaign] [priors.<name>]."),
+    chains: int = typer.Option(None, "--chains", help="NUTS chains (default 4)."),
+    warmup: int = typer.Option(None, "--warmup", help="Warmup iterations per chain (1000)."),
+    draws: int = typer.Option(None, "--draws", help="Draws per chain (1000)."),
+    seed: int = typer.Option(None, "--seed", help="Random seed (0): same seed, same draws."),
+    solver: str = typer.Option(None, "--solver", help="exact (default) | diffrax"),
+    chain_method: str = typer.Option(None, "--chain-method",
+                                     help="auto | parallel | vectorized | sequential"),
+    figures: bool = typer.Option(True, "--figures/--no-figures", help="Write figures."),
+    out: str = typer.Option(..., "--out", help="Output folder (written atomically)."),
+) -> None:
+    """Bayesian calibration (NUTS) of i_T, D, t_T, k (and sigma_L) on drying + strength data.
+
+    With no data option it calibrates the bundled synthetic reference campaign. Writes
+    posterior.nc (ArviZ), summary.csv, diagnostics.txt, run.json and figures into --out.
+    """
+    import os
+
+    os.environ.setdefault("EQX_ON_ERROR", "nan")
+    from ._calibrate import run_config
+
+    ic_t, st_t, meta, cfg = load_inputs(campaign, ic, strength, samples, config)
+    rc = run_config(cfg, chains=chains, warmup=warmup, draws=draws, seed=seed, solver=solver,
+                    chain_method=chain_method)
+    # JAX's CPU device count must be set before the backend starts (first computation).
+    from ._runner import configure_devices
+
+    configure_devices(rc.chains, rc.solver)
+    from ._calibrate import calibrate, write_outputs
+
+    cal = calibrate(ic_t, st_t, metadata=meta, config=cfg, run=rc)
+    write_outputs(cal, out, figures=figures)
+    n = cal.numbers
+    print(
+        f"wrote {out}: {len(cal.summary)} parameters, {n['divergences']} divergences, "
+        f"max R-hat {n['max_r_hat']:.3f}, min ESS bulk {n['min_ess_bulk']:.0f}, "
+        f"{n['wall_s']:.1f} s",
+        file=sys.stderr,
+    )
+    if "WARNING" in cal.diagnostics:
+        print(f"warning: see {Path(out) / 'diagnostics.txt'}", file=sys.stderr)
+
+
+def predict_cmd(
+    posterior: str = typer.Option(..., "--posterior", help="posterior.nc of a calibration."),
+    times: str = typer.Option("0:18:200", "--times",
+                              help="Times (h): 'a,b,c' or an even grid 'start:stop:n'."),
+    profile_times: str = typer.Option(None, "--profile-times",
+                                      help="Times (h) of the profiles i_c(r)."),
+    figures: bool = typer.Option(True, "--figures/--no-figures", help="Write figures."),
+    out: str = typer.Option(..., "--out", help="Output CSV of the time bands."),
+) -> None:
+    """Posterior bands (median, 50/90/95 %) of I_c(t), sigma(t) and r_T(t), sigma(I_c), i_c(r).
+
+    Writes OUT (series,t_h,quantity,median,lo50,hi50,lo90,hi90,lo95,hi95), OUT_sigma_vs_Ic.csv,
+    OUT_profiles.csv (with --profile-times) and OUT_bands.png.
+    """
+    t = _parse_times(times, "--times")
+    pt = _parse_times(profile_times, "--profile-times") if profile_times else None
+    out_p = Path(out)
+    if out_p.suffix.lower() != ".csv":
+        raise UserError(f"--out must be a .csv file, got {out}")
+    from ._predict import load_posterior, write_predictions
+
+    post = load_posterior(posterior)
+    paths = write_predictions(post, t, out_p, profile_times=pt, figures=figures)
+    print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("calibrate")(calibrate_cmd)
+    app.command("predict")(predict_cmd)

@@ -1,0 +1,325 @@
+"""The NumPyro model: drying I_c(t) and strength σ^Y data of several series, jointly.
+
+Sites (docs/calibration.md §1):
+
+* ``i_T``, ``k`` and (strength in kPa) ``sigma_L_kPa`` are shared by all series (same brine,
+  same bond law, same grains); ``D_mm2_per_h`` and ``t_T_h`` live on the ``series`` plate.
+* ``sigma_Ic`` (I_c noise sd) exists only when some I_c row has no replicate sd;
+  ``sigma_log`` is the lognormal scatter of the strength.
+* ``I_c_true`` (plate ``latent_obs``): the true index of each strength sample whose drying
+  time is unknown (errors in variables, see :func:`calibration_model`).
+* Observations: ``Ic_obs`` (plate ``ic_obs``), ``Ic_sample_obs`` (plate ``strength_ic_obs``:
+  the measured I_c of the strength samples) and ``sigma_obs`` (plate ``strength_obs``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from .._errors import UserError
+from ..data._tables import IcTable, StrengthTable
+
+DEFAULT_N_NODES = 32
+GRID = 128  # times of the per-series I_c → σ curve used for samples of unknown drying time
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelData:
+    """Data arrays ready for the model (NumPy; built by :func:`prepare_data`)."""
+
+    series: tuple[str, ...]
+    R_mm: float
+    unit: str  # "ratio" or "kPa"
+    times: np.ndarray  # (T,) sorted unique drying times needed by the likelihood
+    # I_c(t) rows
+    ic_t: np.ndarray
+    ic_series: np.ndarray
+    ic_tidx: np.ndarray
+    ic_obs: np.ndarray
+    ic_sd: np.ndarray  # known standard error of the row mean, NaN where inferred
+    # strength rows
+    st_t: np.ndarray  # NaN where unknown
+    st_series: np.ndarray
+    st_tidx: np.ndarray  # index into times (0 where t unknown)
+    st_has_t: np.ndarray
+    st_ic_obs: np.ndarray
+    st_sigma: np.ndarray
+    st_n: np.ndarray
+    st_ic_rows: np.ndarray  # strength rows with a measured I_c
+    latent_rows: np.ndarray  # strength rows with unknown t (need a latent true I_c)
+    sample_ic_sd: float | None  # sd of one sample's measured I_c; None: use sigma_Ic
+
+    @property
+    def infer_sigma_Ic(self) -> bool:
+        return bool(np.any(~np.isfinite(self.ic_sd))) or (
+            self.sample_ic_sd is None and self.st_ic_rows.size > 0
+        )
+
+
+def _series_index(names: tuple[str, ...], col) -> np.ndarray:
+    lookup = {s: i for i, s in enumerate(names)}
+    return np.array([lookup[str(s)] for s in col], dtype=np.int32)
+
+
+def prepare_data(
+    ic: IcTable,
+    strength: StrengthTable,
+    *,
+    R_mm: float = 12.5,
+    sample_ic_sd: float | None = None,
+    ic_sd_floor: float | dict | None = None,
+) -> ModelData:
+    """Check the tables and build the model arrays.
+
+    Args:
+        ic: I_c(t) table (may be empty only if every strength row has a drying time).
+        strength: strength table (``sigma`` in ``"ratio"`` or ``"kPa"``).
+        R_mm: sample radius.
+        sample_ic_sd: sd of one strength sample's measured I_c; default the median replicate
+            sd of the I_c table when every row gives one, otherwise the inferred ``sigma_Ic``.
+        ic_sd_floor: resolution floor of a row's standard error (a number or
+            ``{series: number}``), added in quadrature: replicates weighed on a balance of
+            resolution ``δm`` share their rounding when their true values are close, so a
+            mean is never better than ``δm/(√6 m_water,0)`` (:func:`resolution_floor`).
+    """
+    if strength.unit not in ("ratio", "kPa"):
+        raise UserError(f"strength unit must be 'ratio' or 'kPa', got {strength.unit!r}")
+    if len(ic) == 0 and len(strength) == 0:
+        raise UserError("no data: the I_c and strength tables are both empty")
+    if len(strength) == 0:
+        raise UserError("no strength data: i_T and k cannot be identified from I_c(t) alone")
+    if not (np.isfinite(R_mm) and R_mm > 0):
+        raise UserError(f"sample radius R_mm must be > 0, got {R_mm}")
+    names: list[str] = []
+    for s in list(ic.series) + list(strength.series):
+        if str(s) not in names:
+            names.append(str(s))
+    series = tuple(names)
+
+    ic_t = np.asarray(ic.t_h, float)
+    ic_obs = np.asarray(ic.I_c, float)
+    if np.any(~np.isfinite(ic_t)) or np.any(ic_t < 0):
+        raise UserError("I_c table: drying times must be finite and >= 0 h")
+    if np.any(~np.isfinite(ic_obs)):
+        raise UserError("I_c table: I_c values must be finite")
+    n_ic = np.where(np.isfinite(ic.n) & (np.asarray(ic.n) >= 1), ic.n, 1).astype(float)
+    sd = np.asarray(ic.I_c_sd, float)
+    if ic_sd_floor is None:
+        fl = np.zeros(sd.shape)
+    elif isinstance(ic_sd_floor, dict):
+        fl = np.array([float(ic_sd_floor.get(str(s), 0.0)) for s in ic.series])
+    else:
+        fl = np.full(sd.shape, float(ic_sd_floor))
+    if np.any(~np.isfinite(fl)) or np.any(fl < 0):
+        raise UserError("ic_sd_floor must be finite and >= 0")
+    # an sd of 0 (replicates that rounded alike) is known only through the floor
+    known = np.isfinite(sd) & ((sd > 0) | (fl > 0))
+    ic_se = np.where(known, np.sqrt(np.where(known, sd, 0.0) ** 2 / n_ic + fl**2), np.nan)
+
+    st_t = np.asarray(strength.t_h, float)
+    st_sigma = np.asarray(strength.sigma, float)
+    st_ic = np.asarray(strength.I_c, float)
+    if np.any(~np.isfinite(st_sigma)) or np.any(st_sigma <= 0):
+        raise UserError("strength table: sigma values must be finite and > 0")
+    has_t = np.isfinite(st_t)
+    if np.any(st_t[has_t] < 0):
+        raise UserError("strength table: drying times must be >= 0 h")
+    if np.any(~has_t & ~np.isfinite(st_ic)):
+        raise UserError("strength table: each row needs a drying time t_h or a measured I_c")
+    st_n = np.where(np.isfinite(strength.n) & (np.asarray(strength.n) >= 1), strength.n, 1)
+
+    times = np.unique(np.concatenate([ic_t, st_t[has_t], [0.0]]))
+    ic_tidx = np.searchsorted(times, ic_t).astype(np.int32)
+    st_tidx = np.where(has_t, np.searchsorted(times, np.where(has_t, st_t, 0.0)), 0)
+
+    if sample_ic_sd is None and known.size and np.all(known):
+        sample_ic_sd = float(np.median(sd))
+    return ModelData(
+        series=series,
+        R_mm=float(R_mm),
+        unit=strength.unit,
+        times=times,
+        ic_t=ic_t,
+        ic_series=_series_index(series, ic.series),
+        ic_tidx=ic_tidx,
+        ic_obs=ic_obs,
+        ic_sd=ic_se,
+        st_t=st_t,
+        st_series=_series_index(series, strength.series),
+        st_tidx=st_tidx.astype(np.int32),
+        st_has_t=has_t,
+        st_ic_obs=st_ic,
+        st_sigma=st_sigma,
+        st_n=st_n.astype(float),
+        st_ic_rows=np.flatnonzero(np.isfinite(st_ic)).astype(np.int32),
+        latent_rows=np.flatnonzero(~has_t).astype(np.int32),
+        sample_ic_sd=sample_ic_sd,
+    )
+
+
+def resolution_floor(samples, resolution_g: float, T_C: float = 20.0) -> dict:
+    """Per-series floor ``δm/(√6 · median m_water,0)`` of the I_c standard error.
+
+    ``I_c = Δm/m_water,0`` with both weighings rounded to ``δm``: the rounding error of Δm has
+    sd ``δm/√6``, and replicates whose true values are within ``δm`` round alike, so it does
+    not average out in a replicate mean.
+    """
+    from ..data._convert import initial_water_g
+
+    T = np.where(np.isfinite(samples.T_C), samples.T_C, T_C)
+    water = np.asarray(initial_water_g(samples.m_grains_g, samples.w_L, T), float)
+    out = {}
+    for s in dict.fromkeys(samples.series.tolist()):
+        m = samples.series == s
+        out[str(s)] = float(resolution_g / math.sqrt(6.0) / np.median(water[m]))
+    return out
+
+
+# --------------------------------------------------------------------------- forward model
+
+
+def forward(i_T, D, t_T, k, t_h, *, R_mm, n_nodes, smoothing, solver, solver_opts=None):
+    """I_c, σ/σ_L and r_T of every series at times ``t_h``: arrays (S, T) and ok (S,).
+
+    ``D`` and ``t_T`` have one entry per series; ``i_T`` and ``k`` are shared. Differentiable;
+    jit/vmap friendly.
+    """
+    import jax
+
+    from .._params import Params
+    from .._simulate import simulate
+
+    opts = dict(solver_opts or {})
+
+    def one(D_s, tT_s):
+        sim = simulate(
+            Params(i_T=i_T, D=D_s, t_T=tT_s, k=k, R=R_mm),
+            t_h,
+            n_nodes=n_nodes,
+            solver=solver,
+            smoothing=smoothing,
+            **opts,
+        )
+        return sim.I_c, sim.sigma_ratio, sim.r_T, sim.ok
+
+    return jax.vmap(one)(D, t_T)
+
+
+def curve_grid(i_T, D, t_T, R_mm):
+    """A time grid per series (S, GRID) spanning the whole I_c rise (to I_c ≈ 1)."""
+    import jax.numpy as jnp
+
+    beta = -jnp.log1p(-i_T) / t_T
+    tau = R_mm**2 / (5.78 * D) + 1.0 / beta
+    g = jnp.geomspace(1e-3, 40.0, GRID)
+    return tau[:, None] * g[None, :]
+
+
+def calibration_model(
+    data: ModelData,
+    priors: dict,
+    *,
+    n_nodes: int = DEFAULT_N_NODES,
+    smoothing: float = 0.002,
+    solver: str = "exact",
+    solver_opts: dict | None = None,
+    observe: bool = True,
+    obs: dict | None = None,
+):
+    """The joint model of I_c(t) and σ^Y data (NumPyro; ``observe=False`` for prior draws).
+
+    Errors in variables: the strength rises steeply with I_c near onset, so the measured
+    I_c of a strength sample is not treated as exact. When the sample's drying time is known
+    its predicted σ and I_c both come from the series curves at that time and its measured
+    I_c is one more (noisy) observation of I_c(t); when it is unknown, a latent true index
+    ``I_c_true ~ U(0, 1)`` carries the sample along its series' parametric curve
+    (I_c(t), σ(t)) and the measured I_c observes it with noise.
+
+    ``obs`` optionally replaces the observed values (``Ic_obs``, ``Ic_sample_obs``,
+    ``sigma_obs``; same shapes) so that one compiled sampler serves many data sets (SBC).
+    """
+    import jax
+    import jax.numpy as jnp
+    import numpyro
+    import numpyro.distributions as dist
+
+    from ._priors import numpyro_dist
+
+    S = len(data.series)
+    o = {"Ic_obs": data.ic_obs, "Ic_sample_obs": data.st_ic_obs[data.st_ic_rows],
+         "sigma_obs": data.st_sigma, **(obs or {})}
+    i_T = numpyro.sample("i_T", numpyro_dist(priors["i_T"]))
+    with numpyro.plate("series", S):
+        D = numpyro.sample("D_mm2_per_h", numpyro_dist(priors["D_mm2_per_h"]))
+        t_T = numpyro.sample("t_T_h", numpyro_dist(priors["t_T_h"]))
+    k = numpyro.sample("k", numpyro_dist(priors["k"]))
+    if data.unit == "kPa":
+        sigma_L = numpyro.sample("sigma_L_kPa", numpyro_dist(priors["sigma_L_kPa"]))
+    else:
+        sigma_L = 1.0
+    sigma_Ic = numpyro.sample("sigma_Ic", numpyro_dist(priors["sigma_Ic"])) \
+        if data.infer_sigma_Ic else None
+    sigma_log = numpyro.sample("sigma_log", numpyro_dist(priors["sigma_log"]))
+
+    kw = dict(R_mm=data.R_mm, n_nodes=n_nodes, smoothing=smoothing, solver=solver,
+              solver_opts=solver_opts)
+    I_all, ratio_all, _, ok = forward(i_T, D, t_T, k, jnp.asarray(data.times), **kw)
+    ok_all = jnp.all(ok) & jnp.all(jnp.isfinite(I_all)) & jnp.all(jnp.isfinite(ratio_all))
+    # A failed solve (diffrax only) rejects the proposal instead of crashing the run.
+    numpyro.factor("solver_ok", jnp.where(ok_all, 0.0, -jnp.inf))
+    I_all = jnp.where(ok_all, I_all, 0.5)
+    ratio_all = jnp.where(ok_all, ratio_all, 1.0)
+
+    # ---- I_c(t) rows
+    if data.ic_obs.size:
+        mu = I_all[data.ic_series, data.ic_tidx]
+        known = np.isfinite(data.ic_sd)
+        sd = jnp.asarray(np.where(known, data.ic_sd, 1.0))
+        if not np.all(known):
+            sd = jnp.where(jnp.asarray(known), sd, sigma_Ic)
+        with numpyro.plate("ic_obs", data.ic_obs.size):
+            numpyro.sample("Ic_obs", dist.Normal(mu, sd),
+                           obs=jnp.asarray(o["Ic_obs"]) if observe else None)
+
+    # ---- strength samples: their true I_c and strength ratio
+    n_st = data.st_sigma.size
+    I_s = I_all[data.st_series, data.st_tidx]
+    r_s = ratio_all[data.st_series, data.st_tidx]
+    if data.latent_rows.size:
+        L = data.latent_rows.size
+        with numpyro.plate("latent_obs", L):
+            I_true = numpyro.sample("I_c_true", dist.Uniform(0.0, 1.0))
+        tg = curve_grid(i_T, D, t_T, data.R_mm)
+        Ig, rg, _, okg = jax.vmap(
+            lambda tt, Ds, ts: forward(i_T, Ds[None], ts[None], k, tt, **kw),
+        )(tg, D, t_T)
+        Ig, rg = Ig[:, 0], rg[:, 0]
+        okg = jnp.all(okg) & jnp.all(jnp.isfinite(Ig)) & jnp.all(jnp.isfinite(rg))
+        numpyro.factor("solver_ok_grid", jnp.where(okg, 0.0, -jnp.inf))
+        Ig = jnp.where(okg, Ig, jnp.linspace(0.0, 1.0, Ig.shape[-1]))
+        rg = jnp.where(okg, rg, 1.0)
+        ser = data.st_series[data.latent_rows]
+        r_lat = jax.vmap(jnp.interp)(I_true, Ig[ser], rg[ser])
+        I_s = I_s.at[data.latent_rows].set(I_true)
+        r_s = r_s.at[data.latent_rows].set(r_lat)
+
+    if data.st_ic_rows.size:
+        rows = data.st_ic_rows
+        sd1 = sigma_Ic if data.sample_ic_sd is None else data.sample_ic_sd
+        sd_rows = sd1 / jnp.sqrt(jnp.asarray(data.st_n[rows]))
+        with numpyro.plate("strength_ic_obs", rows.size):
+            numpyro.sample("Ic_sample_obs", dist.Normal(I_s[rows], sd_rows),
+                           obs=jnp.asarray(o["Ic_sample_obs"]) if observe else None)
+
+    if n_st == 0:  # I_c(t) only (identifiability study; the CLI requires strength data)
+        return
+    log_mu = jnp.log(sigma_L * jnp.maximum(r_s, 1e-12))
+    with numpyro.plate("strength_obs", n_st):
+        numpyro.sample(
+            "sigma_obs",
+            dist.LogNormal(log_mu, sigma_log / jnp.sqrt(jnp.asarray(data.st_n))),
+            obs=jnp.asarray(o["sigma_obs"]) if observe else None,
+        )

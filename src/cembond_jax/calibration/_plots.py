@@ -1,0 +1,197 @@
+"""Figures of a calibration (traces, pair plot, fits with bands) and of predictions.
+
+Matplotlib is imported lazily with the Agg backend; plain matplotlib (not ArviZ plotting)
+keeps the figures fast and predictable.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _scalars(idata, max_rows: int = 16):
+    """(label, array (chains, draws)) of every scalar parameter (latent I_c excluded)."""
+    from ._arviz import PARAM_ORDER
+
+    post = idata.posterior
+    out = []
+    for name in PARAM_ORDER:
+        if name not in post.data_vars or name == "I_c_true":
+            continue
+        v = post[name]
+        if "series" in v.dims:
+            for s in v.coords["series"].values:
+                out.append((f"{name}[{s}]", v.sel(series=s).values))
+        else:
+            out.append((name, v.values))
+    return out[:max_rows]
+
+
+def trace_figure(idata):
+    plt = _plt()
+    rows = _scalars(idata)
+    fig, ax = plt.subplots(len(rows), 2, figsize=(10, 1.6 * len(rows)), squeeze=False,
+                           gridspec_kw={"width_ratios": [3, 1]})
+    for i, (label, x) in enumerate(rows):
+        for c in range(x.shape[0]):
+            ax[i, 0].plot(x[c], lw=0.4, alpha=0.8)
+            ax[i, 1].hist(x[c], bins=40, histtype="step", density=True)
+        ax[i, 0].set_ylabel(label, fontsize=7)
+        ax[i, 1].set_yticks([])
+    ax[-1, 0].set_xlabel("draw")
+    fig.suptitle("traces (one colour per chain)")
+    fig.tight_layout()
+    return fig
+
+
+def pair_figure(idata, max_params: int = 7, n: int = 1000):
+    plt = _plt()
+    rows = _scalars(idata)[:max_params]
+    div = idata.sample_stats["diverging"].values.ravel()
+    flat = [x.ravel() for _, x in rows]
+    m = flat[0].size
+    idx = np.random.default_rng(0).choice(m, min(n, m), replace=False)
+    k = len(rows)
+    fig, ax = plt.subplots(k, k, figsize=(1.7 * k, 1.7 * k), squeeze=False)
+    for i in range(k):
+        for j in range(k):
+            a = ax[i, j]
+            if j > i:
+                a.axis("off")
+                continue
+            if i == j:
+                a.hist(flat[i], bins=40, color="0.4")
+            else:
+                a.scatter(flat[j][idx], flat[i][idx], s=1, alpha=0.3, color="C0")
+                d = np.flatnonzero(div)
+                if d.size:
+                    a.scatter(flat[j][d], flat[i][d], s=4, color="red")
+            a.tick_params(labelsize=5)
+            if i == k - 1:
+                a.set_xlabel(rows[j][0], fontsize=6)
+            if j == 0 and i > 0:
+                a.set_ylabel(rows[i][0], fontsize=6)
+    fig.suptitle("pair plot (red: divergent transitions)")
+    fig.tight_layout()
+    return fig
+
+
+def _grid_axes(plt, n, w=3.6, h=2.8):
+    cols = min(3, n)
+    rows = -(-n // cols)
+    fig, ax = plt.subplots(rows, cols, figsize=(w * cols, h * rows), squeeze=False)
+    for a in ax.ravel()[n:]:
+        a.axis("off")
+    return fig, ax.ravel()
+
+
+def fit_figures(cal, n_draws: int = 400):
+    """I_c(t) and σ(I_c) of every series: posterior median, 50/90 % bands, the data."""
+    from ._predict import curves, draws_from_idata, quantiles, sigma_vs_ic_band
+
+    plt = _plt()
+    post = draws_from_idata(cal.idata)
+    sel = np.random.default_rng(0).choice(post.n, min(n_draws, post.n), replace=False)
+    sub = dataclasses.replace(
+        post, i_T=post.i_T[sel], D=post.D[sel], t_T=post.t_T[sel], k=post.k[sel],
+        sigma_L=None if post.sigma_L is None else post.sigma_L[sel])
+    data = cal.data
+    t_max = max(float(np.nanmax(np.concatenate([data.ic_t, data.st_t[data.st_has_t], [1.0]]))),
+                1.0)
+    t = np.linspace(0.0, 1.05 * t_max, 120)
+    I, _, _ = curves(sub, t)
+    qI = quantiles(I)
+    sig = sigma_vs_ic_band(sub)
+    kpa = "sigma_kPa" in sig
+    qs = sig["sigma_kPa" if kpa else "sigma_ratio"]
+    S = len(post.series)
+    f1, a1 = _grid_axes(plt, S)
+    f2, a2 = _grid_axes(plt, S)
+    for s, name in enumerate(post.series):
+        a = a1[s]
+        a.fill_between(t, qI[3, s], qI[4, s], alpha=0.2, color="C0", label="90 %")
+        a.fill_between(t, qI[1, s], qI[2, s], alpha=0.4, color="C0", label="50 %")
+        a.plot(t, qI[0, s], color="C0", label="median")
+        m = data.ic_series == s
+        se = np.where(np.isfinite(data.ic_sd[m]), data.ic_sd[m], 0.0)
+        a.errorbar(data.ic_t[m], data.ic_obs[m], yerr=se, fmt="o", ms=3, color="k",
+                   label="data")
+        a.set_title(name, fontsize=9)
+        a.set_xlabel("t (h)")
+        a.set_ylabel("I_c")
+        b = a2[s]
+        x = sig["I_c"]
+        b.fill_between(x, qs[3, s], qs[4, s], alpha=0.2, color="C1")
+        b.fill_between(x, qs[1, s], qs[2, s], alpha=0.4, color="C1")
+        b.plot(x, qs[0, s], color="C1")
+        m = data.st_series == s
+        b.scatter(data.st_ic_obs[m], data.st_sigma[m], s=6, color="k")
+        b.set_yscale("log")
+        b.set_title(name, fontsize=9)
+        b.set_xlabel("I_c")
+        b.set_ylabel("sigma (kPa)" if kpa else "sigma / sigma_L")
+    a1[0].legend(fontsize=7)
+    f1.suptitle("I_c(t): posterior median, 50/90 % bands, data (± standard error)")
+    f2.suptitle("strength vs I_c: posterior median, 50/90 % bands, samples")
+    f1.tight_layout()
+    f2.tight_layout()
+    return f1, f2
+
+
+def calibration_figures(cal, out_dir) -> None:
+    from pathlib import Path
+
+    plt = _plt()
+    out_dir = Path(out_dir)
+    figs = {"trace.png": trace_figure(cal.idata), "pair.png": pair_figure(cal.idata)}
+    f1, f2 = fit_figures(cal)
+    figs["fit_Ic.png"] = f1
+    figs["fit_sigma.png"] = f2
+    for name, fig in figs.items():
+        fig.savefig(out_dir / name, dpi=100)
+        plt.close(fig)
+
+
+def prediction_figure(post, bands, sig, prof=None):
+    plt = _plt()
+    qs = ["I_c", "sigma_kPa" if "sigma_kPa" in bands else "sigma_ratio", "r_T_mm"]
+    ncol = 4 if prof is not None else 3
+    fig, ax = plt.subplots(1, ncol, figsize=(4 * ncol, 3.2), squeeze=False)
+    ax = ax[0]
+    t = bands["t_h"]
+    for s, name in enumerate(post.series):
+        for a, q in zip(ax[:2], qs[:2], strict=False):
+            b = bands[q]
+            a.fill_between(t, b[5, s], b[6, s], alpha=0.15, color=f"C{s}")
+            a.fill_between(t, b[1, s], b[2, s], alpha=0.35, color=f"C{s}")
+            a.plot(t, b[0, s], color=f"C{s}", label=name)
+        b = bands["r_T_mm"]
+        ax[2].fill_between(t, b[3, s], b[4, s], alpha=0.25, color=f"C{s}")
+        ax[2].plot(t, b[0, s], color=f"C{s}")
+        if prof is not None:
+            for ti in range(len(prof["t_h"])):
+                ax[3].plot(prof["r_mm"], prof["i_c"][0, s, ti], color=f"C{s}", lw=0.8)
+    ax[0].set_ylabel("I_c")
+    ax[1].set_ylabel(qs[1])
+    ax[1].set_yscale("log")
+    ax[2].set_ylabel("r_T (mm)")
+    for a in ax[:3]:
+        a.set_xlabel("t (h)")
+    if prof is not None:
+        ax[3].set_xlabel("r (mm)")
+        ax[3].set_ylabel("i_c(r), median")
+    ax[0].legend(fontsize=6)
+    fig.suptitle("posterior median with 50 % and 95 % bands (90 % for r_T)")
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,316 @@
+"""Posterior predictions: bands of I_c(t), σ/σ_L(t) (σ in kPa when calibrated), r_T(t),
+the σ^Y(I_c) band and the profiles i_c(r) at chosen times.
+
+Bands are quantiles over posterior draws of the *model curves* (parameter uncertainty);
+they do not include the measurement noise of a new sample (the posterior predictive of
+the observations is in ``posterior.nc``, group ``posterior_predictive``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+
+from .._errors import UserError
+
+PROBS = (0.025, 0.05, 0.25, 0.5, 0.75, 0.95, 0.975)
+BAND_COLUMNS = ("median", "lo50", "hi50", "lo90", "hi90", "lo95", "hi95")
+_Q_ORDER = (3, 2, 4, 1, 5, 0, 6)  # indices of PROBS in BAND_COLUMNS order
+
+
+@dataclasses.dataclass(frozen=True)
+class PosteriorDraws:
+    """Flattened posterior draws (chains × draws) and the run's settings."""
+
+    i_T: np.ndarray  # (n,)
+    D: np.ndarray  # (n, S)
+    t_T: np.ndarray  # (n, S)
+    k: np.ndarray  # (n,)
+    sigma_L: np.ndarray | None  # (n,) or None (strength as ratio)
+    series: tuple[str, ...]
+    R_mm: float
+    n_nodes: int
+    smoothing: float
+    solver: str
+    attrs: dict
+
+    @property
+    def n(self) -> int:
+        return self.i_T.size
+
+
+def draws_from_idata(idata) -> PosteriorDraws:
+    post = idata.posterior
+    for name in ("i_T", "D_mm2_per_h", "t_T_h", "k"):
+        if name not in post.data_vars:
+            raise UserError(f"posterior has no variable {name!r}: not a cembond calibration")
+
+    def flat(name):
+        v = post[name]
+        extra = [d for d in v.dims if d not in ("chain", "draw")]
+        v = v.stack(sample=("chain", "draw")).transpose("sample", *extra)
+        return np.asarray(v.values, float)
+
+    attrs = dict(post.attrs)
+    series = tuple(str(s) for s in post["D_mm2_per_h"].coords["series"].values)
+    return PosteriorDraws(
+        i_T=flat("i_T"),
+        D=flat("D_mm2_per_h"),
+        t_T=flat("t_T_h"),
+        k=flat("k"),
+        sigma_L=flat("sigma_L_kPa") if "sigma_L_kPa" in post.data_vars else None,
+        series=series,
+        R_mm=float(attrs.get("R_mm", 12.5)),
+        n_nodes=int(attrs.get("n_nodes", 32)),
+        smoothing=float(attrs.get("smoothing", 0.002)),
+        solver="exact",  # predictions always use the exact path (same model, ~µs per curve)
+        attrs=attrs,
+    )
+
+
+def load_posterior(path) -> PosteriorDraws:
+    from pathlib import Path
+
+    from ._arviz import from_netcdf
+
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"{p}: no such posterior file")
+    try:
+        idata = from_netcdf(p)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is a user error
+        raise UserError(f"{p}: not a readable posterior.nc ({type(exc).__name__})") from None
+    if "posterior" not in idata.groups():
+        raise UserError(f"{p}: no posterior group")
+    return draws_from_idata(idata)
+
+
+def _curves_fn(n_nodes: int, smoothing: float, R_mm: float, batch: int):
+    """jit-compiled, one series: draws (n,) → I_c, ratio, r_T (n, T), in chunks of ``batch``
+    draws (the fields, n × T × (N + 1), are never all in memory)."""
+    import jax
+    import jax.numpy as jnp
+
+    from ..kinetics import radial_operator
+    from ..kinetics._exact import duhamel_phi
+    from ..kinetics._solution import front_position
+    from ..physics._bond import cemented_excess
+
+    op = radial_operator(n_nodes)
+
+    def chunk(args, t):
+        i_T, D, t_T, k = args  # (m,)
+        b = (-jnp.log1p(-i_T) / t_T * R_mm**2 / D)[:, None]  # (m, 1)
+        s = t[None, :] * (D / R_mm**2)[:, None]  # (m, T)
+        g = -jnp.expm1(-b * s)
+        phi = duhamel_phi(b, s, op.mu)  # (m, T, N)
+        field = jnp.concatenate([g[..., None] - (phi * op.a) @ op.P.T, g[..., None]], axis=-1)
+        I = field @ op.weights
+        exc = cemented_excess(field, i_T[:, None, None], smoothing) @ op.weights
+        ratio = 1.0 + ((k - 1.0) / (1.0 - i_T))[:, None] * exc
+        rT = front_position(field, op.rho, i_T[:, None]) * R_mm
+        return I, ratio, rT
+
+    @jax.jit
+    def run(i_T, D, t_T, k, t):
+        n = i_T.shape[0]
+        m = min(batch, n)
+        n_pad = -(-n // m) * m
+        pad = lambda x: jnp.concatenate([x, jnp.broadcast_to(x[:1], (n_pad - n,))])  # noqa: E731
+        xs = tuple(pad(x).reshape(-1, m) for x in (i_T, D, t_T, k))
+        out = jax.lax.map(lambda a: chunk(a, t), xs)
+        return tuple(o.reshape(n_pad, -1)[:n] for o in out)
+
+    return run
+
+
+_CACHE: dict = {}
+
+
+def curves(post: PosteriorDraws, t_h, *, batch: int = 500):
+    """Model curves of every draw and series at ``t_h``: I_c, ratio, r_T as NumPy (n, S, T)."""
+    import jax.numpy as jnp
+
+    key = (post.n_nodes, post.smoothing, post.R_mm, batch)
+    fn = _CACHE.get(key)
+    if fn is None:
+        fn = _CACHE[key] = _curves_fn(post.n_nodes, post.smoothing, post.R_mm, batch)
+    t = jnp.asarray(np.atleast_1d(np.asarray(t_h, float)))
+    outs = [fn(jnp.asarray(post.i_T), jnp.asarray(post.D[:, s]), jnp.asarray(post.t_T[:, s]),
+               jnp.asarray(post.k), t) for s in range(len(post.series))]
+    return tuple(np.stack([np.asarray(o[j]) for o in outs], axis=1) for j in range(3))
+
+
+def quantiles(x, axis: int = 0):
+    """Band quantiles along ``axis`` in :data:`BAND_COLUMNS` order (7, …); NumPy (NaN-aware:
+    a σ(I_c) curve that does not reach an I_c value is left out there)."""
+    x = np.asarray(x)
+    if np.isnan(x).any():
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            q = np.nanquantile(x, PROBS, axis=axis)
+    else:
+        q = np.quantile(x, PROBS, axis=axis)
+    return q[list(_Q_ORDER)]
+
+
+def check_times(times) -> np.ndarray:
+    t = np.asarray(times, float).ravel()
+    if t.size == 0:
+        raise UserError("no prediction times given")
+    if np.any(~np.isfinite(t)) or np.any(t < 0):
+        raise UserError("prediction times must be finite and >= 0 h")
+    return np.unique(t)
+
+
+def time_bands(post: PosteriorDraws, times) -> dict:
+    """Bands over draws: {quantity: (7, S, T)} for I_c, sigma_ratio, r_T_mm, sigma_kPa."""
+    t = check_times(times)
+    I, r, rT = curves(post, t)
+    out = {"I_c": quantiles(I), "sigma_ratio": quantiles(r), "r_T_mm": quantiles(rT)}
+    if post.sigma_L is not None:
+        out["sigma_kPa"] = quantiles(r * post.sigma_L[:, None, None])
+    return {"t_h": t, **out}
+
+
+def sigma_vs_ic_band(post: PosteriorDraws, ic_grid=None, *, n_draws: int | None = None) -> dict:
+    """σ(I_c) band: each draw's parametric curve (I_c(t), σ(t)) read at fixed I_c values."""
+    import jax
+    import jax.numpy as jnp
+
+    from ._model import curve_grid
+
+    ic_grid = np.linspace(0.0, 0.99, 100) if ic_grid is None else np.asarray(ic_grid, float)
+    sel = slice(None) if n_draws is None else slice(0, n_draws)
+    i_T, D, t_T, k = post.i_T[sel], post.D[sel], post.t_T[sel], post.k[sel]
+    n, S = D.shape
+    # one time grid per (draw, series); the forward runs per draw on an (S, G) grid
+    tg = np.asarray(jax.vmap(lambda a, b, c: curve_grid(a, b, c, post.R_mm))(
+        jnp.asarray(i_T), jnp.asarray(D), jnp.asarray(t_T)))  # (n, S, G)
+    from ._model import forward
+
+    def one(args):
+        a, b, c, d, tt = args
+
+        def per_series(bs, cs, ts):
+            I, r, _, _ = forward(a, bs[None], cs[None], d, ts, R_mm=post.R_mm,
+                                 n_nodes=post.n_nodes, smoothing=post.smoothing, solver="exact")
+            return jnp.interp(jnp.asarray(ic_grid), I[0], r[0], right=jnp.nan)
+
+        return jax.vmap(per_series)(b, c, tt)
+
+    ratio = jax.jit(lambda *a: jax.lax.map(one, a, batch_size=500))(
+        jnp.asarray(i_T), jnp.asarray(D), jnp.asarray(t_T), jnp.asarray(k), jnp.asarray(tg))
+    ratio = np.asarray(ratio)
+    out = {"I_c": ic_grid, "sigma_ratio": quantiles(ratio)}
+    if post.sigma_L is not None:
+        out["sigma_kPa"] = quantiles(ratio * post.sigma_L[sel][:, None, None])
+    return out
+
+
+def profile_bands(post: PosteriorDraws, times) -> dict:
+    """Bands of the profiles i_c(r) at ``times``: (7, S, T, N + 1) and r (N + 1,) in mm."""
+    import jax
+    import jax.numpy as jnp
+
+    from .._params import Params
+    from .._simulate import simulate
+
+    t = check_times(times)
+
+    def one(args):
+        a, b, c, d = args
+        return jax.vmap(lambda bs, cs: simulate(
+            Params(a, bs, cs, d, post.R_mm), jnp.asarray(t), n_nodes=post.n_nodes,
+            smoothing=post.smoothing).field)(b, c)
+
+    f = jax.jit(lambda *x: jax.lax.map(one, x, batch_size=500))(
+        jnp.asarray(post.i_T), jnp.asarray(post.D), jnp.asarray(post.t_T), jnp.asarray(post.k))
+    r = np.arange(post.n_nodes + 1) / post.n_nodes * post.R_mm
+    return {"t_h": t, "r_mm": r, "i_c": quantiles(f)}
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def bands_table(post: PosteriorDraws, bands: dict) -> str:
+    """CSV text: series,t_h,quantity,median,lo50,hi50,lo90,hi90,lo95,hi95."""
+    lines = ["series,t_h,quantity," + ",".join(BAND_COLUMNS)]
+    quantities = [q for q in ("I_c", "sigma_ratio", "sigma_kPa", "r_T_mm") if q in bands]
+    for si, s in enumerate(post.series):
+        for q in quantities:
+            b = bands[q]
+            for ti, t in enumerate(bands["t_h"]):
+                vals = ",".join(f"{b[j, si, ti]:.6g}" for j in range(len(BAND_COLUMNS)))
+                lines.append(f"{s},{t:g},{q},{vals}")
+    return "\n".join(lines) + "\n"
+
+
+def sigma_table(post: PosteriorDraws, band: dict) -> str:
+    q = "sigma_kPa" if "sigma_kPa" in band else "sigma_ratio"
+    lines = ["series,I_c,quantity," + ",".join(BAND_COLUMNS)]
+    for si, s in enumerate(post.series):
+        for ii, x in enumerate(band["I_c"]):
+            b = band[q][:, si, ii]
+            if np.all(np.isnan(b)):
+                continue
+            vals = ",".join(f"{v:.6g}" for v in b)
+            lines.append(f"{s},{x:g},{q},{vals}")
+    return "\n".join(lines) + "\n"
+
+
+def profile_table(post: PosteriorDraws, prof: dict) -> str:
+    lines = ["series,t_h,r_mm," + ",".join(BAND_COLUMNS)]
+    for si, s in enumerate(post.series):
+        for ti, t in enumerate(prof["t_h"]):
+            for ri, r in enumerate(prof["r_mm"]):
+                vals = ",".join(f"{prof['i_c'][j, si, ti, ri]:.6g}"
+                                for j in range(len(BAND_COLUMNS)))
+                lines.append(f"{s},{t:g},{r:.6g},{vals}")
+    return "\n".join(lines) + "\n"
+
+
+def attrs_json(post: PosteriorDraws, key: str, default=None):
+    v = post.attrs.get(key, default)
+    if isinstance(v, str):
+        try:
+            return json.loads(v)
+        except ValueError:
+            return v
+    return v
+
+
+def write_predictions(post: PosteriorDraws, times, out, *, profile_times=None,
+                      figures: bool = True) -> list:
+    """Compute every band first, then write OUT, OUT_sigma_vs_Ic.csv, OUT_profiles.csv and
+    OUT_bands.png (each atomically). Returns the paths written."""
+    from pathlib import Path
+
+    from .._io import atomic_path, atomic_write_text
+
+    out = Path(out)
+    bands = time_bands(post, times)
+    sig = sigma_vs_ic_band(post, n_draws=min(post.n, 1000))
+    prof = profile_bands(post, profile_times) if profile_times is not None else None
+    texts = {out: bands_table(post, bands),
+             out.with_name(out.stem + "_sigma_vs_Ic.csv"): sigma_table(post, sig)}
+    if prof is not None:
+        texts[out.with_name(out.stem + "_profiles.csv")] = profile_table(post, prof)
+    fig = None
+    if figures:
+        from ._plots import prediction_figure
+
+        fig = prediction_figure(post, bands, sig, prof)
+    for p, txt in texts.items():
+        atomic_write_text(p, txt)
+    paths = list(texts)
+    if fig is not None:
+        p = out.with_name(out.stem + "_bands.png")
+        with atomic_path(p) as tmp:
+            fig.savefig(tmp, format="png", dpi=110)
+        paths.append(p)
+    return paths

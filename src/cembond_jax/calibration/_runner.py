@@ -1,0 +1,264 @@
+"""NUTS runner: chains, seeding, robust initialisation, failed solves rejected.
+
+``jax_num_cpu_devices`` must be set before JAX's backend starts, so the CLI calls
+:func:`configure_devices` first thing; library users who want parallel chains call it
+before any JAX computation (otherwise the chains run vectorized on one device).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+import time
+
+import numpy as np
+
+from .._errors import UserError
+from ._model import DEFAULT_N_NODES, ModelData, calibration_model
+
+CHAIN_METHODS = ("auto", "parallel", "vectorized", "sequential")
+
+
+@dataclasses.dataclass
+class RunConfig:
+    """Sampler and forward-model settings (all recorded with the run)."""
+
+    chains: int = 4
+    warmup: int = 1000
+    draws: int = 1000
+    seed: int = 0
+    target_accept: float = 0.8
+    max_tree_depth: int = 10
+    dense_mass: bool = False
+    chain_method: str = "auto"
+    n_nodes: int = DEFAULT_N_NODES
+    smoothing: float = 0.002
+    solver: str = "exact"
+    rtol: float = 1e-7
+    atol: float = 1e-10
+    init_candidates: int = 256
+    init_steps: int = 300
+    progress_bar: bool | None = None  # None: sys.stderr.isatty()
+
+    def check(self) -> None:
+        for name in ("chains", "warmup", "draws"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name != "warmup" else 0):
+                raise UserError(f"{name} must be a positive integer, got {v!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise UserError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if not 0.5 <= float(self.target_accept) < 1.0:
+            raise UserError(f"target_accept must be in [0.5, 1), got {self.target_accept!r}")
+        if self.chain_method not in CHAIN_METHODS:
+            raise UserError(
+                f"chain_method must be one of {', '.join(CHAIN_METHODS)}, got {self.chain_method!r}"
+            )
+        if self.solver not in ("exact", "diffrax"):
+            raise UserError(f"solver must be 'exact' or 'diffrax', got {self.solver!r}")
+        if isinstance(self.n_nodes, bool) or not isinstance(self.n_nodes, int) or self.n_nodes < 4:
+            raise UserError(f"n_nodes must be an integer >= 4, got {self.n_nodes!r}")
+        if not 0.0 <= float(self.smoothing) < 0.1:
+            raise UserError(f"smoothing must be in [0, 0.1), got {self.smoothing!r}")
+        if not (0 < self.rtol < 1 and 0 < self.atol < 1):
+            raise UserError("rtol and atol must be in (0, 1)")
+        if not 1 <= int(self.max_tree_depth) <= 15:
+            raise UserError(f"max_tree_depth must be in 1..15, got {self.max_tree_depth!r}")
+
+    def model_kwargs(self) -> dict:
+        kw = dict(n_nodes=self.n_nodes, smoothing=float(self.smoothing), solver=self.solver)
+        if self.solver == "diffrax":
+            kw["solver_opts"] = {"rtol": float(self.rtol), "atol": float(self.atol),
+                                 "adjoint": "forward"}
+        return kw
+
+
+def configure_devices(chains: int, solver: str = "exact") -> int:
+    """Ask JAX for ``chains`` CPU devices (parallel chains); call before JAX computes.
+
+    Returns the number of devices JAX will have. With the exact path 4 devices on 2 cores
+    time-share and still beat vectorized chains (docs/calibration.md §6); the diffrax path
+    cannot run under ``pmap`` (diffrax #765) and needs one device.
+    """
+    os.environ.setdefault("EQX_ON_ERROR", "nan")
+    import jax
+
+    n = max(1, int(chains)) if solver == "exact" else 1
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:  # backend already started: keep what it has
+        pass
+    return n
+
+
+def _chain_method(cfg: RunConfig) -> str:
+    import jax
+
+    if cfg.chain_method != "auto":
+        if cfg.chain_method == "parallel" and cfg.solver == "diffrax":
+            raise UserError("chain_method 'parallel' does not work with --solver diffrax "
+                            "(diffrax issue #765): use 'vectorized' or 'sequential'")
+        return cfg.chain_method
+    # Measured (docs/calibration.md §6): pmap over chains (4 CPU devices time-sharing 2
+    # cores) is ~3x faster than vectorized chains, whose NUTS trees run in lock-step; without
+    # enough devices (or with diffrax, which breaks under pmap) chains run one after another.
+    if cfg.chains > 1 and cfg.solver == "exact" and jax.local_device_count() >= cfg.chains:
+        return "parallel"
+    return "sequential"
+
+
+def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
+    """Unconstrained starting points, one per chain, robust to bad starts.
+
+    ``init_candidates`` prior draws (NumPy, no compilation) are scored by their potential
+    in one vectorised pass (a failed solve scores +∞); the best ``max(2·chains, 8)`` are
+    optimised by Adam for ``init_steps`` steps; each chain starts, jittered, from an
+    optimised candidate within 10 nats of the best (the best again where fewer got there).
+    """
+    import jax
+    import jax.numpy as jnp
+    from numpyro.infer.util import potential_energy
+
+    from ._priors import numpy_draws, numpy_unconstrain
+
+    kw = cfg.model_kwargs()
+    n = cfg.init_candidates
+    S = len(data.series)
+    sites = _latent_sites(data)
+    rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
+    draws, unc = {}, {}
+    for name in sites:
+        if name == "I_c_true":  # start near the measured I_c of each sample
+            obs = np.clip(data.st_ic_obs[data.latent_rows], 0.02, 0.98)
+            draws[name] = np.broadcast_to(obs, (n, obs.size)).copy()
+            unc[name] = np.log(draws[name] / (1.0 - draws[name]))
+            continue
+        shape = (n, S) if name in ("D_mm2_per_h", "t_T_h") else (n,)
+        draws[name] = numpy_draws(priors[name], shape, rng)
+        unc[name] = numpy_unconstrain(priors[name], draws[name])
+
+    def potential(u):
+        return potential_energy(calibration_model, (data, priors), kw, u)
+
+    n_opt = max(2 * cfg.chains, 8)
+
+    @jax.jit
+    def score(u0):
+        pe = jax.vmap(potential)(u0)
+        return jnp.where(jnp.isfinite(pe), pe, jnp.inf)
+
+    @jax.jit
+    def descend(u):
+        import optax
+
+        opt = optax.adam(0.05)
+        # diffrax is differentiated in forward mode (adjoint="forward"): jacfwd, not grad
+        grad = jax.jacfwd(potential) if cfg.solver == "diffrax" else jax.grad(potential)
+
+        def step(_, carry):
+            u, state = carry
+            g = grad(u)
+            g = jax.tree.map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), g)
+            upd, state = opt.update(g, state)
+            return optax.apply_updates(u, upd), state
+
+        u, _ = jax.lax.fori_loop(0, cfg.init_steps, step, (u, opt.init(u)))
+        pe = potential(u)
+        return u, jnp.where(jnp.isfinite(pe), pe, jnp.inf)
+
+    t0 = time.perf_counter()
+    pe0 = np.asarray(score({k: jnp.asarray(v) for k, v in unc.items()}))
+    _log(f"init scoring: {time.perf_counter() - t0:.1f} s")
+    if not np.any(np.isfinite(pe0)):
+        raise UserError("no valid starting point: every prior draw gives a non-finite "
+                        "likelihood (check the data units and the priors)")
+    top = np.argsort(pe0)[:n_opt]
+    top = top[np.isfinite(pe0[top])]
+    res = [descend({k: jnp.asarray(v[i]) for k, v in unc.items()}) for i in top]
+    u_opt = {k: np.stack([np.asarray(r[0][k]) for r in res]) for k in unc}
+    pe = np.array([float(r[1]) for r in res])
+    _log(f"init search: {time.perf_counter() - t0:.1f} s; potentials {np.sort(pe)[:8]}")
+    if not np.any(np.isfinite(pe)):
+        raise UserError("no valid starting point: the optimisation from every start failed")
+    order = np.argsort(pe)
+    best = order[0]
+    # starts: the optimised candidates that reached the best basin (within 10 nats of the
+    # best), each jittered; the best again (jittered) where fewer reached it
+    good = [i for i in order if pe[i] <= pe[best] + 10.0][: cfg.chains]
+    picks = good + [best] * (cfg.chains - len(good))
+    out = {}
+    for k, v in u_opt.items():
+        x = v[np.asarray(picks)]
+        out[k] = jnp.asarray(x + 0.05 * rng.standard_normal(x.shape))
+    return out
+
+
+def _log(msg: str) -> None:
+    if os.environ.get("CEMBOND_DEBUG"):
+        print(msg, file=sys.stderr)
+
+
+def _latent_sites(data: ModelData) -> list[str]:
+    names = ["i_T", "D_mm2_per_h", "t_T_h", "k"]
+    if data.unit == "kPa":
+        names.append("sigma_L_kPa")
+    if data.infer_sigma_Ic:
+        names.append("sigma_Ic")
+    names.append("sigma_log")
+    if data.latent_rows.size:
+        names.append("I_c_true")
+    return names
+
+
+@dataclasses.dataclass
+class RunResult:
+    mcmc: object
+    samples: dict  # site -> (chains, draws, ...)
+    extra: dict  # sample stats -> (chains, draws)
+    chain_method: str
+    wall_s: float
+    data: ModelData
+    priors: dict
+    cfg: RunConfig
+    init_s: float = 0.0
+
+
+def run_nuts(data: ModelData, priors: dict, cfg: RunConfig) -> RunResult:
+    """Run NUTS on the calibration model; same ``cfg.seed`` → same draws."""
+    import jax
+    from numpyro.infer import MCMC, NUTS
+
+    cfg.check()
+    method = _chain_method(cfg)
+    progress = sys.stderr.isatty() if cfg.progress_bar is None else cfg.progress_bar
+    t0 = time.perf_counter()
+    key = jax.random.PRNGKey(cfg.seed)
+    k_init, k_run = jax.random.split(key)
+    init = initial_values(data, priors, cfg, k_init)
+    init_s = time.perf_counter() - t0
+    kernel = NUTS(
+        calibration_model,
+        target_accept_prob=float(cfg.target_accept),
+        max_tree_depth=int(cfg.max_tree_depth),
+        dense_mass=bool(cfg.dense_mass),
+        forward_mode_differentiation=cfg.solver == "diffrax",
+    )
+    mcmc = MCMC(
+        kernel,
+        num_warmup=cfg.warmup,
+        num_samples=cfg.draws,
+        num_chains=cfg.chains,
+        chain_method=method,
+        progress_bar=progress,
+    )
+    if cfg.chains == 1:
+        init = {k: v[0] for k, v in init.items()}
+    mcmc.run(
+        k_run, data, priors, init_params=init,
+        extra_fields=("diverging", "num_steps", "accept_prob", "energy", "potential_energy"),
+        **cfg.model_kwargs(),
+    )
+    samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
+    extra = {k: np.asarray(v) for k, v in mcmc.get_extra_fields(group_by_chain=True).items()}
+    wall = time.perf_counter() - t0
+    return RunResult(mcmc, samples, extra, method, wall, data, priors, cfg, init_s)

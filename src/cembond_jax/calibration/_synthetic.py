@@ -1,0 +1,86 @@
+"""Synthetic drying + strength tables drawn from the model itself (tests, studies, benchmarks).
+
+Not the bundled reference campaign (that one lives in ``cembond_jax.data``); this is the
+calibration's own stand-in with a known truth, used for parameter recovery and SBC.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..data._tables import IcTable, StrengthTable
+
+DEFAULT_TIMES = (0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0, 15.0, 18.0)
+STRENGTH_TIMES = (1.0, 3.0, 5.0, 7.0, 9.0, 11.0, 13.0, 15.0, 18.0)
+
+
+def synthetic_tables(
+    *,
+    i_T: float = 0.9,
+    D: dict | float = 17.0,
+    t_T: dict | float = 9.0,
+    k: float = 20.0,
+    sigma_L_kPa: float | None = 1.0,
+    R_mm: float = 12.5,
+    ic_times=DEFAULT_TIMES,
+    strength_times=STRENGTH_TIMES,
+    reps: int = 2,
+    ic_sd: float = 0.01,
+    ic_known_sd: bool = True,
+    sigma_log: float = 0.1,
+    sample_ic_sd: float = 0.01,
+    with_t_h: bool = True,
+    n_nodes: int = 64,
+    seed: int = 0,
+) -> tuple[IcTable, StrengthTable]:
+    """Tables simulated with the exact solver and the model's noise.
+
+    ``D`` and ``t_T`` may be dicts ``{series: value}`` for several series. The I_c rows are
+    means of 3 replicates (sd known when ``ic_known_sd``); strength rows are single samples
+    (``reps`` per time) with lognormal scatter; in kPa when ``sigma_L_kPa`` is given.
+    """
+    from .._params import Params
+    from .._simulate import simulate
+
+    rng = np.random.default_rng(seed)
+    if not isinstance(D, dict):
+        D = {"s1": D}
+    if not isinstance(t_T, dict):
+        t_T = dict.fromkeys(D, t_T)
+    rows_ic, rows_st = [], []
+    for name in D:
+        t_ic = np.asarray(ic_times, float)
+        t_st = np.repeat(np.asarray(strength_times, float), reps)
+        sim = simulate(Params(i_T, D[name], t_T[name], k, R_mm), np.concatenate([t_ic, t_st]),
+                       n_nodes=n_nodes)
+        I = np.asarray(sim.I_c)
+        r = np.asarray(sim.sigma_ratio)
+        n_rep = 3
+        se = ic_sd / np.sqrt(n_rep)
+        for t, I_t in zip(t_ic, I[: t_ic.size], strict=True):
+            rows_ic.append((t, I_t + se * rng.standard_normal(), ic_sd if ic_known_sd else np.nan,
+                            n_rep if ic_known_sd else 1, name))
+        for t, I_t, r_t in zip(t_st, I[t_ic.size:], r[t_ic.size:], strict=True):
+            scale = 1.0 if sigma_L_kPa is None else sigma_L_kPa
+            sig = scale * r_t * np.exp(sigma_log * rng.standard_normal())
+            rows_st.append((I_t + sample_ic_sd * rng.standard_normal(), sig,
+                            t if with_t_h else np.nan, name))
+    ic = IcTable(
+        t_h=np.array([r[0] for r in rows_ic]),
+        I_c=np.array([r[1] for r in rows_ic]),
+        I_c_sd=np.array([r[2] for r in rows_ic], float),
+        n=np.array([r[3] for r in rows_ic], float),
+        series=np.array([r[4] for r in rows_ic]),
+        source="synthetic",
+    )
+    st = StrengthTable(
+        I_c=np.array([r[0] for r in rows_st]),
+        sigma=np.array([r[1] for r in rows_st]),
+        unit="ratio" if sigma_L_kPa is None else "kPa",
+        sigma_sd=np.full(len(rows_st), np.nan),
+        t_h=np.array([r[2] for r in rows_st], float),
+        n=np.ones(len(rows_st)),
+        series=np.array([r[3] for r in rows_st]),
+        source="synthetic",
+    )
+    return ic, st

@@ -1,0 +1,240 @@
+"""Calibration (issue 4): priors, model data checks, parameter recovery, seeding, the CLI.
+
+Kept short (tiny chains) so that the whole file runs in well under a minute on 2 cores.
+"""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from cembond_jax import UserError
+from cembond_jax.calibration._model import prepare_data
+from cembond_jax.calibration._priors import (
+    build_priors,
+    numpy_draws,
+    numpy_unconstrain,
+    numpyro_dist,
+)
+from cembond_jax.calibration._synthetic import synthetic_tables
+from cembond_jax.cli import main
+
+TRUTH = dict(i_T=0.9, D=17.0, t_T=9.0, k=20.0, sigma_L_kPa=1.0)
+
+
+@pytest.fixture(scope="module")
+def tables():
+    return synthetic_tables(D=TRUTH["D"], t_T=TRUTH["t_T"], i_T=TRUTH["i_T"], k=TRUTH["k"],
+                            sigma_L_kPa=TRUTH["sigma_L_kPa"], seed=3)
+
+
+# --------------------------------------------------------------------------- priors
+
+
+def test_default_priors_are_bounded_and_centred():
+    pri = build_priors(None, sigma_L_center_kPa=0.97)
+    assert pri["sigma_L_kPa"].args["median"] == pytest.approx(0.97)
+    for name in ("D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa"):
+        a = pri[name].args
+        assert 0 < a["low"] < a["median"] < a["high"] < math.inf
+    rng = np.random.default_rng(0)
+    x = numpy_draws(pri["k"], (20000,), rng)
+    assert x.min() >= 1.0 and x.max() <= 300.0
+    assert np.median(x) == pytest.approx(10.0, rel=0.05)
+
+
+def test_numpy_unconstrain_matches_numpyro_bijection():
+    from numpyro.distributions import biject_to
+
+    pri = build_priors({"t_T_h": {"dist": "uniform", "low": 0.5, "high": 30.0}}, 1.0)
+    rng = np.random.default_rng(1)
+    for name, p in pri.items():
+        x = numpy_draws(p, (5,), rng)
+        u = numpy_unconstrain(p, x)
+        back = np.asarray(biject_to(numpyro_dist(p).support)(u))
+        np.testing.assert_allclose(back, x, rtol=1e-7, err_msg=name)
+
+
+@pytest.mark.parametrize(
+    "override, match",
+    [
+        ({"nope": {"dist": "uniform", "low": 0, "high": 1}}, "unknown parameter"),
+        ({"k": {"dist": "gamma"}}, "dist must be one of"),
+        ({"k": {"dist": "uniform", "low": 0.5, "high": 10}}, "physical range"),
+        ({"D_mm2_per_h": {"sd_log": -1.0}}, "must be > 0"),
+        ({"i_T": {"dist": "beta", "a": 2.0, "bogus": 1.0}}, "unknown key"),
+        ({"t_T_h": {"dist": "uniform", "low": 5.0, "high": 1.0}}, "low < high"),
+    ],
+)
+def test_bad_prior_overrides_are_user_errors(override, match):
+    with pytest.raises(UserError, match=match):
+        build_priors(override, 1.0)
+
+
+# --------------------------------------------------------------------------- data checks
+
+
+def test_prepare_data_rules(tables):
+    ic, st = tables
+    d = prepare_data(ic, st)
+    assert d.series == ("s1",) and d.unit == "kPa"
+    assert not d.infer_sigma_Ic  # every I_c row has a replicate sd
+    np.testing.assert_allclose(d.ic_sd, ic.I_c_sd / np.sqrt(ic.n))
+    assert d.latent_rows.size == 0
+    d2 = prepare_data(ic, st, ic_sd_floor=0.01)
+    np.testing.assert_allclose(d2.ic_sd, np.hypot(ic.I_c_sd / np.sqrt(ic.n), 0.01))
+    import dataclasses
+
+    bad = dataclasses.replace(st, sigma=-st.sigma)
+    with pytest.raises(UserError, match="sigma values"):
+        prepare_data(ic, bad)
+    empty = dataclasses.replace(st, I_c=st.I_c[:0], sigma=st.sigma[:0], sigma_sd=st.sigma[:0],
+                                t_h=st.t_h[:0], n=st.n[:0], series=st.series[:0])
+    with pytest.raises(UserError, match="strength"):
+        prepare_data(ic, empty)
+
+
+# --------------------------------------------------------------------------- recovery
+
+
+@pytest.fixture(scope="module")
+def recovery(tables):
+    from cembond_jax.calibration._calibrate import calibrate
+    from cembond_jax.calibration._runner import RunConfig
+
+    ic, st = tables
+    run = RunConfig(chains=2, warmup=150, draws=150, seed=1, init_candidates=64, init_steps=150)
+    return calibrate(ic, st, metadata={"d_min_mm": 0.5, "d_max_mm": 0.7, "synthetic": True},
+                     run=run)
+
+
+def test_parameter_recovery(recovery):
+    post = recovery.idata.posterior
+    for name, key in (("i_T", "i_T"), ("D_mm2_per_h", "D"), ("t_T_h", "t_T"), ("k", "k"),
+                      ("sigma_L_kPa", "sigma_L_kPa")):
+        x = post[name].values.ravel()
+        lo, hi = np.quantile(x, [0.001, 0.999])
+        assert lo <= TRUTH[key] <= hi, (name, lo, hi)
+    assert recovery.numbers["divergences"] == 0
+    assert recovery.numbers["max_r_hat"] < 1.1
+
+
+def test_inference_data_contract(recovery):
+    idata = recovery.idata
+    for g in ("posterior", "sample_stats", "observed_data", "log_likelihood",
+              "posterior_predictive", "constant_data"):
+        assert g in idata.groups(), g
+    post = idata.posterior
+    assert post["D_mm2_per_h"].dims == ("chain", "draw", "series")
+    assert list(post["D_mm2_per_h"].coords["series"].values) == ["s1"]
+    assert set(idata.log_likelihood.data_vars) == {"Ic_obs", "Ic_sample_obs", "sigma_obs"}
+    assert idata.log_likelihood["sigma_obs"].dims == ("chain", "draw", "strength_obs")
+    a = post.attrs
+    assert a["R_mm"] == 12.5 and a["n_nodes"] == 32 and a["solver"] == "exact"
+    assert json.loads(a["versions"])["numpyro"]
+    assert a["synthetic"] == 1
+    s = recovery.summary
+    assert list(s.columns) == ["mean", "sd", "hdi_5%", "hdi_95%", "r_hat", "ess_bulk",
+                               "ess_tail"]
+    assert list(s.index[:4]) == ["i_T", "D_mm2_per_h[s1]", "t_T_h[s1]", "k"]
+
+
+def test_prediction_bands(recovery):
+    from cembond_jax.calibration._predict import draws_from_idata, sigma_vs_ic_band, time_bands
+
+    post = draws_from_idata(recovery.idata)
+    b = time_bands(post, np.linspace(0, 18, 20))
+    for q in ("I_c", "sigma_ratio", "sigma_kPa", "r_T_mm"):
+        x = b[q]
+        assert x.shape == (7, 1, 20)
+        assert np.all(x[3] <= x[1] + 1e-12) and np.all(x[1] <= x[0] + 1e-12)  # lo90<=lo50<=med
+        assert np.all(x[0] <= x[2] + 1e-12) and np.all(x[2] <= x[4] + 1e-12)
+    assert np.all(np.diff(b["I_c"][0, 0]) >= -1e-12)
+    s = sigma_vs_ic_band(post, np.array([0.1, 0.5, 0.95]), n_draws=50)
+    assert s["sigma_ratio"][0, 0, 0] == pytest.approx(1.0)  # below onset
+    assert s["sigma_ratio"][0, 0, 2] > 2.0
+
+
+@pytest.mark.slow
+def test_same_seed_same_draws(tables):
+    from cembond_jax.calibration._model import prepare_data
+    from cembond_jax.calibration._runner import RunConfig, run_nuts
+
+    ic, st = tables
+    data = prepare_data(ic, st)
+    pri = build_priors(None, 1.0)
+    cfg = RunConfig(chains=1, warmup=20, draws=10, seed=7, init_candidates=32, init_steps=20)
+    a = run_nuts(data, pri, cfg).samples["k"]
+    b = run_nuts(data, pri, cfg).samples["k"]
+    np.testing.assert_array_equal(a, b)
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def _write_tables(tmp_path, tables):
+    from cembond_jax.data import write_ic, write_strength
+
+    ic, st = tables
+    write_ic(ic, tmp_path / "ic.csv")
+    write_strength(st, tmp_path / "strength.csv")
+    return tmp_path / "ic.csv", tmp_path / "strength.csv"
+
+
+def test_cli_round_trip(tmp_path, tables, capsys):
+    icp, stp = _write_tables(tmp_path, tables)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[sampler]\ninit_candidates = 32\ninit_steps = 50\n"
+                   "[priors.k]\nmedian = 15.0\n")
+    out = tmp_path / "run"
+    rc = main(["calibrate", "--ic", str(icp), "--strength", str(stp), "--config", str(cfg),
+               "--chains", "1", "--warmup", "60", "--draws", "40", "--seed", "2",
+               "--out", str(out)])
+    assert rc == 0
+    for f in ("posterior.nc", "summary.csv", "diagnostics.txt", "trace.png", "pair.png",
+              "fit_Ic.png", "fit_sigma.png", "run.json"):
+        assert (out / f).is_file(), f
+    head = (out / "summary.csv").read_text().splitlines()[0]
+    assert head == "parameter,mean,sd,hdi_5%,hdi_95%,r_hat,ess_bulk,ess_tail"
+    assert "divergences:" in (out / "diagnostics.txt").read_text()
+    pred = tmp_path / "pred.csv"
+    rc = main(["predict", "--posterior", str(out / "posterior.nc"), "--times", "0:18:25",
+               "--profile-times", "5,10", "--out", str(pred)])
+    assert rc == 0
+    lines = pred.read_text().splitlines()
+    assert lines[0] == "series,t_h,quantity,median,lo50,hi50,lo90,hi90,lo95,hi95"
+    assert len(lines) == 1 + 4 * 25
+    assert (tmp_path / "pred_sigma_vs_Ic.csv").is_file()
+    assert (tmp_path / "pred_profiles.csv").is_file()
+    assert (tmp_path / "pred_bands.png").is_file()
+
+
+def test_cli_rejects_bad_config_and_data(tmp_path, tables, capsys):
+    icp, stp = _write_tables(tmp_path, tables)
+    out = tmp_path / "run"
+    bad_cfg = tmp_path / "bad.toml"
+    bad_cfg.write_text("[sampler]\nchains = 'four'\n")
+    rc = main(["calibrate", "--ic", str(icp), "--strength", str(stp), "--config", str(bad_cfg),
+               "--out", str(out)])
+    assert rc == 2 and not out.exists()
+    assert capsys.readouterr().err.startswith("error: ")
+    bad_cfg.write_text("[priors.k]\ndist = 'uniform'\nlow = 0.0\nhigh = 5.0\n")
+    rc = main(["calibrate", "--ic", str(icp), "--strength", str(stp), "--config", str(bad_cfg),
+               "--out", str(out)])
+    assert rc == 2 and not out.exists()
+    text = stp.read_text().splitlines()
+    i = next(j for j, ln in enumerate(text) if ln and not ln.startswith("#") and j > 0
+             and ln[0].isdigit())
+    cells = text[i].split(",")
+    cells[1] = "-3"
+    text[i] = ",".join(cells)
+    stp.write_text("\n".join(text) + "\n")
+    rc = main(["calibrate", "--ic", str(icp), "--strength", str(stp), "--out", str(out)])
+    assert rc == 2 and not out.exists()
+    assert capsys.readouterr().err.startswith("error: ")
+    rc = main(["calibrate", "--ic", str(icp), "--campaign", str(tmp_path), "--out", str(out)])
+    assert rc == 2 and not out.exists()
+    rc = main(["predict", "--posterior", str(tmp_path / "missing.nc"), "--out",
+               str(tmp_path / "p.csv")])
+    assert rc == 2 and not (tmp_path / "p.csv").exists()
