@@ -50,7 +50,7 @@ def main() -> None:
     ic, st = synthetic_tables(i_T=TRUTH["i_T"], D=TRUTH["D"], t_T=TRUTH["t_T"], k=TRUTH["k"],
                               sigma_L_kPa=TRUTH["sigma_L_kPa"], seed=5)
     priors = build_priors(None, 1.0)
-    joint = prepare_data(ic, st)
+    joint = prepare_data(ic, st, sample_ic="all")  # synthetic: independent samples
     cfg = RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws, seed=args.seed,
                     init_candidates=128)
     post = {}

@@ -52,7 +52,7 @@ def main() -> None:
 
     priors = build_priors(None, 1.0)
     ic, st = synthetic_tables(ic_times=TIMES, strength_times=TIMES, reps=2)
-    data = prepare_data(ic, st, sample_ic_sd=0.01)
+    data = prepare_data(ic, st, sample_ic_sd=0.01, sample_ic="all")  # independent samples
     ic_se = data.ic_sd  # known standard errors (0.01/√3)
     rng = np.random.default_rng(args.seed)
 

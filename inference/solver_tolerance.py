@@ -68,7 +68,7 @@ def main() -> None:
     from cembond_jax.calibration._synthetic import synthetic_tables
 
     ic, st = synthetic_tables(seed=11)
-    data = prepare_data(ic, st)
+    data = prepare_data(ic, st, sample_ic="all")  # synthetic: independent samples
     priors = build_priors(None, 1.0)
     result = {"args": vars(args)}
 

@@ -86,6 +86,19 @@ def test_prepare_data_rules(tables):
     np.testing.assert_allclose(d2.ic_sd, np.hypot(ic.I_c_sd / np.sqrt(ic.n), 0.01))
     import dataclasses
 
+    # Strength samples with a drying time: their measured I_c is already in the I_c table
+    # (replicate means of the same weighings), so by default it is not observed again.
+    assert np.all(np.isfinite(st.t_h)) and np.all(np.isfinite(st.I_c))
+    assert d.st_ic_rows.size == 0
+    assert prepare_data(ic, st, sample_ic="all").st_ic_rows.size == len(st)
+    no_ic = dataclasses.replace(ic, t_h=ic.t_h[:0], I_c=ic.I_c[:0], I_c_sd=ic.I_c_sd[:0],
+                                n=ic.n[:0], series=ic.series[:0])
+    assert prepare_data(no_ic, st).st_ic_rows.size == len(st)
+    unknown_t = dataclasses.replace(st, t_h=np.where(np.arange(len(st)) < 3, np.nan, st.t_h))
+    np.testing.assert_array_equal(prepare_data(ic, unknown_t).st_ic_rows, [0, 1, 2])
+    with pytest.raises(UserError, match="sample_ic"):
+        prepare_data(ic, st, sample_ic="some")
+
     bad = dataclasses.replace(st, sigma=-st.sigma)
     with pytest.raises(UserError, match="sigma values"):
         prepare_data(ic, bad)
@@ -105,8 +118,9 @@ def recovery(tables):
 
     ic, st = tables
     run = RunConfig(chains=2, warmup=150, draws=150, seed=1, init_candidates=64, init_steps=150)
+    # The synthetic I_c table and strength samples are independent samples: observe both.
     return calibrate(ic, st, metadata={"d_min_mm": 0.5, "d_max_mm": 0.7, "synthetic": True},
-                     run=run)
+                     config={"model": {"sample_ic": "all"}}, run=run)
 
 
 def test_parameter_recovery(recovery):

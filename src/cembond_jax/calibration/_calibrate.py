@@ -8,7 +8,10 @@ TOML config (all sections optional; unknown sections or keys are errors)::
     [model]     n_nodes, smoothing, solver ("exact" | "diffrax"), rtol, atol,
                 sample_ic_sd (sd of one strength sample's measured I_c),
                 ic_sd_floor (floor of the I_c standard errors; default from the balance
-                resolution of the campaign's samples)
+                resolution of the campaign's samples),
+                sample_ic ("auto" | "all" | "none": which measured I_c of strength
+                samples are observed; "auto" avoids counting the weighings behind an
+                I_c table twice, see prepare_data)
     [campaign]  R_mm, T_C, RH, d_min_mm, d_max_mm, z, phi, friction_deg, gamma, theta_deg
     [priors.<name>]  see cembond_jax.calibration._priors
 """
@@ -33,7 +36,7 @@ CONFIG_KEYS = {
     "sampler": {"chains", "warmup", "draws", "seed", "target_accept", "max_tree_depth",
                 "dense_mass", "chain_method", "init_candidates", "init_steps"},
     "model": {"n_nodes", "smoothing", "solver", "rtol", "atol", "sample_ic_sd",
-              "ic_sd_floor"},
+              "ic_sd_floor", "sample_ic"},
     "campaign": {"R_mm", "T_C", "RH", "d_min_mm", "d_max_mm", "z", "phi", "friction_deg",
                  "gamma", "theta_deg"},
     "priors": None,
@@ -43,6 +46,7 @@ _TYPES = {
     "n_nodes": int, "init_candidates": int, "init_steps": int, "dense_mass": bool,
     "chain_method": str,
     "solver": str,
+    "sample_ic": str,
 }
 
 
@@ -92,7 +96,7 @@ def run_config(cfg: dict, **overrides) -> RunConfig:
     kw = {}
     for sec in ("sampler", "model"):
         for k, v in cfg.get(sec, {}).items():
-            if k not in ("sample_ic_sd", "ic_sd_floor"):
+            if k not in ("sample_ic_sd", "ic_sd_floor", "sample_ic"):
                 kw[k] = v
     kw.update({k: v for k, v in overrides.items() if v is not None})
     rc = RunConfig(**kw)
@@ -157,7 +161,8 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     mcfg = config.get("model", {})
     floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
     data = prepare_data(ic, strength, R_mm=float(meta.get("R_mm", 12.5)),
-                        sample_ic_sd=mcfg.get("sample_ic_sd"), ic_sd_floor=floor)
+                        sample_ic_sd=mcfg.get("sample_ic_sd"), ic_sd_floor=floor,
+                        sample_ic=mcfg.get("sample_ic", "auto"))
     res = run_nuts(data, priors, run)
 
     flat = {k: v.reshape((-1,) + v.shape[2:]) for k, v in res.samples.items()}
@@ -187,6 +192,8 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
         "sigma_L_prior_center_kPa": float("nan") if center is None else center,
         "sample_ic_sd": "sigma_Ic" if data.sample_ic_sd is None else data.sample_ic_sd,
         "ic_sd_floor": floor if floor is not None else 0.0,
+        "sample_ic": mcfg.get("sample_ic", "auto"),
+        "n_sample_ic_observed": int(data.st_ic_rows.size),
         "run_config": dataclasses.asdict(run),
         "config": config,
         "priors": {k: p.to_dict() for k, p in priors.items()},

@@ -71,6 +71,7 @@ def prepare_data(
     R_mm: float = 12.5,
     sample_ic_sd: float | None = None,
     ic_sd_floor: float | dict | None = None,
+    sample_ic: str = "auto",
 ) -> ModelData:
     """Check the tables and build the model arrays.
 
@@ -84,7 +85,16 @@ def prepare_data(
             ``{series: number}``), added in quadrature: replicates weighed on a balance of
             resolution ``δm`` share their rounding when their true values are close, so a
             mean is never better than ``δm/(√6 m_water,0)`` (:func:`resolution_floor`).
+        sample_ic: which measured I_c of strength samples enter the likelihood.
+            ``"auto"`` (default): those without a drying time (they need it to place the
+            sample on its curve), and all of them when the I_c table is empty — but not
+            those with a drying time when an I_c table is given, because such a table is
+            normally the replicate means of the same weighings (``data convert``) and using
+            both would count every weighing twice. ``"all"``: every finite one (when the
+            I_c table comes from other samples). ``"none"``: only the latent rows.
     """
+    if sample_ic not in ("auto", "all", "none"):
+        raise UserError(f"[model] sample_ic must be auto, all or none, got {sample_ic!r}")
     if strength.unit not in ("ratio", "kPa"):
         raise UserError(f"strength unit must be 'ratio' or 'kPa', got {strength.unit!r}")
     if len(ic) == 0 and len(strength) == 0:
@@ -154,10 +164,18 @@ def prepare_data(
         st_ic_obs=st_ic,
         st_sigma=st_sigma,
         st_n=st_n.astype(float),
-        st_ic_rows=np.flatnonzero(np.isfinite(st_ic)).astype(np.int32),
+        st_ic_rows=_sample_ic_rows(st_ic, has_t, sample_ic, len(ic) > 0),
         latent_rows=np.flatnonzero(~has_t).astype(np.int32),
         sample_ic_sd=sample_ic_sd,
     )
+
+
+def _sample_ic_rows(st_ic, has_t, mode, have_ic_table) -> np.ndarray:
+    """Strength rows whose measured I_c is observed (see ``prepare_data(sample_ic=…)``)."""
+    use = np.isfinite(st_ic)
+    if mode == "none" or (mode == "auto" and have_ic_table):
+        use &= ~has_t
+    return np.flatnonzero(use).astype(np.int32)
 
 
 def resolution_floor(samples, resolution_g: float, T_C: float = 20.0) -> dict:
