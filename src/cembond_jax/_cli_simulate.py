@@ -11,7 +11,17 @@ from ._errors import UserError
 
 
 def parse_times(text: str, option: str) -> list[float]:
-    """Parse a comma-separated list of times in hours (finite, ≥ 0)."""
+    """``"0.5,1,2"`` or an even grid ``"start:stop:n"`` (hours)."""
+    text = text.strip()
+    if text.count(":") == 2 and "," not in text:
+        a, b, n = text.split(":")
+        try:
+            a, b, n = float(a), float(b), int(n)
+        except ValueError:
+            raise UserError(f"{option}: {text!r} is not start:stop:n") from None
+        if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b and n >= 2):
+            raise UserError(f"{option}: need 0 <= start < stop and n >= 2, got {text!r}")
+        return [a + (b - a) * i / (n - 1) for i in range(n)]
     out = []
     for item in text.split(","):
         item = item.strip()
@@ -104,8 +114,8 @@ def simulate_cmd(
         ps = simulate(params, np.asarray(sorted(t_prof)), **opts)
         prows = [
             (ti, ri, ui)
-            for ti, f in zip(np.asarray(ps.t), np.asarray(ps.field))
-            for ri, ui in zip(np.asarray(ps.r), f)
+            for ti, f in zip(np.asarray(ps.t), np.asarray(ps.field), strict=True)
+            for ri, ui in zip(np.asarray(ps.r), f, strict=True)
         ]
         prof_text = _format_rows("t_h,r_mm,i_c", prows)
 

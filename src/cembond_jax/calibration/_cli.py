@@ -3,42 +3,13 @@ command bodies so that ``cembond --help`` does not start JAX."""
 
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 
 import typer
 
+from .._cli_simulate import parse_times
 from .._errors import UserError
-
-
-def _parse_times(text: str, option: str) -> list[float]:
-    """``"0.5,1,2"`` or an even grid ``"start:stop:n"`` (hours)."""
-    text = text.strip()
-    if text.count(":") == 2 and "," not in text:
-        a, b, n = text.split(":")
-        try:
-            a, b, n = float(a), float(b), int(n)
-        except ValueError:
-            raise UserError(f"{option}: {text!r} is not start:stop:n") from None
-        if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b and n >= 2):
-            raise UserError(f"{option}: need 0 <= start < stop and n >= 2, got {text!r}")
-        return [a + (b - a) * i / (n - 1) for i in range(n)]
-    out = []
-    for item in text.split(","):
-        item = item.strip()
-        if not item:
-            continue
-        try:
-            v = float(item)
-        except ValueError:
-            raise UserError(f"{option}: {item!r} is not a number") from None
-        if not math.isfinite(v) or v < 0:
-            raise UserError(f"{option}: times must be finite and >= 0 h, got {item}")
-        out.append(v)
-    if not out:
-        raise UserError(f"{option}: no times given")
-    return out
 
 
 def load_inputs(campaign, ic, strength, samples, config_path):
@@ -157,8 +128,8 @@ def predict_cmd(
     Writes OUT (series,t_h,quantity,median,lo50,hi50,lo90,hi90,lo95,hi95), OUT_sigma_vs_Ic.csv,
     OUT_profiles.csv (with --profile-times) and OUT_bands.png.
     """
-    t = _parse_times(times, "--times")
-    pt = _parse_times(profile_times, "--profile-times") if profile_times else None
+    t = parse_times(times, "--times")
+    pt = parse_times(profile_times, "--profile-times") if profile_times else None
     out_p = Path(out)
     if out_p.suffix.lower() != ".csv":
         raise UserError(f"--out must be a .csv file, got {out}")
