@@ -5,7 +5,8 @@ of the scalar loss ``L = Σ_t I_c(t)²`` w.r.t. (i_T, D, t_T):
 
 * scipy: ``solve_ivp(method="BDF")`` on the same MOL system (A, e from the operator,
   analytic Jacobian A), gradient by central finite differences (2·3 + 1 = 7 solves);
-* diffrax: Kvaerno5 through ``solve_diffrax``; gradient by ``jax.jacfwd`` (ForwardMode) and by
+* diffrax: Kvaerno5 through ``solve_diffrax`` in the modal basis (default; diagonal implicit
+  solves) and the nodal basis (dense A); gradient by ``jax.jacfwd`` (ForwardMode) and by
   ``jax.grad`` (``adjoint="reverse"``), each returning I_c as well;
 * exact: the eigen propagator, through ``solve_exact`` (which builds the whole nodal field
   and averages it) and through ``kinetics.exact_index`` (eq. E2, I_c only: the cheapest
@@ -113,8 +114,13 @@ def jax_solvers(op):
     def idx_exact_index(x):
         return exact_index(_params(x), t, op)
 
-    def idx_diffrax(x, adjoint="forward"):
-        return cj.solve_diffrax(_params(x), t, op, rtol=RTOL, atol=ATOL, adjoint=adjoint).I_c
+    def idx_diffrax(x, adjoint="forward", basis="modal"):
+        return cj.solve_diffrax(
+            _params(x), t, op, rtol=RTOL, atol=ATOL, adjoint=adjoint, basis=basis
+        ).I_c
+
+    def idx_nodal(x):
+        return idx_diffrax(x, basis="nodal")
 
     def with_aux(f):
         def loss(x):
@@ -135,6 +141,7 @@ def jax_solvers(op):
         "exact (solve_exact)": (jax.jit(idx_exact), jax.jit(rev_grad(idx_exact))),
         "exact (exact_index)": (jax.jit(idx_exact_index), jax.jit(rev_grad(idx_exact_index))),
         "diffrax fwd (jacfwd)": (jax.jit(idx_diffrax), jax.jit(fwd_grad(idx_diffrax))),
+        "diffrax nodal (jacfwd)": (jax.jit(idx_nodal), jax.jit(fwd_grad(idx_nodal))),
         "diffrax rev (grad)": (
             None,
             jax.jit(rev_grad(lambda x: idx_diffrax(x, adjoint="reverse"))),

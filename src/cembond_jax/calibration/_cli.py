@@ -107,7 +107,8 @@ def calibrate_cmd(
     print(
         f"wrote {out}: {len(cal.summary)} parameters, {n['divergences']} divergences, "
         f"max R-hat {n['max_r_hat']:.3f}, min ESS bulk {n['min_ess_bulk']:.0f}, "
-        f"{n['wall_s']:.1f} s",
+        f"{n['wall_s']:.1f} s"
+        + (" (SYNTHETIC data)" if cal.idata.posterior.attrs.get("synthetic") else ""),
         file=sys.stderr,
     )
     if "WARNING" in cal.diagnostics:

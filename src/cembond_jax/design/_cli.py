@@ -126,6 +126,7 @@ def design_cmd(
         "solver": solver,
         "n_nodes": n_nodes,
         "cost": dict(problem.cost),
+        "posterior_synthetic": bool(d.synthetic),
         "mapping": {
             "T_ref_C": d.T_ref,
             "RH_ref": d.RH_ref,
@@ -141,6 +142,10 @@ def design_cmd(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             fig = _figure(problem, res)
+            if d.synthetic:
+                from ..calibration._plots import label_synthetic
+
+                label_synthetic(fig, True)
         with atomic_path(fig_path) as tmp:
             fig.savefig(tmp, format="png", dpi=120)
     atomic_write_text(out, text)

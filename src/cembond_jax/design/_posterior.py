@@ -32,6 +32,7 @@ class PosteriorDraws(eqx.Module):
         sigma_L_kPa: capillary strength per draw (n_draws,) or ``None``.
         T_ref, RH_ref, R_ref: reference drying conditions (°C, fraction, mm).
         series: name of the series the draws belong to.
+        synthetic: the posterior was calibrated on synthetic data (labelled in outputs).
     """
 
     params: Params
@@ -40,6 +41,7 @@ class PosteriorDraws(eqx.Module):
     RH_ref: float = eqx.field(static=True, default=0.43)
     R_ref: float = eqx.field(static=True, default=12.5)
     series: str = eqx.field(static=True, default="")
+    synthetic: bool = eqx.field(static=True, default=False)
 
     @property
     def n(self) -> int:
@@ -113,7 +115,8 @@ def draws_from_inference_data(
     )
     sL = jnp.asarray(sel["sigma_L_kPa"]) if "sigma_L_kPa" in sel else None
     chosen = series if series is not None else (names[0] if names else "")
-    return PosteriorDraws(params, sL, T_ref, RH_ref, R_ref, chosen)
+    synthetic = bool(np.asarray(attrs.get("synthetic", False)).ravel()[0])
+    return PosteriorDraws(params, sL, T_ref, RH_ref, R_ref, chosen, synthetic)
 
 
 def load_posterior(
