@@ -9,7 +9,7 @@ prediction bands. Submodules load on first use (NumPyro and ArviZ are heavy).
 
 from __future__ import annotations
 
-import importlib
+from .._lazy import lazy_exports
 
 _API = {
     "calibrate": "._calibrate",
@@ -33,17 +33,4 @@ _API = {
     "synthetic_tables": "._synthetic",
 }
 
-__all__ = sorted(_API)
-
-
-def __getattr__(name: str):
-    mod = _API.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'cembond_jax.calibration' has no attribute {name!r}")
-    value = getattr(importlib.import_module(mod, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return sorted(list(globals()) + __all__)
+__getattr__, __dir__, __all__ = lazy_exports(__name__, _API, globals())
