@@ -1,0 +1,80 @@
+"""Pool simulation-based-calibration runs done in several processes.
+
+``sbc.py`` runs are independent when their seeds differ, so their rank counts add up. This
+pools the bin counts of runs made with the same ``--thin`` and ``--bins``, tests the pooled
+histogram for uniformity (χ²) and draws it.
+
+Usage::
+
+    python inference/sbc_combine.py RUN_DIR [RUN_DIR ...] --out inference/results/sbc
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("runs", nargs="+", help="folders holding an sbc.json each")
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args()
+
+    from scipy import stats
+
+    runs = [json.loads((Path(r) / "sbc.json").read_text()) for r in args.runs]
+    keys = {(r["thin"], r["bins"], r["warmup"], r["draws"]) for r in runs}
+    if len(keys) != 1:
+        raise SystemExit(f"error: runs differ in thin/bins/warmup/draws: {sorted(keys)}")
+    seeds = [r["seed"] for r in runs]
+    if len(set(seeds)) != len(seeds):
+        raise SystemExit(f"error: runs share a seed ({seeds}): they are not independent")
+    n = sum(r["n"] for r in runs)
+    bins = runs[0]["bins"]
+    result = {
+        "n": n,
+        "runs": [{"seed": r["seed"], "n": r["n"], "wall_s": r["wall_s"]} for r in runs],
+        "warmup": runs[0]["warmup"],
+        "draws": runs[0]["draws"],
+        "thin": runs[0]["thin"],
+        "bins": bins,
+        "datasets_with_divergences": sum(r["datasets_with_divergences"] for r in runs),
+        "params": {},
+    }
+    for p in runs[0]["params"]:
+        counts = np.sum([r["params"][p]["counts"] for r in runs], axis=0)
+        chi2, pval = stats.chisquare(counts)
+        result["params"][p] = {"counts": counts.tolist(), "chi2": float(chi2),
+                               "p_value": float(pval)}
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(result["params"])
+    fig, ax = plt.subplots(1, len(names), figsize=(3 * len(names), 2.6))
+    lo, hi = stats.binom.ppf([0.005, 0.995], n, 1 / bins)
+    for a, p in zip(ax, names, strict=True):
+        c = result["params"][p]["counts"]
+        a.bar(np.arange(bins), c, color="C0")
+        a.axhspan(lo, hi, color="0.85", zorder=0)
+        a.axhline(n / bins, color="k", lw=0.8)
+        a.set_title(f"{p}\np = {result['params'][p]['p_value']:.2f}", fontsize=8)
+        a.set_xticks([])
+    fig.suptitle(f"SBC rank histograms, pooled ({n} data sets from {len(runs)} runs; "
+                 "grey: 99 % band of a uniform bin)")
+    fig.tight_layout()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out / "sbc_ranks.png", dpi=100)
+    (out / "sbc.json").write_text(json.dumps(result, indent=2))
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
