@@ -154,6 +154,50 @@ def test_inference_data_contract(recovery):
     assert list(s.index[:4]) == ["i_T", "D_mm2_per_h[s1]", "t_T_h[s1]", "k"]
 
 
+def test_one_pass_loglik_matches_numpyro_log_likelihood(recovery):
+    import jax
+    from numpyro.infer import log_likelihood
+
+    from cembond_jax.calibration._calibrate import _loglik_and_predictive
+    from cembond_jax.calibration._model import calibration_model
+
+    res = recovery.result
+    flat = {k: v.reshape((-1,) + v.shape[2:])[:7] for k, v in res.samples.items()}
+    kw = res.cfg.model_kwargs()
+    ll, pp = _loglik_and_predictive(res.data, res.priors, kw, flat, jax.random.PRNGKey(0))
+    ref = log_likelihood(calibration_model, flat, res.data, res.priors, **kw)
+    assert set(ll) == {"Ic_obs", "Ic_sample_obs", "sigma_obs"}
+    for name, v in ll.items():
+        np.testing.assert_allclose(np.asarray(v), np.asarray(ref[name]), rtol=1e-10,
+                                   err_msg=name)
+        assert pp[name].shape == v.shape
+    # replicates scatter around the data with the model's noise (not copies of the data)
+    z = (np.asarray(pp["Ic_obs"]) - res.data.ic_obs) / res.data.ic_sd
+    assert 0.3 < np.std(z) < 3.0 and not np.allclose(z, 0)
+
+
+def test_summary_weighs_modes_by_mass(recovery):
+    """Two chains in two 'modes' with weights 0.9 / 0.1: summary means follow the weights."""
+    from cembond_jax.calibration._arviz import draw_weights, summary_frame
+
+    idata = recovery.idata.copy()
+    st = idata.sample_stats
+    C, Dn = st["diverging"].shape
+    w = np.ones((C, Dn))
+    w[0], w[1] = 1.8, 0.2  # mean 1 per draw: chain 0 carries 90 % of the mass
+    st["mode_weight"] = (("chain", "draw"), w)
+    st["mode"] = (("chain", "draw"), np.repeat(np.arange(C)[:, None], Dn, axis=1))
+    x = idata.posterior["k"].values
+    want = 0.9 * x[0].mean() + 0.1 * x[1].mean()
+    assert draw_weights(idata).sum() == pytest.approx(1.0)
+    s = summary_frame(idata)
+    assert s.loc["k", "mean"] == pytest.approx(want, rel=2e-3)
+    assert s.loc["D_mm2_per_h[s1]", "mean"] == pytest.approx(
+        0.9 * idata.posterior["D_mm2_per_h"].values[0].mean()
+        + 0.1 * idata.posterior["D_mm2_per_h"].values[1].mean(), rel=2e-3)
+    assert s.loc["k", "r_hat"] == pytest.approx(recovery.summary.loc["k", "r_hat"])
+
+
 def test_prediction_bands(recovery):
     from cembond_jax.calibration._predict import draws_from_idata, sigma_vs_ic_band, time_bands
 

@@ -72,6 +72,10 @@ def build_idata(result, *, log_lik: dict, post_pred: dict, attrs: dict):
         "energy": result.extra["energy"],
         "lp": -result.extra["potential_energy"],
     }
+    if result.modes is not None:  # eqs. W1-W2: mode of each chain, weight of each draw
+        C, Dn = result.extra["diverging"].shape
+        stats["mode"] = np.repeat(result.modes.labels[:, None], Dn, axis=1).astype(np.int64)
+        stats["mode_weight"] = np.repeat(result.modes.chain_weight[:, None] * C, Dn, axis=1)
     observed = {"Ic_obs": data.ic_obs, "sigma_obs": data.st_sigma}
     if data.st_ic_rows.size:
         observed["Ic_sample_obs"] = data.st_ic_obs[data.st_ic_rows]
@@ -133,8 +137,34 @@ def from_netcdf(path):
     return idata
 
 
+def draw_weights(idata) -> np.ndarray | None:
+    """Weights of the flattened (chain, draw) draws when the chains found several modes
+    (eq. W2, ``sample_stats.mode_weight``); ``None`` when all draws weigh the same."""
+    st = getattr(idata, "sample_stats", None)
+    if st is None or "mode_weight" not in st.data_vars:
+        return None
+    w = np.asarray(st["mode_weight"].transpose("chain", "draw").values, float).ravel()
+    if w.size == 0 or np.allclose(w, w[0]):
+        return None
+    return w / w.sum()
+
+
+def resample_index(idata, n: int | None = None, seed: int = 0) -> np.ndarray | None:
+    """Indices into the flattened draws that follow :func:`draw_weights` (``None``: all)."""
+    from ._modes import systematic_index
+
+    w = draw_weights(idata)
+    if w is None:
+        return None
+    return systematic_index(w, w.size if n is None else n, np.random.default_rng(seed))
+
+
 def summary_frame(idata, prob: float = 0.9):
-    """One row per parameter (name first), columns :data:`SUMMARY_COLUMNS` (90 % HDI)."""
+    """One row per parameter (name first), columns :data:`SUMMARY_COLUMNS` (90 % HDI).
+
+    When the chains found several modes (eq. W2) mean, sd and HDI are those of the
+    mode-weighted draws; R-hat and ESS stay those of the raw chains.
+    """
     arviz = az()
     names = [n for n in PARAM_ORDER if n in idata.posterior.data_vars]
     with warnings.catch_warnings():
@@ -142,9 +172,53 @@ def summary_frame(idata, prob: float = 0.9):
         df = arviz.summary(idata, var_names=names, hdi_prob=prob, round_to="none", kind="all")
     lo, hi = f"hdi_{(1 - prob) / 2 * 100:g}%", f"hdi_{(1 + prob) / 2 * 100:g}%"
     df = df.rename(columns={lo: "hdi_5%", hi: "hdi_95%"})
-    df = df[list(SUMMARY_COLUMNS)]
+    df = df[list(SUMMARY_COLUMNS)].copy()
+    idx = resample_index(idata)
+    if idx is not None:
+        for name in names:
+            v = idata.posterior[name]
+            extra = [d for d in v.dims if d not in ("chain", "draw")]
+            x = np.asarray(v.transpose("chain", "draw", *extra).values, float)
+            x = x.reshape((-1,) + x.shape[2:])[idx].reshape(idx.size, -1)
+            a, b = hdi(x, prob)
+            labels = ([name] if not extra else
+                      [f"{name}[{', '.join(str(c) for c in np.atleast_1d(k))}]"
+                       for k in v.stack(_i=extra)["_i"].values])
+            for j, lab in enumerate(labels):
+                if lab in df.index:
+                    df.loc[lab, ["mean", "sd", "hdi_5%", "hdi_95%"]] = (
+                        x[:, j].mean(), x[:, j].std(ddof=1), a[j], b[j])
     df.index.name = "parameter"
     return df
+
+
+def _mode_report(idata) -> dict:
+    """Number of modes, their shares and the worst R-hat within one mode (eqs. W1-W2)."""
+    arviz = az()
+    st = idata.sample_stats
+    if "mode" not in st.data_vars:
+        return {"n_modes": 1, "mode_shares": [1.0], "chains_per_mode": [],
+                "max_r_hat_within_modes": float("nan")}
+    lab = np.asarray(st["mode"].values)[:, 0]
+    w = np.asarray(st["mode_weight"].values)[:, 0]
+    M = int(lab.max()) + 1
+    shares = [float(w[lab == m].sum() / w.sum()) for m in range(M)]
+    worst = float("nan")
+    if M > 1:
+        names = [n for n in PARAM_ORDER if n in idata.posterior.data_vars]
+        vals = []
+        for m in range(M):
+            ch = np.flatnonzero(lab == m)
+            if ch.size < 2:
+                continue
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                r = arviz.rhat(idata.posterior[names].isel(chain=ch))
+            vals += [float(np.nanmax(r[n].values)) for n in names]
+        worst = max(vals) if vals else float("nan")
+    return {"n_modes": M, "mode_shares": shares,
+            "chains_per_mode": [int(np.sum(lab == m)) for m in range(M)],
+            "max_r_hat_within_modes": worst}
 
 
 def diagnostics_text(idata, summary, *, wall_s: float, chain_method: str, cfg) -> tuple[str, dict]:
@@ -183,6 +257,8 @@ def diagnostics_text(idata, summary, *, wall_s: float, chain_method: str, cfg) -
         "tree_depth_saturated": depth_sat,
         "wall_s": float(wall_s),
     }
+    modes = _mode_report(idata)
+    nums.update(modes)
     synthetic = bool(idata.posterior.attrs.get("synthetic", False))
     lines = [
         "cembond calibrate: sampler diagnostics",
@@ -196,9 +272,24 @@ def diagnostics_text(idata, summary, *, wall_s: float, chain_method: str, cfg) -
         f"min ESS tail: {nums['min_ess_tail']:.0f}",
         f"min E-BFMI: {nums['min_bfmi']:.3f}",
         f"tree depth saturated: {depth_sat} transitions (max_tree_depth {cfg.max_tree_depth})",
+        f"modes among the chains: {modes['n_modes']}"
+        + (f" (mass shares {', '.join(f'{x:.3f}' for x in modes['mode_shares'])}; chains per "
+           f"mode {modes['chains_per_mode']}; max R-hat within a mode "
+           f"{modes['max_r_hat_within_modes']:.4f})" if modes["n_modes"] > 1 else ""),
         "",
     ]
     warn = []
+    if modes["n_modes"] > 1:
+        warn.append(
+            f"WARNING the chains settled in {modes['n_modes']} separate modes (docs/"
+            "calibration.md §3, eqs. W1-W2): the data admit more than one explanation, "
+            "typically slow surface drying + fast diffusion vs the reverse. NUTS does not "
+            "cross between them, so the mean, sd and HDI in summary.csv and the prediction "
+            "bands weigh each mode by its estimated mass (shares above), not by its number "
+            "of chains; R-hat across modes is large by construction. Check the pair plot; "
+            "more series sharing i_T and k, or strength data near the onset, separate the "
+            "modes. Run more chains (--chains 8) to make sure no mode is missed."
+        )
     if n_div:
         warn.append(
             f"WARNING {n_div} divergent transitions: the sampler met curvature it could not "
@@ -209,11 +300,16 @@ def diagnostics_text(idata, summary, *, wall_s: float, chain_method: str, cfg) -
     if cfg.chains < 2:
         warn.append("WARNING one chain: R-hat cannot be computed; run >= 4 chains before "
                     "trusting convergence.")
-    if nums["max_r_hat"] > 1.01:
+    if modes["n_modes"] == 1 and nums["max_r_hat"] > 1.01:
         warn.append(
             f"WARNING R-hat {nums['max_r_hat']:.3f} > 1.01 ({nums['worst_r_hat']}): the chains "
             "disagree. Run longer (--warmup/--draws), look at the trace plot for a chain stuck "
             "in another mode, and do not use the results until R-hat <= 1.01."
+        )
+    if modes["n_modes"] > 1 and not modes["max_r_hat_within_modes"] <= 1.01:
+        warn.append(
+            "WARNING R-hat within a mode is > 1.01 or cannot be computed (a mode holds one "
+            "chain): run more chains (--chains 8) and longer (--warmup/--draws)."
         )
     if not (nums["min_ess_bulk"] >= 400 and nums["min_ess_tail"] >= 400):
         warn.append(

@@ -213,20 +213,31 @@ OBS_SITES = ("Ic_obs", "Ic_sample_obs", "sigma_obs")
 
 
 def _loglik_and_predictive(data, priors, kw, flat, key):
-    """Pointwise log-likelihood and posterior-predictive draws of the observed sites (jit)."""
+    """Pointwise log-likelihood and posterior-predictive draws of the observed sites (jit).
+
+    One traced model run per draw gives both: each observed site's distribution scores the
+    data (log-likelihood) and draws a replicate (predictive), so the forward model runs
+    once per draw instead of once for ``log_likelihood`` and again for ``Predictive``.
+    """
     import jax
-    from numpyro.infer import Predictive, log_likelihood
+    from numpyro import handlers
 
     from ._model import calibration_model
 
+    def one(sample, k):
+        k_model, k_pred = jax.random.split(k)
+        model = handlers.substitute(handlers.seed(calibration_model, k_model), sample)
+        tr = handlers.trace(model).get_trace(data, priors, **kw)
+        names = [n for n in OBS_SITES if n in tr and tr[n]["is_observed"]]
+        keys = jax.random.split(k_pred, len(names))
+        ll = {n: tr[n]["fn"].log_prob(tr[n]["value"]) for n in names}
+        pp = {n: tr[n]["fn"].sample(kk) for n, kk in zip(names, keys, strict=True)}
+        return ll, pp
+
     @jax.jit
     def both(samples, key):
-        ll = log_likelihood(calibration_model, samples, data, priors, parallel=True, **kw)
-        ll = {k: v for k, v in ll.items() if k in OBS_SITES}
-        pp = Predictive(calibration_model, posterior_samples=samples,
-                        return_sites=list(ll), parallel=True)(key, data, priors,
-                                                              observe=False, **kw)
-        return ll, pp
+        n = jax.tree.leaves(samples)[0].shape[0]
+        return jax.vmap(one)(samples, jax.random.split(key, n))
 
     return both(flat, key)
 

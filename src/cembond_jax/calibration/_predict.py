@@ -47,11 +47,16 @@ def draws_from_idata(idata) -> PosteriorDraws:
         if name not in post.data_vars:
             raise UserError(f"posterior has no variable {name!r}: not a cembond calibration")
 
+    from ._arviz import resample_index
+
+    idx = resample_index(idata)  # several modes: draws follow the mode weights (eq. W2)
+
     def flat(name):
         v = post[name]
         extra = [d for d in v.dims if d not in ("chain", "draw")]
         v = v.stack(sample=("chain", "draw")).transpose("sample", *extra)
-        return np.asarray(v.values, float)
+        x = np.asarray(v.values, float)
+        return x if idx is None else x[idx]
 
     attrs = dict(post.attrs)
     series = tuple(str(s) for s in post["D_mm2_per_h"].coords["series"].values)

@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from .._errors import UserError
+from ._compiled import search_starts
 from ._model import DEFAULT_N_NODES, ModelData, calibration_model
 
 CHAIN_METHODS = ("auto", "parallel", "vectorized", "sequential")
@@ -110,10 +111,11 @@ def _chain_method(cfg: RunConfig) -> str:
 def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
     """Unconstrained starting points, one per chain, robust to bad starts.
 
-    ``init_candidates`` prior draws (NumPy, no compilation) are scored by their potential
-    in one vectorised pass (a failed solve scores +∞); the best ``max(2·chains, 8)`` are
-    optimised by Adam for ``init_steps`` steps; each chain starts, jittered, from an
-    optimised candidate within 10 nats of the best (the best again where fewer got there).
+    ``init_candidates`` prior draws (NumPy) go through :func:`search_starts`: scored by
+    their potential (a failed solve scores +∞), the best ``max(2·chains, 8)`` descended by
+    Adam for ``init_steps`` steps, and the chains started in distinct basins within 10 nats
+    of the best where the search found several (so that a second mode gets a chain and
+    :func:`~cembond_jax.calibration._modes.mode_weights` can weigh it).
     """
     import jax
     import jax.numpy as jnp
@@ -143,54 +145,18 @@ def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
     n_opt = max(2 * cfg.chains, 8)
 
     @jax.jit
-    def score(u0):
-        pe = jax.vmap(potential)(u0)
-        return jnp.where(jnp.isfinite(pe), pe, jnp.inf)
-
-    @jax.jit
-    def descend(u):
-        import optax
-
-        opt = optax.adam(0.05)
-        # diffrax is differentiated in forward mode (adjoint="forward"): jacfwd, not grad
-        grad = jax.jacfwd(potential) if cfg.solver == "diffrax" else jax.grad(potential)
-
-        def step(_, carry):
-            u, state = carry
-            g = grad(u)
-            g = jax.tree.map(lambda x: jnp.where(jnp.isfinite(x), x, 0.0), g)
-            upd, state = opt.update(g, state)
-            return optax.apply_updates(u, upd), state
-
-        u, _ = jax.lax.fori_loop(0, cfg.init_steps, step, (u, opt.init(u)))
-        pe = potential(u)
-        return u, jnp.where(jnp.isfinite(pe), pe, jnp.inf)
+    def search(cand, key):
+        return search_starts(potential, cand, key, chains=cfg.chains, n_opt=n_opt,
+                             steps=cfg.init_steps, forward_mode=cfg.solver == "diffrax")
 
     t0 = time.perf_counter()
-    pe0 = np.asarray(score({k: jnp.asarray(v) for k, v in unc.items()}))
-    _log(f"init scoring: {time.perf_counter() - t0:.1f} s")
-    if not np.any(np.isfinite(pe0)):
+    starts, pe = search({k: jnp.asarray(v) for k, v in unc.items()}, key)
+    pe = np.asarray(pe)
+    _log(f"init search: {time.perf_counter() - t0:.1f} s; potentials {pe[:8]}")
+    if not np.isfinite(pe[0]):
         raise UserError("no valid starting point: every prior draw gives a non-finite "
                         "likelihood (check the data units and the priors)")
-    top = np.argsort(pe0)[:n_opt]
-    top = top[np.isfinite(pe0[top])]
-    res = [descend({k: jnp.asarray(v[i]) for k, v in unc.items()}) for i in top]
-    u_opt = {k: np.stack([np.asarray(r[0][k]) for r in res]) for k in unc}
-    pe = np.array([float(r[1]) for r in res])
-    _log(f"init search: {time.perf_counter() - t0:.1f} s; potentials {np.sort(pe)[:8]}")
-    if not np.any(np.isfinite(pe)):
-        raise UserError("no valid starting point: the optimisation from every start failed")
-    order = np.argsort(pe)
-    best = order[0]
-    # starts: the optimised candidates that reached the best basin (within 10 nats of the
-    # best), each jittered; the best again (jittered) where fewer reached it
-    good = [i for i in order if pe[i] <= pe[best] + 10.0][: cfg.chains]
-    picks = good + [best] * (cfg.chains - len(good))
-    out = {}
-    for k, v in u_opt.items():
-        x = v[np.asarray(picks)]
-        out[k] = jnp.asarray(x + 0.05 * rng.standard_normal(x.shape))
-    return out
+    return starts
 
 
 def _log(msg: str) -> None:
@@ -221,6 +187,7 @@ class RunResult:
     priors: dict
     cfg: RunConfig
     init_s: float = 0.0
+    modes: object = None  # _modes.Modes (one mode: equal chain weights)
 
 
 def run_nuts(data: ModelData, priors: dict, cfg: RunConfig) -> RunResult:
@@ -260,5 +227,22 @@ def run_nuts(data: ModelData, priors: dict, cfg: RunConfig) -> RunResult:
     )
     samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
     extra = {k: np.asarray(v) for k, v in mcmc.get_extra_fields(group_by_chain=True).items()}
+    modes = find_modes(data, priors, samples, extra["potential_energy"])
     wall = time.perf_counter() - t0
-    return RunResult(mcmc, samples, extra, method, wall, data, priors, cfg, init_s)
+    return RunResult(mcmc, samples, extra, method, wall, data, priors, cfg, init_s, modes)
+
+
+def find_modes(data: ModelData, priors: dict, samples: dict, potential_energy):
+    """Modes among the chains and their mass (eqs. W1–W2) from the constrained draws."""
+    from ._modes import flatten_draws, mode_weights
+    from ._priors import numpy_unconstrain
+
+    z = {}
+    for name in _latent_sites(data):
+        x = np.asarray(samples[name], float)
+        if name == "I_c_true":
+            y = np.clip(x, 1e-12, 1 - 1e-12)
+            z[name] = np.log(y) - np.log1p(-y)
+        else:
+            z[name] = numpy_unconstrain(priors[name], x)
+    return mode_weights(flatten_draws(z), np.asarray(potential_energy, float))

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 import os
-import warnings
 
 import equinox as eqx
 import numpy as np
@@ -94,7 +93,12 @@ def draws_from_inference_data(
     if total == 0:
         raise UserError(f"{source}: posterior has no draws")
     rng = np.random.default_rng(seed)
-    idx = rng.choice(total, size=n_draws, replace=n_draws > total)
+    from ..calibration._arviz import draw_weights
+
+    w = draw_weights(idata)  # several modes among the chains: their mass (eq. W2)
+    if w is not None and w.size != total:
+        raise UserError(f"{source}: sample_stats.mode_weight does not match the draws")
+    idx = rng.choice(total, size=n_draws, replace=n_draws > total, p=w)
     sel = {k: v[idx] for k, v in flat.items()}
     for v, arr in sel.items():
         if not np.all(np.isfinite(arr)):
@@ -135,12 +139,10 @@ def load_posterior(
     path = os.fspath(path)
     if not os.path.exists(path):
         raise UserError(f"{path}: no such file")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)
-        import arviz as az
+    from ..calibration._arviz import from_netcdf
 
-        try:
-            idata = az.from_netcdf(path)
-        except Exception as exc:  # noqa: BLE001 - any reader failure is a bad file
-            raise UserError(f"{path}: not a readable InferenceData file ({exc})") from None
+    try:
+        idata = from_netcdf(path)
+    except Exception as exc:  # noqa: BLE001 - any reader failure is a bad file
+        raise UserError(f"{path}: not a readable InferenceData file ({exc})") from None
     return draws_from_inference_data(idata, series=series, n_draws=n_draws, seed=seed, source=path)

@@ -1,0 +1,101 @@
+"""Mode weighting of chains stuck in separate modes (eqs. W1-W2) and the compiled sampler."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cembond_jax.calibration._compiled import SamplerSettings, compiled_sampler, search_starts
+from cembond_jax.calibration._modes import (
+    gelfand_dey_log_mass,
+    mode_weights,
+    systematic_index,
+)
+
+D = 3
+
+
+def _log_mixture(x, w=0.7):
+    a = np.log(w) - 0.5 * np.sum(x**2, -1) - D / 2 * np.log(2 * np.pi)
+    b = (np.log(1 - w) - 0.5 * np.sum(((x - 5.0) / 0.5) ** 2, -1) - D / 2 * np.log(2 * np.pi)
+         - D * np.log(0.5))
+    return np.logaddexp(a, b)
+
+
+def test_gelfand_dey_recovers_a_known_normaliser():
+    rng = np.random.default_rng(1)
+    z = 2.0 + 0.3 * rng.standard_normal((4000, D))
+    log_c = 7.5  # unnormalised density c·N(2, 0.3²)
+    pe = -(log_c - 0.5 * np.sum(((z - 2.0) / 0.3) ** 2, -1) - D / 2 * np.log(2 * np.pi)
+           - D * np.log(0.3))
+    assert gelfand_dey_log_mass(z, pe) == pytest.approx(log_c, abs=0.03)
+
+
+@pytest.mark.parametrize("w", [0.7, 0.2])
+def test_mode_weights_give_each_mode_its_mass_not_its_chain_count(w):
+    rng = np.random.default_rng(0)
+    N = 1000
+    # three chains in mode A, one in mode B: equal chain weights would give A 3/4
+    z = np.stack([rng.standard_normal((N, D)), rng.standard_normal((N, D)),
+                  5 + 0.5 * rng.standard_normal((N, D)), rng.standard_normal((N, D))])
+    m = mode_weights(z, -(_log_mixture(z, w) + 3.0))
+    assert m.n_modes == 2
+    share_A = m.chain_weight[[0, 1, 3]].sum()
+    assert share_A == pytest.approx(w, abs=0.03)
+    assert m.chain_weight.sum() == pytest.approx(1.0)
+    assert m.draw_weights(N).sum() == pytest.approx(1.0)
+
+
+def test_one_mode_means_equal_weights():
+    rng = np.random.default_rng(2)
+    z = rng.standard_normal((4, 500, D))
+    m = mode_weights(z, 0.5 * np.sum(z**2, -1))
+    assert m.n_modes == 1
+    np.testing.assert_allclose(m.chain_weight, 0.25)
+
+
+def test_systematic_index_follows_the_weights():
+    w = np.array([0.1, 0.0, 0.6, 0.3])
+    idx = systematic_index(w, 1000, np.random.default_rng(0))
+    np.testing.assert_allclose(np.bincount(idx, minlength=4) / 1000, w, atol=2e-3)
+
+
+def test_search_starts_gives_a_second_basin_a_chain():
+    # a double well in x (minima at ±2, the one at +2 deeper by 1 nat), quadratic in y
+    def potential(u):
+        x, y = u["x"], u["y"]
+        return (x**2 - 4.0) ** 2 / 4.0 - 0.25 * x + 0.5 * y**2
+
+    rng = np.random.default_rng(0)
+    cand = {"x": jnp.asarray(rng.uniform(-4, 4, 64)), "y": jnp.asarray(rng.normal(size=64))}
+    starts, pe = jax.jit(lambda c, k: search_starts(
+        potential, c, k, chains=4, n_opt=8, steps=300, lr=0.05, jitter=0.0))(
+        cand, jax.random.PRNGKey(0))
+    x = np.asarray(starts["x"])
+    assert np.all(np.isfinite(np.asarray(pe)))
+    assert np.any(np.abs(x - 2) < 0.1) and np.any(np.abs(x + 2) < 0.1)
+    assert np.abs(x[0] - 2) < 0.1  # the deepest basin first
+
+
+def test_compiled_sampler_compiles_once_and_recovers_a_normal_mean():
+    import numpyro
+    import numpyro.distributions as dist
+
+    def model(obs):
+        mu = numpyro.sample("mu", dist.Normal(0.0, 10.0))
+        with numpyro.plate("n", obs.shape[0]):
+            numpyro.sample("y", dist.Normal(mu, 1.0), obs=obs)
+
+    run = compiled_sampler(model, SamplerSettings(chains=2, warmup=200, draws=400, n_opt=4,
+                                                  init_steps=50))
+    rng = np.random.default_rng(0)
+    cand = {"mu": jnp.asarray(rng.normal(0, 10, 16))}
+    for i, true in enumerate((1.5, -3.0)):
+        y = jnp.asarray(true + rng.standard_normal(50))
+        out = run(jax.random.PRNGKey(i), y, cand)
+        mu = np.asarray(out["samples"]["mu"])
+        assert mu.shape == (2, 400)
+        # posterior N(ȳ, 1/50) (prior sd 10 is negligible)
+        assert mu.mean() == pytest.approx(float(y.mean()), abs=0.05)
+        assert mu.std() == pytest.approx(50**-0.5, rel=0.15)
+    assert run._cache_size() == 1  # the second data set reused the compiled pipeline
