@@ -10,6 +10,10 @@
 Usage::
 
     python benchmarks/bench_calibration.py [--emcee-seconds 60] [--skip-emcee] [--out DIR]
+    python benchmarks/bench_calibration.py --direct 600   # 4. one series, both ESS measured
+
+4. ``--direct``: NUTS and emcee on one synthetic series (6 parameters), emcee run long
+   enough that its autocorrelation time, hence its ESS, is measured, not bounded.
 """
 
 from __future__ import annotations
@@ -212,13 +216,86 @@ def emcee_run(post_nc: Path, seconds: float, seed: int = 0) -> dict:
             "time it reflects the start, not the sampler; use max_samples_per_s as the bound"}
 
 
+def emcee_direct(seconds: float, seed: int = 0) -> dict:
+    """NUTS vs emcee side by side on one synthetic series (6 parameters), both measured.
+
+    NUTS: the calibration pipeline in this process (4 chains × 1000 + 1000, compilation
+    included in its wall time). emcee: the same log posterior in NumPy/SciPy (solve_ivp BDF),
+    ``2·ndim + 2`` walkers started from NUTS draws (favourable), run for ``seconds``; its
+    ESS from the integrated autocorrelation time over the last two thirds.
+    """
+    import emcee
+
+    from cembond_jax.calibration._calibrate import calibrate
+    from cembond_jax.calibration._runner import RunConfig
+    from cembond_jax.calibration._synthetic import synthetic_tables
+
+    ic, st = synthetic_tables(D=17.0, t_T=9.0, i_T=0.9, k=20.0, sigma_L_kPa=1.0, seed=3)
+    t0 = time.perf_counter()
+    cal = calibrate(ic, st, metadata={"d_min_mm": 0.5, "d_max_mm": 0.7, "synthetic": True},
+                    config={"model": {"sample_ic": "all"}}, run=RunConfig(seed=seed))
+    nuts_wall = time.perf_counter() - t0
+    nuts_ess = float(cal.numbers["min_ess_bulk"])
+    data, priors = cal.data, cal.priors
+    names, log_post = numpy_model(data, priors, cal.result.cfg.n_nodes, cal.result.cfg.smoothing)
+    p = cal.idata.posterior
+    draws = np.column_stack([p["i_T"].values.ravel(), p["D_mm2_per_h"].values.ravel(),
+                             p["t_T_h"].values.ravel(), p["k"].values.ravel(),
+                             p["sigma_L_kPa"].values.ravel(), p["sigma_log"].values.ravel()])
+    ndim = draws.shape[1]
+    nw = 2 * ndim + 2
+    rng = np.random.default_rng(seed)
+    p0 = draws[rng.choice(draws.shape[0], nw, replace=False)]
+    t1 = time.perf_counter()
+    lp0 = np.array([log_post(x) for x in p0])
+    t_eval = (time.perf_counter() - t1) / nw
+    sampler = emcee.EnsembleSampler(nw, ndim, log_post)
+    n_steps = max(30, int(seconds / (t_eval * nw)))
+    t1 = time.perf_counter()
+    sampler.run_mcmc(p0, n_steps, progress=False)
+    wall = time.perf_counter() - t1
+    chain = sampler.get_chain()[n_steps // 3:]
+    tau = emcee.autocorr.integrated_time(chain, tol=0)
+    kept = chain.shape[0]
+    ess = nw * kept / np.max(tau)
+    ess_az = min(float(az_ess(np.swapaxes(chain[:, :, j], 0, 1))) for j in range(ndim))
+    return {
+        "nuts": {"wall_s": nuts_wall, "min_ess_bulk": nuts_ess,
+                 "ess_per_s": nuts_ess / nuts_wall, "max_r_hat": cal.numbers["max_r_hat"],
+                 "divergences": cal.numbers["divergences"]},
+        "emcee": {"walkers": nw, "steps": n_steps, "wall_s": wall, "s_per_logpost": t_eval,
+                  "tau_max": float(np.max(tau)), "tau": tau.tolist(),
+                  "kept_steps_over_tau": kept / float(np.max(tau)),
+                  "ess_from_tau": ess, "ess_bulk_arviz_walkers_as_chains": ess_az,
+                  "ess_per_s": ess / wall, "lp0_finite": bool(np.all(np.isfinite(lp0)))},
+        "ratio_ess_per_s": (nuts_ess / nuts_wall) / (ess / wall),
+        "note": "emcee's τ is reliable when kept_steps_over_tau >= 50 (emcee docs); "
+        "NUTS wall includes compilation, emcee's excludes nothing it needs",
+    }
+
+
+def az_ess(x):
+    from cembond_jax.calibration._arviz import az
+
+    return az().ess(x, method="bulk")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--emcee-seconds", type=float, default=60.0)
     ap.add_argument("--skip-emcee", action="store_true")
     ap.add_argument("--out", default=None)
     ap.add_argument("--extra", default="", help="extra args for cembond calibrate")
+    ap.add_argument("--direct", type=float, default=0.0, metavar="SECONDS",
+                    help="only the one-series NUTS vs emcee comparison, emcee run this long")
     args = ap.parse_args()
+    if args.direct:
+        import cembond_jax._jax  # noqa: F401  (float64)
+
+        res = {"cpu_count": os.cpu_count(), "load_avg_start": os.getloadavg(),
+               "direct": emcee_direct(args.direct), "load_avg_end": os.getloadavg()}
+        print(json.dumps(res, indent=2))
+        return
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="bench_cal_")) / "run"
     res = {"cpu_count": os.cpu_count(), "load_avg_start": os.getloadavg()}
     res["calibration"] = run_calibration(out, args.extra.split())

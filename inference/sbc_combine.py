@@ -27,9 +27,9 @@ def main() -> None:
     from scipy import stats
 
     runs = [json.loads((Path(r) / "sbc.json").read_text()) for r in args.runs]
-    keys = {(r["thin"], r["bins"], r["warmup"], r["draws"]) for r in runs}
+    keys = {(r["thin"], r["bins"], r["warmup"], r["draws"], r.get("chains", 1)) for r in runs}
     if len(keys) != 1:
-        raise SystemExit(f"error: runs differ in thin/bins/warmup/draws: {sorted(keys)}")
+        raise SystemExit(f"error: runs differ in thin/bins/warmup/draws/chains: {sorted(keys)}")
     seeds = [r["seed"] for r in runs]
     if len(set(seeds)) != len(seeds):
         raise SystemExit(f"error: runs share a seed ({seeds}): they are not independent")
@@ -40,16 +40,23 @@ def main() -> None:
         "runs": [{"seed": r["seed"], "n": r["n"], "wall_s": r["wall_s"]} for r in runs],
         "warmup": runs[0]["warmup"],
         "draws": runs[0]["draws"],
+        "chains": runs[0].get("chains", 1),
         "thin": runs[0]["thin"],
         "bins": bins,
-        "datasets_with_divergences": sum(r["datasets_with_divergences"] for r in runs),
-        "params": {},
     }
-    for p in runs[0]["params"]:
-        counts = np.sum([r["params"][p]["counts"] for r in runs], axis=0)
-        chi2, pval = stats.chisquare(counts)
-        result["params"][p] = {"counts": counts.tolist(), "chi2": float(chi2),
-                               "p_value": float(pval)}
+    for key in ("datasets_with_divergences", "datasets_rhat_over_1.01",
+                "datasets_min_ess_under_thin", "datasets_with_2+_modes"):
+        if all(key in r for r in runs):
+            result[key] = sum(r[key] for r in runs)
+    groups = ["params"] + (["params_equal_chain_weights"]
+                           if all("params_equal_chain_weights" in r for r in runs) else [])
+    for g in groups:
+        result[g] = {}
+        for p in runs[0][g]:
+            counts = np.sum([r[g][p]["counts"] for r in runs], axis=0)
+            chi2, pval = stats.chisquare(counts)
+            result[g][p] = {"counts": counts.tolist(), "chi2": float(chi2),
+                            "p_value": float(pval)}
 
     import matplotlib
 
@@ -57,17 +64,22 @@ def main() -> None:
     import matplotlib.pyplot as plt
 
     names = list(result["params"])
-    fig, ax = plt.subplots(1, len(names), figsize=(3 * len(names), 2.6))
+    fig, axes = plt.subplots(len(groups), len(names), figsize=(3 * len(names),
+                                                             2.5 * len(groups)), squeeze=False)
     lo, hi = stats.binom.ppf([0.005, 0.995], n, 1 / bins)
-    for a, p in zip(ax, names, strict=True):
-        c = result["params"][p]["counts"]
-        a.bar(np.arange(bins), c, color="C0")
-        a.axhspan(lo, hi, color="0.85", zorder=0)
-        a.axhline(n / bins, color="k", lw=0.8)
-        a.set_title(f"{p}\np = {result['params'][p]['p_value']:.2f}", fontsize=8)
-        a.set_xticks([])
-    fig.suptitle(f"SBC rank histograms, pooled ({n} data sets from {len(runs)} runs; "
-                 "grey: 99 % band of a uniform bin)")
+    labels = {"params": "mode-weighted" if len(groups) > 1 else "",
+              "params_equal_chain_weights": "chains weighed equally"}
+    for ax, g in zip(axes, groups, strict=True):
+        for a, p in zip(ax, names, strict=True):
+            c = result[g][p]["counts"]
+            a.bar(np.arange(bins), c, color="C0" if g == "params" else "C1")
+            a.axhspan(lo, hi, color="0.85", zorder=0)
+            a.axhline(n / bins, color="k", lw=0.8)
+            lab = f" ({labels[g]})" if labels[g] else ""
+            a.set_title(f"{p}{lab}\np = {result[g][p]['p_value']:.2g}", fontsize=8)
+            a.set_xticks([])
+    fig.suptitle(f"SBC rank histograms, synthetic data, pooled ({n} data sets from "
+                 f"{len(runs)} runs; grey: 99 % band of a uniform bin)")
     fig.tight_layout()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -198,6 +198,25 @@ def test_summary_weighs_modes_by_mass(recovery):
     assert s.loc["k", "r_hat"] == pytest.approx(recovery.summary.loc["k", "r_hat"])
 
 
+def test_diffrax_solver_runs_the_same_pipeline(tables):
+    """``--solver diffrax``: start search (vectorised diffrax, forward-mode gradients), NUTS
+    (forward mode, sequential chain), outputs; a smoke test of the path, tiny chains."""
+    from cembond_jax.calibration._calibrate import calibrate
+    from cembond_jax.calibration._runner import RunConfig
+
+    ic, st = tables
+    run = RunConfig(chains=1, warmup=15, draws=10, seed=2, init_candidates=8, init_steps=10,
+                    solver="diffrax", n_nodes=8)
+    cal = calibrate(ic, st, metadata={"d_min_mm": 0.5, "d_max_mm": 0.7, "synthetic": True},
+                    config={"model": {"sample_ic": "all"}}, run=run)
+    post = cal.idata.posterior
+    assert post.attrs["solver"] == "diffrax"
+    assert cal.result.chain_method == "sequential"
+    x = post["i_T"].values
+    assert x.shape == (1, 10) and np.all(np.isfinite(x)) and np.all((x > 0) & (x < 1))
+    assert np.isfinite(cal.idata.log_likelihood["sigma_obs"].values).all()
+
+
 def test_prediction_bands(recovery):
     from cembond_jax.calibration._predict import draws_from_idata, sigma_vs_ic_band, time_bands
 

@@ -96,8 +96,8 @@ def compiled_sampler(model, settings: SamplerSettings):
     constrained draws ``samples[site]`` (chains, draws, ...), ``diverging`` (chains, draws),
     ``num_steps``, the unconstrained draws ``z`` with their ``potential_energy`` (for
     :func:`~cembond_jax.calibration._modes.mode_weights`) and the candidates' potentials
-    ``init_pe``. Chains run one after another
-    inside the compiled function (``lax.map``), so NUTS trees do not run in lock-step.
+    ``init_pe``. Chains run one after another inside the compiled function (``lax.map``),
+    so NUTS trees do not run in lock-step.
     """
     import jax
     from numpyro.infer.hmc import hmc
