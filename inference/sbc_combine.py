@@ -18,6 +18,54 @@ from pathlib import Path
 import numpy as np
 
 
+def mode_calibration(datasets: list[dict]) -> dict | None:
+    """Are the mode weights (eq. W2) calibrated? Over the two-mode data sets, how often the
+    truth lies in the heavier mode, against the frequency W2's shares predict and the
+    frequency equal chain weights predict (Poisson-binomial mean and sd, reliability bins).
+
+    The truth's mode is the one nearest in (ln D, logit i_T, ln t_T), distances scaled by
+    the gap between the two modes' centres (chain means).
+    """
+    rows = []
+    for d in datasets:
+        m = d.get("modes", {})
+        if m.get("n") != 2:
+            continue
+        lab = np.asarray(m["labels"])
+        cm = d["chain_means"]
+
+        def feat(D, iT, tT):
+            return np.array([np.log(D), np.log(iT / (1 - iT)), np.log(tT)])
+
+        cen = [np.mean([feat(cm["D_mm2_per_h"][c], cm["i_T"][c], cm["t_T_h"][c])
+                        for c in np.flatnonzero(lab == k)], axis=0) for k in (0, 1)]
+        gap = np.abs(cen[0] - cen[1]) + 1e-12
+        t = d["truth"]
+        ft = feat(t["D_mm2_per_h"], t["i_T"], t["t_T_h"])
+        in0 = np.max(np.abs(ft - cen[0]) / gap) <= np.max(np.abs(ft - cen[1]) / gap)
+        rows.append((m["share"][0], float(in0), float(np.mean(lab == 0))))
+    if not rows:
+        return None
+    r = np.asarray(rows)
+    out = {"two_mode_datasets": len(rows), "truth_in_heavier_mode": int(r[:, 1].sum())}
+    for name, col in (("W2_shares", 0), ("equal_chain_weights", 2)):
+        p = r[:, col]
+        out[f"expected_by_{name}"] = float(p.sum())
+        out[f"sd_by_{name}"] = float(np.sqrt(np.sum(p * (1 - p))))
+        q = np.clip(np.where(r[:, 1] == 1, p, 1 - p), 1e-3, 1.0)
+        out[f"mean_log_score_{name}"] = float(np.mean(np.log(q)))
+    out["reliability"] = []
+    for lo, hi in ((0.5, 0.7), (0.7, 0.9), (0.9, 1.0 + 1e-9)):
+        sel = (r[:, 0] >= lo) & (r[:, 0] < hi)
+        if sel.any():
+            out["reliability"].append({
+                "W2_share_bin": [lo, min(hi, 1.0)], "datasets": int(sel.sum()),
+                "mean_W2_share": float(r[sel, 0].mean()),
+                "observed_frequency": float(r[sel, 1].mean()),
+                "mean_chain_count_share": float(r[sel, 2].mean())})
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("runs", nargs="+", help="folders holding an sbc.json each")
@@ -57,6 +105,11 @@ def main() -> None:
             chi2, pval = stats.chisquare(counts)
             result[g][p] = {"counts": counts.tolist(), "chi2": float(chi2),
                             "p_value": float(pval)}
+
+    if all("datasets" in r for r in runs):
+        mc = mode_calibration([d for r in runs for d in r["datasets"]])
+        if mc is not None:
+            result["mode_weight_calibration"] = mc
 
     import matplotlib
 
