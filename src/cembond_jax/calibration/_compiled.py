@@ -13,31 +13,12 @@ from __future__ import annotations
 import dataclasses
 
 
-def search_starts(potential, cand: dict, key, *, chains: int, n_opt: int, steps: int,
-                  forward_mode: bool = False, lr: float = 0.05, basin_nats: float = 10.0,
-                  basin_sep: float = 0.5, jitter: float = 0.05):
-    """Chain starts robust to bad prior draws (pure JAX: jit- and vmap-friendly).
-
-    The candidates ``cand`` (unconstrained prior draws, leading axis n) are scored by their
-    potential (a failed solve scores +∞); the best ``n_opt`` are descended by Adam for
-    ``steps`` steps (vectorised). Chains start, jittered, from descended candidates within
-    ``basin_nats`` of the best, distinct basins first (candidates farther apart than
-    ``basin_sep`` in some unconstrained coordinate), so that a second mode found by the
-    search gets a chain; the picked starts are reused in turn where there are fewer.
-
-    Returns ``(starts, pe)``: starts with leading axis ``chains``, and the potentials of the
-    descended candidates in increasing order (all +∞: no valid start).
-    """
+def descender(potential, *, steps: int, forward_mode: bool = False, lr: float = 0.05):
+    """``descend(u) -> (u, potential)``: ``steps`` Adam steps on one start (pure JAX)."""
     import jax
     import jax.numpy as jnp
     import optax
 
-    def finite(x):
-        return jnp.where(jnp.isfinite(x), x, jnp.inf)
-
-    pe0 = finite(jax.vmap(potential)(cand))
-    top = jnp.argsort(pe0)[:n_opt]
-    u0 = jax.tree.map(lambda x: x[top], cand)
     opt = optax.adam(lr)
     grad = jax.jacfwd(potential) if forward_mode else jax.grad(potential)
 
@@ -49,32 +30,71 @@ def search_starts(potential, cand: dict, key, *, chains: int, n_opt: int, steps:
             return optax.apply_updates(u, upd), state
 
         u, _ = jax.lax.fori_loop(0, steps, step, (u, opt.init(u)))
-        return u, finite(potential(u))
+        pe = potential(u)
+        return u, jnp.where(jnp.isfinite(pe), pe, jnp.inf)
 
-    u, pe = jax.vmap(descend)(u0)
-    # a candidate that started invalid stays invalid (its gradient was zeroed)
-    pe = jnp.where(jnp.isfinite(pe0[top]), pe, jnp.inf)
-    order = jnp.argsort(pe)
-    n = top.shape[0]
-    flat = jnp.concatenate([x.reshape(n, -1) for _, x in sorted(u.items())], axis=1)
-    # distinct basins first (greedy in potential order), then the picked ones again in turn
-    picked = jnp.zeros(chains, dtype=order.dtype).at[0].set(order[0])
-    count = jnp.asarray(1)
+    return descend
+
+
+def pick_starts(u: dict, pe, noise: dict, *, chains: int, basin_nats: float = 10.0,
+                basin_sep: float = 0.5, jitter: float = 0.05, xp=None):
+    """Chain starts from descended candidates ``u`` (leading axis n) with potentials ``pe``.
+
+    Distinct basins first (greedy in potential order: a candidate within ``basin_nats`` of
+    the best and farther than ``basin_sep`` from every picked one in some unconstrained
+    coordinate), then the picked ones again in turn; each start is moved by
+    ``jitter · noise[site]`` (standard normals shaped like the starts). Works on NumPy
+    (``xp=numpy``, no compilation) and on JAX arrays (``xp=jax.numpy``, default).
+    Returns ``(starts, pe_sorted)``.
+    """
+    if xp is None:
+        import jax.numpy as xp
+    order = xp.argsort(pe)
+    n = pe.shape[0]
+    flat = xp.concatenate([xp.reshape(x, (n, -1)) for _, x in sorted(u.items())], axis=1)
+    slot = xp.arange(chains)
+    picked = xp.where(slot == 0, order[0], 0)
+    count = 1
     for j in range(1, n):
         c = order[j]
-        dist = jnp.max(jnp.abs(flat[c][None, :] - flat[picked]), axis=1)
-        far = jnp.all((dist > basin_sep) | (jnp.arange(chains) >= count))
+        dist = xp.max(xp.abs(flat[c][None, :] - flat[picked]), axis=1)
+        far = xp.all((dist > basin_sep) | (slot >= count))
         take = (pe[c] <= pe[order[0]] + basin_nats) & far & (count < chains)
-        picked = jnp.where(take, picked.at[jnp.minimum(count, chains - 1)].set(c), picked)
-        count = count + take.astype(count.dtype)
-    slot = jnp.arange(chains)
-    picks = jnp.where(slot < count, picked, picked[slot % count])
-    keys = jax.random.split(key, len(jax.tree.leaves(u)))
-    starts = {
-        name: x[picks] + jitter * jax.random.normal(k, x[picks].shape)
-        for (name, x), k in zip(sorted(u.items()), keys, strict=True)
-    }
+        picked = xp.where(take & (slot == count), c, picked)
+        count = count + take.astype(int)
+    picks = xp.where(slot < count, picked, picked[slot % count])
+    starts = {name: x[picks] + jitter * noise[name] for name, x in u.items()}
     return starts, pe[order]
+
+
+def search_starts(potential, cand: dict, key, *, chains: int, n_opt: int, steps: int,
+                  forward_mode: bool = False, lr: float = 0.05, basin_nats: float = 10.0,
+                  basin_sep: float = 0.5, jitter: float = 0.05):
+    """Chain starts robust to bad prior draws, in one pure-JAX function (jit-friendly).
+
+    The candidates ``cand`` (unconstrained prior draws, leading axis n) are scored by their
+    potential (a failed solve scores +∞); the best ``n_opt`` are descended by Adam for
+    ``steps`` steps (:func:`descender`, vectorised); :func:`pick_starts` starts the chains,
+    distinct basins first, so that a second mode found by the search gets a chain.
+
+    Returns ``(starts, pe)``: starts with leading axis ``chains``, and the potentials of the
+    descended candidates in increasing order (all +∞: no valid start).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    pe0 = jax.vmap(potential)(cand)
+    pe0 = jnp.where(jnp.isfinite(pe0), pe0, jnp.inf)
+    top = jnp.argsort(pe0)[:n_opt]
+    u0 = jax.tree.map(lambda x: x[top], cand)
+    u, pe = jax.vmap(descender(potential, steps=steps, forward_mode=forward_mode, lr=lr))(u0)
+    # a candidate that started invalid stays invalid (its gradient was zeroed)
+    pe = jnp.where(jnp.isfinite(pe0[top]), pe, jnp.inf)
+    keys = jax.random.split(key, len(u))
+    noise = {name: jax.random.normal(k, (chains,) + x.shape[1:])
+             for (name, x), k in zip(sorted(u.items()), keys, strict=True)}
+    return pick_starts(u, pe, noise, chains=chains, basin_nats=basin_nats,
+                       basin_sep=basin_sep, jitter=jitter)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +104,7 @@ class SamplerSettings:
     draws: int = 300
     target_accept: float = 0.8
     max_tree_depth: int = 10
+    dense_mass: bool = True
     n_opt: int = 8
     init_steps: int = 300
     forward_mode: bool = False
@@ -119,7 +140,7 @@ def compiled_sampler(model, settings: SamplerSettings):
         def chain(args):
             z0, k = args
             state = init_kernel(z0, st.warmup, target_accept_prob=st.target_accept,
-                                max_tree_depth=st.max_tree_depth,
+                                max_tree_depth=st.max_tree_depth, dense_mass=st.dense_mass,
                                 forward_mode_differentiation=st.forward_mode,
                                 model_args=(obs,), rng_key=k)
 

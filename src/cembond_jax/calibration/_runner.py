@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from .._errors import UserError
-from ._compiled import search_starts
+from ._compiled import descender, pick_starts
 from ._model import DEFAULT_N_NODES, ModelData, calibration_model
 
 CHAIN_METHODS = ("auto", "parallel", "vectorized", "sequential")
@@ -31,7 +31,7 @@ class RunConfig:
     seed: int = 0
     target_accept: float = 0.8
     max_tree_depth: int = 10
-    dense_mass: bool = False
+    dense_mass: bool = True  # measured: 2.7x fewer leapfrog steps (docs/calibration.md §3)
     chain_method: str = "auto"
     n_nodes: int = DEFAULT_N_NODES
     smoothing: float = 0.002
@@ -111,11 +111,11 @@ def _chain_method(cfg: RunConfig) -> str:
 def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
     """Unconstrained starting points, one per chain, robust to bad starts.
 
-    ``init_candidates`` prior draws (NumPy) go through :func:`search_starts`: scored by
-    their potential (a failed solve scores +∞), the best ``max(2·chains, 8)`` descended by
-    Adam for ``init_steps`` steps, and the chains started in distinct basins within 10 nats
-    of the best where the search found several (so that a second mode gets a chain and
-    :func:`~cembond_jax.calibration._modes.mode_weights` can weigh it).
+    ``init_candidates`` prior draws (NumPy) are scored by their potential (a failed solve
+    scores +∞), the best ``max(2·chains, 8)`` descended by Adam for ``init_steps`` steps
+    (:func:`~._compiled.descender`), and the chains started in distinct basins within
+    10 nats of the best where the search found several (:func:`~._compiled.pick_starts`),
+    so that a second mode gets a chain and :func:`~._modes.mode_weights` can weigh it.
     """
     import jax
     import jax.numpy as jnp
@@ -143,19 +143,29 @@ def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
         return potential_energy(calibration_model, (data, priors), kw, u)
 
     n_opt = max(2 * cfg.chains, 8)
-
-    @jax.jit
-    def search(cand, key):
-        return search_starts(potential, cand, key, chains=cfg.chains, n_opt=n_opt,
-                             steps=cfg.init_steps, forward_mode=cfg.solver == "diffrax")
-
+    # two small compiled functions (scoring, one descent) and a NumPy pick compile faster
+    # here than search_starts as one program (reference campaign: 4.8 s vs 8.8 s)
     t0 = time.perf_counter()
-    starts, pe = search({k: jnp.asarray(v) for k, v in unc.items()}, key)
-    pe = np.asarray(pe)
-    _log(f"init search: {time.perf_counter() - t0:.1f} s; potentials {pe[:8]}")
-    if not np.isfinite(pe[0]):
+    score = jax.jit(jax.vmap(potential))
+    pe0 = np.asarray(score({k: jnp.asarray(v) for k, v in unc.items()}))
+    pe0 = np.where(np.isfinite(pe0), pe0, np.inf)
+    _log(f"init scoring: {time.perf_counter() - t0:.1f} s")
+    if not np.any(np.isfinite(pe0)):
         raise UserError("no valid starting point: every prior draw gives a non-finite "
                         "likelihood (check the data units and the priors)")
+    top = np.argsort(pe0)[:n_opt]
+    top = top[np.isfinite(pe0[top])]
+    descend = jax.jit(descender(potential, steps=cfg.init_steps,
+                                forward_mode=cfg.solver == "diffrax"))
+    res = [descend({k: jnp.asarray(v[i]) for k, v in unc.items()}) for i in top]
+    u = {k: np.stack([np.asarray(r[0][k]) for r in res]) for k in unc}
+    pe = np.array([float(r[1]) for r in res])
+    noise = {k: rng.standard_normal((cfg.chains,) + v.shape[1:]) for k, v in u.items()}
+    starts, pe = pick_starts(u, pe, noise, chains=cfg.chains, xp=np)
+    starts = {k: jnp.asarray(v) for k, v in starts.items()}
+    _log(f"init search: {time.perf_counter() - t0:.1f} s; potentials {pe[:8]}")
+    if not np.isfinite(pe[0]):
+        raise UserError("no valid starting point: the optimisation from every start failed")
     return starts
 
 
