@@ -291,6 +291,9 @@ def main() -> None:
     args = ap.parse_args()
     if args.direct:
         import cembond_jax._jax  # noqa: F401  (float64)
+        from cembond_jax.calibration._runner import configure_devices
+
+        configure_devices(4)  # parallel chains, as the CLI runs them
 
         res = {"cpu_count": os.cpu_count(), "load_avg_start": os.getloadavg(),
                "direct": emcee_direct(args.direct), "load_avg_end": os.getloadavg()}

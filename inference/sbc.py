@@ -40,8 +40,8 @@ def main() -> None:
     ap.add_argument("--draws", type=int, default=500)
     ap.add_argument("--thin", type=int, default=99, help="posterior draws kept for the rank")
     ap.add_argument("--bins", type=int, default=10)
-    ap.add_argument("--diag-mass", action="store_true",
-                    help="diagonal mass matrix (the CLI's default is dense)")
+    ap.add_argument("--dense-mass", action="store_true",
+                    help="dense mass matrix (the CLI's default is diagonal)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="inference/results/sbc")
     args = ap.parse_args()
@@ -77,7 +77,7 @@ def main() -> None:
     # the CLI's defaults (RunConfig): 256 candidates, the best 8 descended for 300 steps
     settings = SamplerSettings(chains=args.chains, warmup=args.warmup, draws=args.draws,
                                n_opt=max(2 * args.chains, 8), init_steps=300,
-                               dense_mass=not args.diag_mass)
+                               dense_mass=args.dense_mass)
     run = compiled_sampler(wrapped, settings)
     ranks = {p: [] for p in PARAMS}
     ranks_equal = {p: [] for p in PARAMS}
@@ -130,7 +130,7 @@ def main() -> None:
     L = args.thin + 1  # possible ranks 0..thin
     rhat = [max(v for v in r["r_hat"].values() if v is not None) for r in records] \
         if args.chains > 1 else []
-    result = {"n": args.n, "chains": args.chains, "dense_mass": not args.diag_mass,
+    result = {"n": args.n, "chains": args.chains, "dense_mass": args.dense_mass,
               "warmup": args.warmup, "draws": args.draws,
               "thin": args.thin, "bins": args.bins, "seed": args.seed, "wall_s": wall,
               "datasets_with_divergences": int(sum(r["divergences"] > 0 for r in records)),

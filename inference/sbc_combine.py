@@ -75,9 +75,11 @@ def main() -> None:
     from scipy import stats
 
     runs = [json.loads((Path(r) / "sbc.json").read_text()) for r in args.runs]
-    keys = {(r["thin"], r["bins"], r["warmup"], r["draws"], r.get("chains", 1)) for r in runs}
+    keys = {(r["thin"], r["bins"], r["warmup"], r["draws"], r.get("chains", 1),
+             r.get("dense_mass", False)) for r in runs}
     if len(keys) != 1:
-        raise SystemExit(f"error: runs differ in thin/bins/warmup/draws/chains: {sorted(keys)}")
+        raise SystemExit("error: runs differ in thin/bins/warmup/draws/chains/dense_mass: "
+                         f"{sorted(keys)}")
     seeds = [r["seed"] for r in runs]
     if len(set(seeds)) != len(seeds):
         raise SystemExit(f"error: runs share a seed ({seeds}): they are not independent")
@@ -89,6 +91,7 @@ def main() -> None:
         "warmup": runs[0]["warmup"],
         "draws": runs[0]["draws"],
         "chains": runs[0].get("chains", 1),
+        "dense_mass": runs[0].get("dense_mass", False),
         "thin": runs[0]["thin"],
         "bins": bins,
     }

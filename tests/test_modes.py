@@ -99,3 +99,24 @@ def test_compiled_sampler_compiles_once_and_recovers_a_normal_mean():
         assert mu.mean() == pytest.approx(float(y.mean()), abs=0.05)
         assert mu.std() == pytest.approx(50**-0.5, rel=0.15)
     assert run._cache_size() == 1  # the second data set reused the compiled pipeline
+
+
+def test_pick_starts_numpy_and_jax_agree():
+    from cembond_jax.calibration._compiled import pick_starts
+
+    rng = np.random.default_rng(3)
+    u = {"a": rng.normal(size=(8,)), "b": rng.normal(size=(8, 2))}
+    u["a"][[1, 2]] = u["a"][0] + 0.01  # three candidates in one basin
+    u["b"][[1, 2]] = u["b"][0]
+    pe = np.array([1.0, 1.2, 1.1, 30.0, 5.0, np.inf, 2.0, 9.0])
+    noise = {"a": rng.normal(size=(4,)), "b": rng.normal(size=(4, 2))}
+    s_np, pe_np = pick_starts(u, pe, noise, chains=4, xp=np)
+    s_j, pe_j = pick_starts({k: jnp.asarray(v) for k, v in u.items()}, jnp.asarray(pe),
+                            {k: jnp.asarray(v) for k, v in noise.items()}, chains=4)
+    for k in u:
+        np.testing.assert_allclose(np.asarray(s_j[k]), s_np[k])
+    np.testing.assert_array_equal(np.asarray(pe_j), pe_np)
+    # best first; the near-duplicates 1 and 2 are skipped for distinct basins 6 and 4;
+    # candidate 3 (29 nats worse) is not used; the fourth chain reuses the best again
+    base = u["a"][[0, 6, 4, 0]]
+    np.testing.assert_allclose(s_np["a"] - 0.05 * noise["a"], base)

@@ -26,36 +26,7 @@ DIMS = {
 }
 
 
-_PRELOAD: list = []
-
-
-def _import_arviz():
-    import arviz  # noqa: F401
-
-
-def preload() -> None:
-    """Start importing ArviZ in a background thread.
-
-    The import is ~4 s of pure-Python work here; ``calibrate`` starts it before sampling so
-    that it overlaps JAX's compilation and sampling, which release the GIL. Its import-time
-    FutureWarning (ArviZ 0.23 announcing 1.0) is filtered for good: ``catch_warnings`` is
-    not thread-safe.
-    """
-    import sys
-    import threading
-
-    if _PRELOAD or "arviz" in sys.modules:
-        return
-    warnings.filterwarnings("ignore", category=FutureWarning, module="arviz")
-    warnings.filterwarnings("ignore", message=".*arviz.*", category=FutureWarning)
-    t = threading.Thread(target=_import_arviz, name="cembond-arviz-import", daemon=True)
-    _PRELOAD.append(t)
-    t.start()
-
-
 def az():
-    if _PRELOAD:
-        _PRELOAD[0].join()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
         import arviz

@@ -149,10 +149,8 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     """Calibrate the model on I_c(t) and strength tables; returns posterior + diagnostics."""
     import jax
 
-    from ._arviz import build_idata, diagnostics_text, preload, summary_frame
+    from ._arviz import build_idata, diagnostics_text, summary_frame
     from ._runner import run_nuts
-
-    preload()  # ArviZ's import overlaps compilation and sampling
 
     config = dict(config or {})
     check_config(config)

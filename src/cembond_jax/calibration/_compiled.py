@@ -104,7 +104,7 @@ class SamplerSettings:
     draws: int = 300
     target_accept: float = 0.8
     max_tree_depth: int = 10
-    dense_mass: bool = True
+    dense_mass: bool = False
     n_opt: int = 8
     init_steps: int = 300
     forward_mode: bool = False

@@ -31,7 +31,7 @@ class RunConfig:
     seed: int = 0
     target_accept: float = 0.8
     max_tree_depth: int = 10
-    dense_mass: bool = True  # measured: 2.7x fewer leapfrog steps (docs/calibration.md §3)
+    dense_mass: bool = False  # dense: faster on the reference campaign, but see docs §3
     chain_method: str = "auto"
     n_nodes: int = DEFAULT_N_NODES
     smoothing: float = 0.002
