@@ -162,10 +162,44 @@ def numpy_model(data, priors, n_nodes: int, smoothing: float):
     return names, log_post
 
 
-def emcee_run(post_nc: Path, seconds: float, seed: int = 0) -> dict:
+def posterior_matrix(post, n_series: int) -> np.ndarray:
+    """NUTS draws as rows in ``numpy_model``'s parameter order (i_T, D, t_T, k, σ_L,
+    [σ_Ic], σ_log)."""
+    cols = [post["i_T"].values.ravel()[:, None], post["D_mm2_per_h"].values.reshape(-1, n_series),
+            post["t_T_h"].values.reshape(-1, n_series), post["k"].values.ravel()[:, None],
+            post["sigma_L_kPa"].values.ravel()[:, None]]
+    if "sigma_Ic" in post:
+        cols.append(post["sigma_Ic"].values.ravel()[:, None])
+    cols.append(post["sigma_log"].values.ravel()[:, None])
+    return np.hstack(cols)
+
+
+def run_emcee(log_post, draws: np.ndarray, seconds: float, min_steps: int, seed: int):
+    """emcee with ``2·ndim + 2`` walkers started from NUTS draws (the posterior bulk, a
+    favourable start), for about ``seconds``. Returns the chain (steps, walkers, ndim) and
+    the run's numbers."""
     import emcee
 
-    from cembond_jax.calibration._arviz import az, from_netcdf
+    ndim = draws.shape[1]
+    nw = 2 * ndim + 2
+    rng = np.random.default_rng(seed)
+    p0 = draws[rng.choice(draws.shape[0], nw, replace=False)]
+    t0 = time.perf_counter()
+    lp0 = np.array([log_post(x) for x in p0])
+    t_eval = (time.perf_counter() - t0) / nw
+    sampler = emcee.EnsembleSampler(nw, ndim, log_post)
+    n_steps = max(min_steps, int(seconds / (t_eval * nw)))
+    t0 = time.perf_counter()
+    sampler.run_mcmc(p0, n_steps, progress=False)
+    wall = time.perf_counter() - t0
+    return sampler.get_chain(), {"walkers": nw, "steps": n_steps, "wall_s": wall,
+                                 "s_per_logpost": t_eval,
+                                 "lp0_finite": bool(np.all(np.isfinite(lp0)))}
+
+
+def emcee_run(post_nc: Path, seconds: float, seed: int = 0) -> dict:
+
+    from cembond_jax.calibration._arviz import from_netcdf
     from cembond_jax.calibration._calibrate import sigma_L_center
     from cembond_jax.calibration._cli import _campaign_inputs
     from cembond_jax.calibration._model import prepare_data
@@ -178,39 +212,18 @@ def emcee_run(post_nc: Path, seconds: float, seed: int = 0) -> dict:
     idata = from_netcdf(post_nc)
     n_nodes = int(idata.posterior.attrs["n_nodes"])
     names, log_post = numpy_model(data, priors, n_nodes, float(idata.posterior.attrs["smoothing"]))
-    p = idata.posterior
-    cols = [p["i_T"].values.ravel()[:, None], p["D_mm2_per_h"].values.reshape(-1, len(data.series)),
-            p["t_T_h"].values.reshape(-1, len(data.series)), p["k"].values.ravel()[:, None],
-            p["sigma_L_kPa"].values.ravel()[:, None]]
-    if "sigma_Ic" in p:
-        cols.append(p["sigma_Ic"].values.ravel()[:, None])
-    cols.append(p["sigma_log"].values.ravel()[:, None])
-    draws = np.hstack(cols)
-    ndim = draws.shape[1]
-    nw = 2 * ndim + 2
-    rng = np.random.default_rng(seed)
-    p0 = draws[rng.choice(draws.shape[0], nw, replace=False)]  # start in the posterior bulk
-    t0 = time.perf_counter()
-    lp0 = np.array([log_post(x) for x in p0])
-    t_eval = (time.perf_counter() - t0) / nw
-    sampler = emcee.EnsembleSampler(nw, ndim, log_post)
-    n_steps = max(10, int(seconds / (t_eval * nw)))
-    t0 = time.perf_counter()
-    sampler.run_mcmc(p0, n_steps, progress=False)
-    wall = time.perf_counter() - t0
-    chain = sampler.get_chain()  # (steps, walkers, ndim)
+    chain, run = run_emcee(log_post, posterior_matrix(idata.posterior, len(data.series)),
+                           seconds, 10, seed)
     half = chain[chain.shape[0] // 2:]
-    ess = []
-    for j in range(ndim):
-        x = np.swapaxes(half[:, :, j], 0, 1)  # walkers as chains
-        ess.append(float(az().ess(x, method="bulk")))
-    return {"walkers": nw, "steps": n_steps, "wall_s": wall, "s_per_logpost": t_eval,
+    ess = [float(az_ess(np.swapaxes(half[:, :, j], 0, 1)))  # walkers as chains
+           for j in range(chain.shape[2])]
+    wall = run["wall_s"]
+    return {**run,
             "min_ess_bulk_2nd_half": float(np.min(ess)),
-            "lp0_finite": bool(np.all(np.isfinite(lp0))),
             "ess_per_s": float(np.min(ess)) / wall,
             # every log-posterior evaluation yields at most one independent draw: an upper
             # bound on emcee's ESS/s whatever its autocorrelation time
-            "max_samples_per_s": nw * n_steps / wall,
+            "max_samples_per_s": run["walkers"] * run["steps"] / wall,
             "note": "ESS of walkers treated as chains over the second half, started from "
             "independent NUTS posterior draws: for runs shorter than the autocorrelation "
             "time it reflects the start, not the sampler; use max_samples_per_s as the bound"}
@@ -238,23 +251,10 @@ def emcee_direct(seconds: float, seed: int = 0) -> dict:
     nuts_ess = float(cal.numbers["min_ess_bulk"])
     data, priors = cal.data, cal.priors
     names, log_post = numpy_model(data, priors, cal.result.cfg.n_nodes, cal.result.cfg.smoothing)
-    p = cal.idata.posterior
-    draws = np.column_stack([p["i_T"].values.ravel(), p["D_mm2_per_h"].values.ravel(),
-                             p["t_T_h"].values.ravel(), p["k"].values.ravel(),
-                             p["sigma_L_kPa"].values.ravel(), p["sigma_log"].values.ravel()])
-    ndim = draws.shape[1]
-    nw = 2 * ndim + 2
-    rng = np.random.default_rng(seed)
-    p0 = draws[rng.choice(draws.shape[0], nw, replace=False)]
-    t1 = time.perf_counter()
-    lp0 = np.array([log_post(x) for x in p0])
-    t_eval = (time.perf_counter() - t1) / nw
-    sampler = emcee.EnsembleSampler(nw, ndim, log_post)
-    n_steps = max(30, int(seconds / (t_eval * nw)))
-    t1 = time.perf_counter()
-    sampler.run_mcmc(p0, n_steps, progress=False)
-    wall = time.perf_counter() - t1
-    chain = sampler.get_chain()[n_steps // 3:]
+    chain, run = run_emcee(log_post, posterior_matrix(cal.idata.posterior, 1), seconds, 30,
+                           seed)
+    chain = chain[run["steps"] // 3:]
+    nw, ndim, wall = run["walkers"], chain.shape[2], run["wall_s"]
     tau = emcee.autocorr.integrated_time(chain, tol=0)
     kept = chain.shape[0]
     ess = nw * kept / np.max(tau)
@@ -263,11 +263,10 @@ def emcee_direct(seconds: float, seed: int = 0) -> dict:
         "nuts": {"wall_s": nuts_wall, "min_ess_bulk": nuts_ess,
                  "ess_per_s": nuts_ess / nuts_wall, "max_r_hat": cal.numbers["max_r_hat"],
                  "divergences": cal.numbers["divergences"]},
-        "emcee": {"walkers": nw, "steps": n_steps, "wall_s": wall, "s_per_logpost": t_eval,
-                  "tau_max": float(np.max(tau)), "tau": tau.tolist(),
+        "emcee": {**run, "tau_max": float(np.max(tau)), "tau": tau.tolist(),
                   "kept_steps_over_tau": kept / float(np.max(tau)),
                   "ess_from_tau": ess, "ess_bulk_arviz_walkers_as_chains": ess_az,
-                  "ess_per_s": ess / wall, "lp0_finite": bool(np.all(np.isfinite(lp0)))},
+                  "ess_per_s": ess / wall},
         "ratio_ess_per_s": (nuts_ess / nuts_wall) / (ess / wall),
         "note": "emcee's τ is reliable when kept_steps_over_tau >= 50 (emcee docs); "
         "NUTS wall includes compilation, emcee's excludes nothing it needs",

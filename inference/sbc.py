@@ -52,10 +52,11 @@ def main() -> None:
     from scipy import stats
 
     import cembond_jax._jax  # noqa: F401  (float64)
-    from cembond_jax.calibration._compiled import SamplerSettings, compiled_sampler
+    from cembond_jax.calibration._compiled import compiled_sampler
     from cembond_jax.calibration._model import calibration_model, forward, prepare_data
     from cembond_jax.calibration._modes import flatten_draws, mode_weights, weighted_resample
-    from cembond_jax.calibration._priors import build_priors, numpy_draws, numpy_unconstrain
+    from cembond_jax.calibration._priors import build_priors, numpy_draws
+    from cembond_jax.calibration._runner import RunConfig, start_candidates
     from cembond_jax.calibration._synthetic import synthetic_tables
 
     priors = build_priors(None, 1.0)
@@ -64,21 +65,20 @@ def main() -> None:
     ic_se = data.ic_sd  # known standard errors (0.01/√3)
     rng = np.random.default_rng(args.seed)
 
+    # the CLI's settings (RunConfig defaults: N = 32, exact path, 256 start candidates,
+    # the best max(2·chains, 8) descended for 300 steps) with this study's chain lengths
+    cfg = RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws,
+                    dense_mass=args.dense_mass)
+    kw = cfg.model_kwargs()
     fwd = jax.jit(lambda i_T, D, t_T, k: forward(
-        i_T, D[None], t_T[None], k, jnp.asarray(data.times), R_mm=data.R_mm, n_nodes=32,
-        smoothing=0.002, solver="exact")[:2])
+        i_T, D[None], t_T[None], k, jnp.asarray(data.times), R_mm=data.R_mm, **kw)[:2])
 
-    model = functools.partial(calibration_model, data, priors, n_nodes=32, smoothing=0.002,
-                              solver="exact")
+    model = functools.partial(calibration_model, data, priors, **kw)
 
     def wrapped(obs):
         return model(obs=obs)
 
-    # the CLI's defaults (RunConfig): 256 candidates, the best 8 descended for 300 steps
-    settings = SamplerSettings(chains=args.chains, warmup=args.warmup, draws=args.draws,
-                               n_opt=max(2 * args.chains, 8), init_steps=300,
-                               dense_mass=args.dense_mass)
-    run = compiled_sampler(wrapped, settings)
+    run = compiled_sampler(wrapped, cfg)
     ranks = {p: [] for p in PARAMS}
     ranks_equal = {p: [] for p in PARAMS}
     records, t0 = [], time.perf_counter()
@@ -93,10 +93,8 @@ def main() -> None:
             "sigma_obs": th["sigma_L_kPa"] * r[data.st_tidx]
             * np.exp(th["sigma_log"] * rng.standard_normal(data.st_tidx.size)),
         }
-        cand = {}
-        for p in PARAMS:
-            shape = (256, 1) if p in ("D_mm2_per_h", "t_T_h") else (256,)
-            cand[p] = jnp.asarray(numpy_unconstrain(priors[p], numpy_draws(priors[p], shape, rng)))
+        cand = {k: jnp.asarray(v) for k, v in
+                start_candidates(data, priors, cfg.init_candidates, rng).items()}
         out = run(jax.random.PRNGKey(args.seed * 100003 + i),
                   {k: jnp.asarray(v) for k, v in obs.items()}, cand)
         s = {p: np.asarray(out["samples"][p]).reshape(args.chains, args.draws) for p in PARAMS}

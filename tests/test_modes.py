@@ -5,12 +5,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cembond_jax.calibration._compiled import SamplerSettings, compiled_sampler, search_starts
+from cembond_jax.calibration._compiled import compiled_sampler, search_starts
 from cembond_jax.calibration._modes import (
     gelfand_dey_log_mass,
     mode_weights,
     systematic_index,
 )
+from cembond_jax.calibration._runner import RunConfig
 
 D = 3
 
@@ -86,8 +87,7 @@ def test_compiled_sampler_compiles_once_and_recovers_a_normal_mean():
         with numpyro.plate("n", obs.shape[0]):
             numpyro.sample("y", dist.Normal(mu, 1.0), obs=obs)
 
-    run = compiled_sampler(model, SamplerSettings(chains=2, warmup=200, draws=400, n_opt=4,
-                                                  init_steps=50))
+    run = compiled_sampler(model, RunConfig(chains=2, warmup=200, draws=400, init_steps=50))
     rng = np.random.default_rng(0)
     cand = {"mu": jnp.asarray(rng.normal(0, 10, 16))}
     for i, true in enumerate((1.5, -3.0)):

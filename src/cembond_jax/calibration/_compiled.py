@@ -10,8 +10,6 @@ function of ``(key, obs, candidates)``, compiled once per design.
 
 from __future__ import annotations
 
-import dataclasses
-
 
 def descender(potential, *, steps: int, forward_mode: bool = False, lr: float = 0.05):
     """``descend(u) -> (u, potential)``: ``steps`` Adam steps on one start (pure JAX)."""
@@ -97,21 +95,12 @@ def search_starts(potential, cand: dict, key, *, chains: int, n_opt: int, steps:
                        basin_sep=basin_sep, jitter=jitter)
 
 
-@dataclasses.dataclass(frozen=True)
-class SamplerSettings:
-    chains: int = 2
-    warmup: int = 300
-    draws: int = 300
-    target_accept: float = 0.8
-    max_tree_depth: int = 10
-    dense_mass: bool = False
-    n_opt: int = 8
-    init_steps: int = 300
-    forward_mode: bool = False
-
-
-def compiled_sampler(model, settings: SamplerSettings):
+def compiled_sampler(model, cfg):
     """``run(key, obs, cand) -> dict`` for a NumPyro ``model(obs)`` of fixed shapes.
+
+    ``cfg``: the CLI's :class:`~._runner.RunConfig` (chains, warmup, draws, target_accept,
+    max_tree_depth, dense_mass, init_steps, n_opt; forward-mode gradients for diffrax), so
+    that a study runs the calibration's own sampler settings.
 
     ``cand``: unconstrained start candidates (:func:`search_starts`). The result holds the
     constrained draws ``samples[site]`` (chains, draws, ...), ``diverging`` (chains, draws),
@@ -124,7 +113,7 @@ def compiled_sampler(model, settings: SamplerSettings):
     from numpyro.infer.hmc import hmc
     from numpyro.infer.util import constrain_fn, potential_energy
 
-    st = settings
+    forward_mode = cfg.solver == "diffrax"
 
     def potential_gen(obs):
         return lambda z: potential_energy(model, (obs,), {}, z)
@@ -133,15 +122,15 @@ def compiled_sampler(model, settings: SamplerSettings):
 
     def run(key, obs, cand):
         k_init, k_chain = jax.random.split(key)
-        starts, pe = search_starts(potential_gen(obs), cand, k_init, chains=st.chains,
-                                   n_opt=st.n_opt, steps=st.init_steps,
-                                   forward_mode=st.forward_mode)
+        starts, pe = search_starts(potential_gen(obs), cand, k_init, chains=cfg.chains,
+                                   n_opt=cfg.n_opt, steps=cfg.init_steps,
+                                   forward_mode=forward_mode)
 
         def chain(args):
             z0, k = args
-            state = init_kernel(z0, st.warmup, target_accept_prob=st.target_accept,
-                                max_tree_depth=st.max_tree_depth, dense_mass=st.dense_mass,
-                                forward_mode_differentiation=st.forward_mode,
+            state = init_kernel(z0, cfg.warmup, target_accept_prob=cfg.target_accept,
+                                max_tree_depth=cfg.max_tree_depth, dense_mass=cfg.dense_mass,
+                                forward_mode_differentiation=forward_mode,
                                 model_args=(obs,), rng_key=k)
 
             def step(s, _):
@@ -149,12 +138,12 @@ def compiled_sampler(model, settings: SamplerSettings):
                 return s, (s.z, s.potential_energy, s.diverging, s.num_steps)
 
             state, _ = jax.lax.scan(lambda s, _: (sample_kernel(s, model_args=(obs,)), None),
-                                    state, None, length=st.warmup)
-            _, (z, pe, div, nsteps) = jax.lax.scan(step, state, None, length=st.draws)
+                                    state, None, length=cfg.warmup)
+            _, (z, pe, div, nsteps) = jax.lax.scan(step, state, None, length=cfg.draws)
             x = jax.vmap(lambda zz: constrain_fn(model, (obs,), {}, zz))(z)
             return x, z, pe, div, nsteps
 
-        keys = jax.random.split(k_chain, st.chains)
+        keys = jax.random.split(k_chain, cfg.chains)
         samples, z, pe_draws, div, nsteps = jax.lax.map(chain, (starts, keys))
         return {"samples": samples, "z": z, "potential_energy": pe_draws, "diverging": div,
                 "num_steps": nsteps, "init_pe": pe}

@@ -66,6 +66,11 @@ class RunConfig:
         if not 1 <= int(self.max_tree_depth) <= 15:
             raise UserError(f"max_tree_depth must be in 1..15, got {self.max_tree_depth!r}")
 
+    @property
+    def n_opt(self) -> int:
+        """How many of the best start candidates the start search descends."""
+        return max(2 * self.chains, 8)
+
     def model_kwargs(self) -> dict:
         kw = dict(n_nodes=self.n_nodes, smoothing=float(self.smoothing), solver=self.solver)
         if self.solver == "diffrax":
@@ -112,37 +117,23 @@ def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
     """Unconstrained starting points, one per chain, robust to bad starts.
 
     ``init_candidates`` prior draws (NumPy) are scored by their potential (a failed solve
-    scores +∞), the best ``max(2·chains, 8)`` descended by Adam for ``init_steps`` steps
-    (:func:`~._compiled.descender`), and the chains started in distinct basins within
-    10 nats of the best where the search found several (:func:`~._compiled.pick_starts`),
-    so that a second mode gets a chain and :func:`~._modes.mode_weights` can weigh it.
+    scores +∞), the best ``cfg.n_opt`` (``max(2·chains, 8)``) descended by Adam for
+    ``init_steps`` steps (:func:`~._compiled.descender`), and the chains started in
+    distinct basins within 10 nats of the best where the search found several
+    (:func:`~._compiled.pick_starts`), so that a second mode gets a chain and
+    :func:`~._modes.mode_weights` can weigh it.
     """
     import jax
     import jax.numpy as jnp
     from numpyro.infer.util import potential_energy
 
-    from ._priors import numpy_draws, numpy_unconstrain
-
     kw = cfg.model_kwargs()
-    n = cfg.init_candidates
-    S = len(data.series)
-    sites = _latent_sites(data)
     rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
-    draws, unc = {}, {}
-    for name in sites:
-        if name == "I_c_true":  # start near the measured I_c of each sample
-            obs = np.clip(data.st_ic_obs[data.latent_rows], 0.02, 0.98)
-            draws[name] = np.broadcast_to(obs, (n, obs.size)).copy()
-            unc[name] = np.log(draws[name] / (1.0 - draws[name]))
-            continue
-        shape = (n, S) if name in ("D_mm2_per_h", "t_T_h") else (n,)
-        draws[name] = numpy_draws(priors[name], shape, rng)
-        unc[name] = numpy_unconstrain(priors[name], draws[name])
+    unc = start_candidates(data, priors, cfg.init_candidates, rng)
 
     def potential(u):
         return potential_energy(calibration_model, (data, priors), kw, u)
 
-    n_opt = max(2 * cfg.chains, 8)
     # two small compiled functions (scoring, one descent) and a NumPy pick compile faster
     # here than search_starts as one program (reference campaign: 4.8 s vs 8.8 s)
     t0 = time.perf_counter()
@@ -153,7 +144,7 @@ def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
     if not np.any(np.isfinite(pe0)):
         raise UserError("no valid starting point: every prior draw gives a non-finite "
                         "likelihood (check the data units and the priors)")
-    top = np.argsort(pe0)[:n_opt]
+    top = np.argsort(pe0)[:cfg.n_opt]
     top = top[np.isfinite(pe0[top])]
     descend = jax.jit(descender(potential, steps=cfg.init_steps,
                                 forward_mode=cfg.solver == "diffrax"))
@@ -167,6 +158,33 @@ def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
     if not np.isfinite(pe[0]):
         raise UserError("no valid starting point: the optimisation from every start failed")
     return starts
+
+
+def _unconstrain(name: str, priors: dict, x) -> np.ndarray:
+    """A latent site's values in the unconstrained coordinate NUTS samples."""
+    from ._priors import numpy_unconstrain
+
+    if name == "I_c_true":  # Uniform(0, 1): logit
+        y = np.clip(np.asarray(x, float), 1e-12, 1 - 1e-12)
+        return np.log(y) - np.log1p(-y)
+    return numpy_unconstrain(priors[name], x)
+
+
+def start_candidates(data: ModelData, priors: dict, n: int, rng) -> dict:
+    """``n`` unconstrained start candidates per latent site: prior draws (NumPy, no
+    compilation), and the measured I_c of each sample for its latent true index."""
+    from ._priors import PER_SERIES, numpy_draws
+
+    S = len(data.series)
+    out = {}
+    for name in _latent_sites(data):
+        if name == "I_c_true":  # start near the measured I_c of each sample
+            obs = np.clip(data.st_ic_obs[data.latent_rows], 0.02, 0.98)
+            x = np.broadcast_to(obs, (n, obs.size)).copy()
+        else:
+            x = numpy_draws(priors[name], (n, S) if name in PER_SERIES else (n,), rng)
+        out[name] = _unconstrain(name, priors, x)
+    return out
 
 
 def _log(msg: str) -> None:
@@ -245,14 +263,6 @@ def run_nuts(data: ModelData, priors: dict, cfg: RunConfig) -> RunResult:
 def find_modes(data: ModelData, priors: dict, samples: dict, potential_energy):
     """Modes among the chains and their mass (eqs. W1–W2) from the constrained draws."""
     from ._modes import flatten_draws, mode_weights
-    from ._priors import numpy_unconstrain
 
-    z = {}
-    for name in _latent_sites(data):
-        x = np.asarray(samples[name], float)
-        if name == "I_c_true":
-            y = np.clip(x, 1e-12, 1 - 1e-12)
-            z[name] = np.log(y) - np.log1p(-y)
-        else:
-            z[name] = numpy_unconstrain(priors[name], x)
+    z = {name: _unconstrain(name, priors, samples[name]) for name in _latent_sites(data)}
     return mode_weights(flatten_draws(z), np.asarray(potential_energy, float))
