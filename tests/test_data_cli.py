@@ -103,7 +103,8 @@ def test_convert_keeps_other_files(capsys, samples, tmp_path):
     out_dir.mkdir()
     (out_dir / "notes.txt").write_text("mine")
     assert run(capsys, "convert", samples, "--out", out_dir)[0] == 0
-    assert sorted(p.name for p in out_dir.iterdir()) == ["ic_time.csv", "notes.txt", "strength.csv"]
+    names = sorted(p.name for p in out_dir.iterdir())
+    assert names == [".cembond-outputs.json", "ic_time.csv", "notes.txt", "strength.csv"]
 
 
 def test_convert_bad_option(capsys, samples, tmp_path):

@@ -8,6 +8,7 @@ import sys
 import typer
 
 from ._errors import UserError
+from ._limits import check_limit
 
 
 def parse_times(text: str, option: str) -> list[float]:
@@ -21,22 +22,37 @@ def parse_times(text: str, option: str) -> list[float]:
             raise UserError(f"{option}: {text!r} is not start:stop:n") from None
         if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b and n >= 2):
             raise UserError(f"{option}: need 0 <= start < stop and n >= 2, got {text!r}")
+        check_limit("times", n, option)
+        check_limit("t_h", b, option)
         return [a + (b - a) * i / (n - 1) for i in range(n)]
     out = []
-    for item in text.split(","):
+    items = text.split(",")
+    for item in items:
         item = item.strip()
         if not item:
-            continue
+            raise UserError(f"{option}: empty item in {text!r} (two commas in a row?)")
         try:
             v = float(item)
         except ValueError:
             raise UserError(f"{option}: {item!r} is not a number") from None
         if not math.isfinite(v) or v < 0:
             raise UserError(f"{option}: times must be finite and >= 0 h, got {item}")
+        check_limit("t_h", v, option)
         out.append(v)
     if not out:
         raise UserError(f"{option}: no times given")
+    check_limit("times", len(out), option)
     return out
+
+
+MIN_NODES = 4
+
+
+def check_n_nodes(n_nodes: int, option: str = "--n-nodes") -> None:
+    """The radial grid of every command: N >= 4 cells, at most the ``n_nodes`` limit."""
+    if isinstance(n_nodes, bool) or not isinstance(n_nodes, int) or n_nodes < MIN_NODES:
+        raise UserError(f"{option} must be an integer >= {MIN_NODES}, got {n_nodes!r}")
+    check_limit("n_nodes", n_nodes, option)
 
 
 def _format_rows(header: str, rows) -> str:
@@ -61,6 +77,9 @@ def simulate_cmd(
         0.002, "--smoothing", help="Heaviside smoothing width eps (0 = sharp)."
     ),
     out: str = typer.Option(None, "--out", help="Output CSV (stdout when absent)."),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace an existing file that cembond did not write."
+    ),
     profile_times: str = typer.Option(
         None, "--profile-times", help="Times (h) of radial profiles i_c(r)."
     ),
@@ -80,6 +99,8 @@ def simulate_cmd(
             raise UserError(f"--t-end must be > 0 h, got {t_end}")
         if n_times < 2:
             raise UserError(f"--n-times must be >= 2, got {n_times}")
+        check_limit("t_h", t_end, "--t-end")
+        check_limit("times", n_times, "--n-times")
         t = [t_end * i / (n_times - 1) for i in range(n_times)]
     if solver not in ("exact", "diffrax"):
         raise UserError(f"--solver must be exact or diffrax, got {solver!r}")
@@ -87,17 +108,20 @@ def simulate_cmd(
         raise UserError(f"--law must be field or front, got {law!r}")
     if not math.isfinite(smoothing) or smoothing < 0:
         raise UserError(f"--smoothing must be >= 0, got {smoothing}")
-    if n_nodes < 2:
-        raise UserError(f"--n-nodes must be an integer >= 2, got {n_nodes}")
+    check_n_nodes(n_nodes)
     if (profile_times is None) != (profile_out is None):
         raise UserError("--profile-times and --profile-out go together")
     t_prof = parse_times(profile_times, "--profile-times") if profile_times else None
     if solver == "diffrax":
         t = sorted(t)
+    from ._outputs import OutputPlan
+
+    plan = OutputPlan("simulate", overwrite=overwrite)
+    out_p = plan.file(out, "--out") if out is not None else None
+    prof_p = plan.file(profile_out, "--profile-out") if profile_out is not None else None
 
     import numpy as np
 
-    from ._io import atomic_write_text
     from ._params import Params
     from ._simulate import simulate
 
@@ -120,12 +144,15 @@ def simulate_cmd(
         prof_text = _format_rows("t_h,r_mm,i_c", prows)
 
     # Write only after everything is computed: an error leaves no output file.
-    if out is None:
+    files = {}
+    if out_p is None:
         sys.stdout.write(text)
     else:
-        atomic_write_text(out, text)
-    if prof_text is not None:
-        atomic_write_text(profile_out, prof_text)
+        files[out_p] = text
+    if prof_p is not None:
+        files[prof_p] = prof_text
+    if files:
+        plan.write_files(files)
 
 
 def register(app: typer.Typer) -> None:

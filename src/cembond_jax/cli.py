@@ -7,7 +7,12 @@ exit code 2 and no traceback (see :func:`main`).
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
 import sys
+import threading
+from typing import Annotated
 
 import typer
 
@@ -25,8 +30,21 @@ app = typer.Typer(
 
 
 @app.callback()
-def _root() -> None:
+def _root(
+    limit: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--limit", metavar="NAME=VALUE",
+            help="Lift a resource limit for this run, e.g. n_nodes=4096 (limits: n_nodes, "
+            "times, t_h, draws, iters, rows, samples, chains; docs/data.md §8).",
+        ),
+    ] = None,
+) -> None:
     """Liquid-to-solid bonding in drying granular media (units: h, mm, mm^2/h, kPa)."""
+    from ._limits import lift, reset
+
+    reset()
+    lift(limit)
 
 
 def _register() -> None:
@@ -48,19 +66,20 @@ def _usage_error_class():
     return next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run the CLI on ``argv`` (default: ``sys.argv[1:]``) and return the exit status."""
-    from ._errors import UserError
+def _run_command(argv) -> int:
+    """The command itself (in the worker thread): parse, run, map errors to exit codes."""
+    from ._errors import UserError, one_line, print_warnings
 
     usage_error = _usage_error_class()
     try:
-        rv = app(args=argv, prog_name="cembond", standalone_mode=False)
+        with print_warnings():
+            rv = app(args=argv, prog_name="cembond", standalone_mode=False)
     except usage_error as exc:
         msg = exc.format_message().replace("\n", " ")
         print(f"error: {msg}", file=sys.stderr)
         return 2
     except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {one_line(str(exc))}", file=sys.stderr)
         return 2
     except FileNotFoundError as exc:
         print(f"error: {exc.filename}: no such file", file=sys.stderr)
@@ -76,6 +95,62 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         raise
     return int(rv or 0)
+
+
+_SIGNAL_EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
+def _interrupted(signum, frame) -> None:  # noqa: ARG001
+    """Ctrl-C / SIGTERM: remove every uncommitted output, say so, exit at once.
+
+    ``os._exit`` skips the interpreter's teardown, which with XLA threads still computing
+    (parallel chains on several CPU devices) is what used to crash with a segfault.
+    """
+    from ._io import cleanup_uncommitted
+
+    cleanup_uncommitted()  # waits for a rename in progress, then removes temporaries
+    with contextlib.suppress(Exception):
+        sys.stdout.flush()
+    os.write(2, b"error: interrupted\n")
+    os._exit(_SIGNAL_EXIT.get(signum, 130))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI on ``argv`` (default: ``sys.argv[1:]``) and return the exit status.
+
+    The command runs in a worker thread while the main thread waits for it and handles
+    SIGINT and SIGTERM (:func:`_interrupted`): the numerics can sit in one long XLA call,
+    during which a Python signal handler in that thread would not run.
+    """
+    from ._outputs import release_all
+
+    in_main = threading.current_thread() is threading.main_thread()
+    if not in_main:  # e.g. called from a thread of a test: no signal handling
+        try:
+            return _run_command(argv)
+        finally:
+            release_all()
+    old = {s: signal.signal(s, _interrupted) for s in _SIGNAL_EXIT}
+    result: dict = {}
+
+    def target():
+        try:
+            result["rc"] = _run_command(argv)
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the main thread
+            result["exc"] = exc
+
+    worker = threading.Thread(target=target, name="cembond-command", daemon=True)
+    try:
+        worker.start()
+        while worker.is_alive():
+            worker.join(0.2)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        release_all()
+    if "exc" in result:
+        raise result["exc"]
+    return result["rc"]
 
 
 def run() -> None:

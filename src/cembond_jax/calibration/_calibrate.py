@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import json
 import math
 import time
 from pathlib import Path
@@ -242,29 +241,29 @@ def _loglik_and_predictive(data, priors, kw, flat, key):
     return both(flat, key)
 
 
-def write_outputs(cal: Calibration, out_dir, *, figures: bool = True) -> Path:
-    """Write posterior.nc, summary.csv, diagnostics.txt, run.json and figures atomically."""
-    from .._io import atomic_dir
+def write_outputs(cal: Calibration, out_dir, *, figures: bool = True, plan=None) -> Path:
+    """Write posterior.nc, summary.csv, diagnostics.txt, run.json and figures atomically.
+
+    ``out_dir`` follows the output policy (:mod:`cembond_jax._outputs`): it may be new, an
+    empty folder or an earlier, unchanged output of ``cembond calibrate``; ``plan`` is the
+    :class:`~cembond_jax._outputs.OutputPlan` that checked it (made here when None).
+    """
+    from .._io import strict_json
+    from .._outputs import OutputPlan
     from ._arviz import to_netcdf
 
+    if plan is None:
+        plan = OutputPlan("calibrate")
+        out_dir = plan.folder(out_dir)
     out_dir = Path(out_dir)
-    with atomic_dir(out_dir) as tmp:
+    with plan.write_folder(out_dir) as tmp:
         to_netcdf(cal.idata, tmp / "posterior.nc")
         cal.summary.to_csv(tmp / "summary.csv", float_format="%.6g")
         (tmp / "diagnostics.txt").write_text(cal.diagnostics)
-        (tmp / "run.json").write_text(json.dumps(
-            {**{k: v for k, v in cal.attrs.items()}, "diagnostics": cal.numbers},
-            indent=2, default=_json_default))
+        (tmp / "run.json").write_text(strict_json(
+            {**cal.attrs, "diagnostics": cal.numbers}, indent=2) + "\n")
         if figures:
             from ._plots import calibration_figures
 
             calibration_figures(cal, tmp)
     return out_dir
-
-
-def _json_default(x):
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    return str(x)

@@ -80,7 +80,11 @@ def calibrate_cmd(
     chain_method: str = typer.Option(None, "--chain-method",
                                      help="auto | parallel | vectorized | sequential"),
     figures: bool = typer.Option(True, "--figures/--no-figures", help="Write figures."),
-    out: str = typer.Option(..., "--out", help="Output folder (written atomically)."),
+    out: str = typer.Option(..., "--out", help="Output folder (new, empty, or an earlier "
+                            "calibrate output; written atomically)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier output "
+                                   "folder even if files in it changed (never a folder "
+                                   "cembond did not write)."),
 ) -> None:
     """Bayesian calibration (NUTS) of i_T, D, t_T, k (and sigma_L) on drying + strength data.
 
@@ -90,8 +94,16 @@ def calibrate_cmd(
     import os
 
     os.environ.setdefault("EQX_ON_ERROR", "nan")
+    from .._outputs import OutputPlan
     from ._calibrate import run_config
 
+    inputs = [campaign, ic, strength, samples, config]
+    if not any(x is not None for x in (campaign, ic, strength, samples)):
+        from ..data import reference_campaign_path
+
+        inputs.append(reference_campaign_path())
+    plan = OutputPlan("calibrate", overwrite=overwrite, inputs=inputs)
+    out_dir = plan.folder(out, "--out")
     ic_t, st_t, meta, cfg = load_inputs(campaign, ic, strength, samples, config)
     rc = run_config(cfg, chains=chains, warmup=warmup, draws=draws, seed=seed, solver=solver,
                     chain_method=chain_method)
@@ -102,7 +114,7 @@ def calibrate_cmd(
     from ._calibrate import calibrate, write_outputs
 
     cal = calibrate(ic_t, st_t, metadata=meta, config=cfg, run=rc)
-    write_outputs(cal, out, figures=figures)
+    write_outputs(cal, out_dir, figures=figures, plan=plan)
     n = cal.numbers
     print(
         f"wrote {out}: {len(cal.summary)} parameters, {n['divergences']} divergences, "
@@ -123,6 +135,8 @@ def predict_cmd(
                                       help="Times (h) of the profiles i_c(r)."),
     figures: bool = typer.Option(True, "--figures/--no-figures", help="Write figures."),
     out: str = typer.Option(..., "--out", help="Output CSV of the time bands."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files that "
+                                   "cembond did not write."),
 ) -> None:
     """Posterior bands (median, 50/90/95 %) of I_c(t), sigma(t) and r_T(t), sigma(I_c), i_c(r).
 
@@ -131,13 +145,20 @@ def predict_cmd(
     """
     t = parse_times(times, "--times")
     pt = parse_times(profile_times, "--profile-times") if profile_times else None
-    out_p = Path(out)
-    if out_p.suffix.lower() != ".csv":
-        raise UserError(f"--out must be a .csv file, got {out}")
+    from .._outputs import OutputPlan
+
+    plan = OutputPlan("predict", overwrite=overwrite, inputs=[posterior])
+    out_p = plan.file(out, "--out")
+    stem = out_p.with_name(out_p.stem)
+    extra = {"sigma": plan.file(f"{stem}_sigma_vs_Ic.csv", "--out (sigma table)")}
+    if pt is not None:
+        extra["profiles"] = plan.file(f"{stem}_profiles.csv", "--out (profiles)")
+    if figures:
+        extra["figure"] = plan.file(f"{stem}_bands.png", "--out (figure)", suffixes=(".png",))
     from ._predict import load_posterior, write_predictions
 
     post = load_posterior(posterior)
-    paths = write_predictions(post, t, out_p, profile_times=pt, figures=figures)
+    paths = write_predictions(post, t, out_p, profile_times=pt, figures=figures, plan=plan)
     print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 
 import numpy as np
 
@@ -290,32 +291,35 @@ def attrs_json(post: PosteriorDraws, key: str, default=None):
 
 
 def write_predictions(post: PosteriorDraws, times, out, *, profile_times=None,
-                      figures: bool = True) -> list:
+                      figures: bool = True, plan=None) -> list:
     """Compute every band first, then write OUT, OUT_sigma_vs_Ic.csv, OUT_profiles.csv and
-    OUT_bands.png (each atomically). Returns the paths written."""
+    OUT_bands.png (all or none, under the output policy of ``plan``). Returns the paths."""
     from pathlib import Path
 
-    from .._io import atomic_path, atomic_write_text
+    from .._outputs import OutputPlan
 
     out = Path(out)
+    names = {"sigma": out.with_name(out.stem + "_sigma_vs_Ic.csv"),
+             "profiles": out.with_name(out.stem + "_profiles.csv"),
+             "figure": out.with_name(out.stem + "_bands.png")}
+    if plan is None:
+        plan = OutputPlan("predict")
+        out = plan.file(out)
+        names = {k: plan.file(v, suffixes=(".png",) if k == "figure" else (".csv",))
+                 for k, v in names.items()
+                 if (k != "profiles" or profile_times is not None) and (k != "figure" or figures)}
+    else:
+        names = {k: Path(os.path.abspath(v)) for k, v in names.items()}
+        out = Path(os.path.abspath(out))
     bands = time_bands(post, times)
     sig = sigma_vs_ic_band(post, n_draws=min(post.n, 1000))
     prof = profile_bands(post, profile_times) if profile_times is not None else None
-    texts = {out: bands_table(post, bands),
-             out.with_name(out.stem + "_sigma_vs_Ic.csv"): sigma_table(post, sig)}
+    contents = {out: bands_table(post, bands), names["sigma"]: sigma_table(post, sig)}
     if prof is not None:
-        texts[out.with_name(out.stem + "_profiles.csv")] = profile_table(post, prof)
-    fig = None
+        contents[names["profiles"]] = profile_table(post, prof)
     if figures:
         from ._plots import prediction_figure
 
         fig = prediction_figure(post, bands, sig, prof)
-    for p, txt in texts.items():
-        atomic_write_text(p, txt)
-    paths = list(texts)
-    if fig is not None:
-        p = out.with_name(out.stem + "_bands.png")
-        with atomic_path(p) as tmp:
-            fig.savefig(tmp, format="png", dpi=110)
-        paths.append(p)
-    return paths
+        contents[names["figure"]] = lambda tmp: fig.savefig(tmp, format="png", dpi=110)
+    return plan.write_files(contents)

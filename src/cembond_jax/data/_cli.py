@@ -6,31 +6,12 @@ Bad data raises :class:`~cembond_jax.UserError`; ``cembond_jax.cli.main`` prints
 
 from __future__ import annotations
 
-import contextlib
-import sys
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-
-@contextlib.contextmanager
-def _print_warnings():
-    """Show data warnings as ``warning: <message>`` lines on stderr (no source location)."""
-    import warnings
-
-    from .._errors import DataWarning
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", DataWarning)
-        try:
-            yield caught
-        finally:
-            for w in caught:
-                if issubclass(w.category, DataWarning):
-                    print(f"warning: {w.message}", file=sys.stderr)
-                else:
-                    warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+from .._errors import print_warnings
 
 
 def register(app: typer.Typer) -> None:
@@ -67,7 +48,7 @@ def register(app: typer.Typer) -> None:
         )
         from ._validate import fail
 
-        with _print_warnings() as caught:
+        with print_warnings() as caught:
             if not path.exists():
                 fail(str(path), "no such file or folder")
             if path.is_dir() or path.suffix == ".toml":
@@ -121,6 +102,10 @@ def register(app: typer.Typer) -> None:
                 "the initial water by 1.5 resolutions (rounding; I_c set to 1).",
             ),
         ] = 0.01,
+        overwrite: Annotated[
+            bool,
+            typer.Option("--overwrite", help="Replace existing tables cembond did not write."),
+        ] = False,
         strength_rows: Annotated[
             str,
             typer.Option(
@@ -131,14 +116,17 @@ def register(app: typer.Typer) -> None:
         ] = "sample",
     ) -> None:
         """Convert raw samples.csv records into ic_time.csv and strength.csv."""
-        from ._convert import convert_samples, write_conversion
+        from .._outputs import OutputPlan
+        from ._convert import conversion_paths, convert_samples, write_conversion
         from ._summary import summarize_conversion
 
-        with _print_warnings():
+        plan = OutputPlan("data convert", overwrite=overwrite, inputs=[samples])
+        conversion_paths(out, plan)
+        with print_warnings():
             conv = convert_samples(
                 samples, T_C=T_C, mass_resolution_g=mass_resolution_g, strength_rows=strength_rows
             )
-            ic_path, st_path = write_conversion(conv, out)
+            ic_path, st_path = write_conversion(conv, out, plan=plan)
             print(summarize_conversion(conv))
         print(f"wrote {ic_path} ({len(conv.ic)} rows) and {st_path} ({len(conv.strength)} rows)")
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import UserError
-from ._read import check_ic, check_strength, read_samples, render_ic, render_strength, write_texts
+from ._read import check_ic, check_strength, read_samples, render_ic, render_strength
 from ._tables import IcTable, SampleTable, StrengthTable
 from ._validate import Problems, fmt_rows, warn
 
@@ -300,15 +300,32 @@ def render_conversion(conversion: Conversion, *, header: tuple[str, ...] | list[
     return ic, st
 
 
-def write_conversion(
-    conversion: Conversion, out_dir: str | os.PathLike, *, header: tuple[str, ...] = ()
-) -> tuple[Path, Path]:
-    """Write ``ic_time.csv`` and ``strength.csv`` into ``out_dir`` (both or neither);
-    other files in ``out_dir`` are left alone. Returns the two paths."""
+def conversion_paths(out_dir: str | os.PathLike, plan) -> tuple[Path, Path]:
+    """Check and lock ``out_dir``/ic_time.csv and strength.csv under ``plan`` (an
+    :class:`~cembond_jax._outputs.OutputPlan`), before any work."""
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise UserError(f"{os.fspath(out)}: exists and is not a folder")
+    return (plan.file(out / "ic_time.csv", "--out"), plan.file(out / "strength.csv", "--out"))
+
+
+def write_conversion(
+    conversion: Conversion, out_dir: str | os.PathLike, *, header: tuple[str, ...] = (),
+    plan=None, overwrite: bool = False,
+) -> tuple[Path, Path]:
+    """Write ``ic_time.csv`` and ``strength.csv`` into ``out_dir`` (both or neither);
+    other files in ``out_dir`` are left alone. Existing tables are replaced only under the
+    output policy (:mod:`cembond_jax._outputs`: earlier, unchanged outputs of
+    ``cembond data convert``, or ``overwrite``). Returns the two paths."""
+    from .._outputs import OutputPlan
+
+    if plan is None:
+        plan = OutputPlan("data convert", overwrite=overwrite,
+                          inputs=[conversion.samples.source] if conversion.samples else [])
+        paths = conversion_paths(out_dir, plan)
+    else:  # checked by the caller's conversion_paths
+        out = Path(os.path.abspath(out_dir))
+        paths = (out / "ic_time.csv", out / "strength.csv")
     ic_text, st_text = render_conversion(conversion, header=header)
-    paths = (out / "ic_time.csv", out / "strength.csv")
-    write_texts({paths[0]: ic_text, paths[1]: st_text})
+    plan.write_files({paths[0]: ic_text, paths[1]: st_text})
     return paths

@@ -7,7 +7,6 @@ column and value. Suspicious but legal data gives a :class:`~cembond_jax.DataWar
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import math
@@ -16,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._io import atomic_path
+from .._io import atomic_files
 from ._tables import IcTable, SampleTable, StrengthTable
 from ._validate import (
     IC_SCHEMA,
@@ -297,10 +296,9 @@ def _write(path: PathLike, header_lines, columns: list[str], rows) -> None:
 def write_texts(texts: dict) -> None:
     """Write several files so that either all of them are replaced or none (each through a
     temporary file; the renames happen only once every file is written)."""
-    with contextlib.ExitStack() as stack:
+    with atomic_files(list(texts)) as tmps:
         for path, text in texts.items():
-            tmp = stack.enter_context(atomic_path(path))
-            tmp.write_bytes(text.encode("utf-8"))
+            tmps[Path(path)].write_bytes(text.encode("utf-8"))
 
 
 def ic_rows(table: IcTable):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 
 import typer
 
@@ -55,6 +56,8 @@ def design_cmd(
     solver: str = typer.Option("exact", "--solver", help="exact | diffrax (schedules)"),
     n_nodes: int = typer.Option(64, "--n-nodes", help="Radial cells of the MOL grid."),
     out: str = typer.Option("design.json", "--out", help="Output JSON."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files that "
+                                   "cembond did not write."),
     figure: str = typer.Option(
         None, "--figure", help="Figure path (default: --out with .png; 'none' to skip)."
     ),
@@ -65,8 +68,33 @@ def design_cmd(
     each constraint holds and the steps taken to --out (JSON), and a figure of the strength
     band over time at the optimum against the reference conditions.
     """
+    from .._cli_simulate import check_n_nodes
+    from .._limits import check_limit
+    from .._outputs import OutputPlan
     from ._conditions import parse_assignments, parse_vary
 
+    if not (math.isfinite(lr) and lr > 0):
+        raise UserError(f"--lr must be a number > 0, got {lr}")
+    if iters < 1:
+        raise UserError(f"--iters must be >= 1, got {iters}")
+    check_limit("iters", iters, "--iters")
+    if draws < 1:
+        raise UserError(f"--draws must be >= 1, got {draws}")
+    check_limit("draws", draws, "--draws")
+    if not (0.0 < prob < 1.0):
+        raise UserError(f"--prob must be in (0, 1), got {prob}")
+    if seed < 0:
+        raise UserError(f"--seed must be >= 0, got {seed}")
+    for name, v in (("--target-ratio", target_ratio), ("--target-kpa", target_kpa),
+                    ("--sensitivity", sensitivity)):
+        if v is not None and not math.isfinite(v):
+            raise UserError(f"{name} must be a finite number, got {v}")
+    check_n_nodes(n_nodes)
+    plan = OutputPlan("design", overwrite=overwrite, inputs=[posterior])
+    out_p = plan.file(out, "--out", suffixes=(".json",))
+    fig_arg = figure if figure is not None else os.path.splitext(out)[0] + ".png"
+    fig_p = (plan.file(fig_arg, "--figure", suffixes=(".png",))
+             if fig_arg.lower() != "none" else None)
     names = parse_vary(vary)
     b = parse_assignments(bounds, "--bounds", pairs=True)
     fx = parse_assignments(fix, "--fix", pairs=False)
@@ -82,11 +110,9 @@ def design_cmd(
     if schedule_steps >= 2 and objective == "min-time" and "time" not in fx and "time" not in names:
         raise UserError("a min-time schedule needs its horizon: --time H (or vary time)")
 
-    import json
-    import os
     import warnings
 
-    from .._io import atomic_path, atomic_write_text
+    from .._io import strict_json
     from ..physics._drying import DryingMap
     from ._conditions import DesignSpace
     from ._objectives import DesignProblem
@@ -135,10 +161,8 @@ def design_cmd(
             "d_law": d_law,
         },
     }
-    text = json.dumps(res.to_dict(), indent=2, default=float) + "\n"
-
-    fig_path = figure if figure is not None else os.path.splitext(out)[0] + ".png"
-    if fig_path.lower() != "none":
+    files = {out_p: strict_json(res.to_dict(), indent=2) + "\n"}
+    if fig_p is not None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             fig = _figure(problem, res)
@@ -146,9 +170,8 @@ def design_cmd(
                 from ..calibration._plots import label_synthetic
 
                 label_synthetic(fig, True)
-        with atomic_path(fig_path) as tmp:
-            fig.savefig(tmp, format="png", dpi=120)
-    atomic_write_text(out, text)
+        files[fig_p] = lambda tmp: fig.savefig(tmp, format="png", dpi=120)
+    plan.write_files(files)
     rep = res.report
     for c in rep["constraints"]:
         if not c["holds"]:

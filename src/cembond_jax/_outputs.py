@@ -1,0 +1,282 @@
+"""The output policy of every command (docs/data.md §7): nothing of the user's is lost.
+
+- An output that exists is replaced only when it is an earlier output of the **same**
+  command, unchanged since: a folder with the marker file :data:`MARKER` whose listed files
+  are all there is in it, with the checksums it recorded; a file listed, with its checksum,
+  in the :data:`REGISTRY` beside it. ``--overwrite`` also replaces a regular file or an
+  output folder that is not (or no longer) such an output; a folder cembond did not write,
+  a symbolic link, a device or any other non-regular file is never replaced.
+- An output never equals, contains or sits inside an input (data files, campaign folder,
+  config, posterior), and no two outputs of one run share a path.
+- Every output path is checked, and locked against a second run, **before** any work: a
+  second run into the same place fails at once. The locks are ``flock`` locks on files in
+  the temporary folder, released by the operating system when the process ends, however it
+  ends.
+
+:class:`OutputPlan` applies all of this; the writers themselves (:mod:`cembond_jax._io`)
+are atomic and interrupt-safe.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import fcntl
+import hashlib
+import json
+import os
+import stat
+import tempfile
+from pathlib import Path
+
+from ._errors import UserError
+from ._io import atomic_dir, atomic_files
+
+MARKER = ".cembond-output.json"
+"""Marker file of an output folder: the command that wrote it and its files' checksums."""
+REGISTRY = ".cembond-outputs.json"
+"""Beside file outputs: ``{file name: {"command", "sha256"}}`` of the files cembond wrote."""
+
+_HELD: dict = {}  # lock key -> open lock file of this process (the flock lives with it)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _absolute(path: Path) -> Path:
+    """``path`` made absolute with its existing part's symbolic links resolved."""
+    p = Path(os.path.abspath(path))
+    head, tail = p, []
+    while not head.exists() and head != head.parent:
+        tail.append(head.name)
+        head = head.parent
+    if p.is_symlink():  # the output itself: keep it visible as a link (refused below)
+        return p.parent.resolve() / p.name
+    return head.resolve().joinpath(*reversed(tail))
+
+
+def _inside(a: Path, b: Path) -> bool:
+    """``a`` is ``b`` or lies below it."""
+    return a == b or b in a.parents
+
+
+def _lock(target: Path, display: str, option: str) -> None:
+    """Take this process's exclusive lock on ``target``; a second run fails at once."""
+    d = Path(tempfile.gettempdir()) / "cembond-locks"
+    with contextlib.suppress(FileExistsError):
+        d.mkdir()
+        os.chmod(d, 0o1777)
+    key = _key(target)
+    if key in _HELD:
+        return
+    f = open(d / f"{key}.lock", "a+")  # noqa: SIM115 - held until the process ends
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        f.close()
+        raise UserError(f"{option} {display}: another cembond run is writing there now; "
+                        "wait for it or choose another path") from None
+    _HELD[key] = f
+
+
+def _read_json(p: Path):
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+
+
+def _folder_owner(p: Path, command: str) -> str | None:
+    """Why the existing folder ``p`` may not be replaced as an output of ``command`` (None:
+    it may)."""
+    names = sorted(x.name for x in p.iterdir())
+    if not names:
+        return None
+    marker = _read_json(p / MARKER) if MARKER in names else None
+    if not isinstance(marker, dict) or not isinstance(marker.get("files"), dict):
+        return "never"
+    if marker.get("command") != command:
+        return f"holds the output of `cembond {marker.get('command')}`"
+    files = marker["files"]
+    extra = [n for n in names if n != MARKER and n not in files]
+    if extra:
+        return f"holds files cembond did not write ({', '.join(extra[:3])})"
+    for name, digest in files.items():
+        q = p / name
+        if not q.is_file() or q.is_symlink() or _sha256(q) != digest:
+            return f"holds {name}, changed since cembond wrote it"
+    return None
+
+
+def _file_owner(p: Path, command: str) -> str | None:
+    reg = _read_json(p.parent / REGISTRY)
+    entry = reg.get(p.name) if isinstance(reg, dict) else None
+    if not isinstance(entry, dict):
+        return "was not written by cembond"
+    if entry.get("command") != command:
+        return f"was written by `cembond {entry.get('command')}`"
+    if entry.get("sha256") != _sha256(p):
+        return "was changed since cembond wrote it"
+    return None
+
+
+class OutputPlan:
+    """The outputs of one command run: checked and locked up front, written atomically.
+
+    Args:
+        command: the command's name (``"calibrate"``, ``"simulate"``, …), recorded in the
+            markers so that only the same command replaces its own outputs.
+        overwrite: ``--overwrite`` was given.
+        inputs: the paths the run reads; no output may equal, contain or sit inside one.
+    """
+
+    def __init__(self, command: str, *, overwrite: bool = False, inputs=()):
+        self.command = command
+        self.overwrite = overwrite
+        self.inputs = [(os.fspath(i), _absolute(Path(i))) for i in inputs if i is not None]
+        self._paths: dict[Path, str] = {}
+
+    # ---------------------------------------------------------------- checks
+    def _common(self, path, option: str, suffixes) -> tuple[Path, str]:
+        if path is None or str(path).strip() == "":
+            raise UserError(f"{option}: empty path")
+        display = os.fspath(path)
+        if "\x00" in display:
+            raise UserError(f"{option}: the path contains a NUL character")
+        target = _absolute(Path(display))
+        cwd = Path.cwd().resolve()
+        if _inside(cwd, target):
+            raise UserError(f"{option} {display} is the current folder or one above it: "
+                            "name a new file or folder")
+        if suffixes and target.suffix.lower() not in suffixes:
+            raise UserError(f"{option} {display}: must end in {' or '.join(suffixes)}")
+        head = target.parent
+        while not head.exists():
+            head = head.parent
+        if not head.is_dir():
+            raise UserError(f"{option} {display}: {head} is a file, not a folder")
+        if not os.access(head, os.W_OK | os.X_OK):
+            raise UserError(f"{option} {display}: cannot write in {head} (permission denied)")
+        for shown, inp in self.inputs:
+            if _inside(target, inp) or _inside(inp, target):
+                rel = "is" if target == inp else ("contains" if _inside(inp, target)
+                                                  else "lies inside")
+                raise UserError(f"{option} {display} {rel} the input {shown}: "
+                                "choose an output outside the inputs")
+        for other, opt in self._paths.items():
+            if _inside(target, other) or _inside(other, target):
+                raise UserError(f"{option} {display} collides with {opt} {other}: "
+                                "give the outputs different paths")
+        return target, display
+
+    def folder(self, path, option: str = "--out") -> Path:
+        """Check and lock an output folder; returns its absolute path."""
+        target, display = self._common(path, option, ())
+        if target.is_symlink():
+            raise UserError(f"{option} {display} is a symbolic link: never replaced")
+        if target.exists():
+            if not target.is_dir():
+                raise UserError(f"{option} {display} exists and is not a folder: "
+                                f"`cembond {self.command}` writes a folder")
+            why = _folder_owner(target, self.command)
+            if why == "never":
+                raise UserError(f"{option} {display} is a folder that cembond did not write: "
+                                "it is never replaced; choose a new folder")
+            if why is not None and not self.overwrite:
+                raise UserError(f"{option} {display} {why}: give --overwrite to replace it, "
+                                "or choose a new folder")
+        _lock(target, display, option)
+        self._paths[target] = option
+        return target
+
+    def file(self, path, option: str = "--out", suffixes=(".csv",)) -> Path:
+        """Check and lock an output file; returns its absolute path."""
+        target, display = self._common(path, option, suffixes)
+        if target.is_symlink():
+            raise UserError(f"{option} {display} is a symbolic link: never replaced")
+        if target.exists():
+            mode = target.stat().st_mode
+            if stat.S_ISDIR(mode):
+                raise UserError(f"{option} {display} is a folder: give a file name")
+            if not stat.S_ISREG(mode):
+                raise UserError(f"{option} {display} is not a regular file (a device or "
+                                "pipe): never replaced")
+            why = _file_owner(target, self.command)
+            if why is not None and not self.overwrite:
+                raise UserError(f"{option} {display} exists and {why}: give --overwrite to "
+                                "replace it, or choose another name")
+        _lock(target, display, option)
+        self._paths[target] = option
+        return target
+
+    # ---------------------------------------------------------------- writing
+    @contextlib.contextmanager
+    def write_folder(self, target: Path):
+        """Yield a temporary folder; on success it replaces ``target`` with a marker."""
+        self._recheck(target, folder=True)
+        with atomic_dir(target) as tmp:
+            yield tmp
+            files = {p.name: _sha256(p) for p in sorted(tmp.iterdir()) if p.is_file()}
+            marker = {"command": self.command, "files": files, "written":
+                      datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+            (tmp / MARKER).write_text(json.dumps(marker, indent=1) + "\n")
+
+    def write_files(self, contents: dict) -> list[Path]:
+        """Write ``{target: text | bytes | callable(tmp_path)}`` (all or none), registered."""
+        for t in contents:
+            self._recheck(t, folder=False)
+        with atomic_files(list(contents)) as tmps:
+            for t, c in contents.items():
+                if callable(c):
+                    c(tmps[t])
+                else:
+                    tmps[t].write_bytes(c.encode("utf-8") if isinstance(c, str) else c)
+            digests = {t: _sha256(tmps[t]) for t in contents}
+        self._register(digests)
+        return list(contents)
+
+    def _recheck(self, target: Path, *, folder: bool) -> None:
+        """The checks again at writing time: something may have appeared meanwhile."""
+        if target not in self._paths:
+            raise RuntimeError(f"{target} was not planned")  # a programming error
+        if target.exists() or target.is_symlink():
+            opt = self._paths[target]
+            del self._paths[target]
+            (self.folder if folder else self.file)(target, opt)
+
+    def _register(self, digests: dict) -> None:
+        by_dir: dict[Path, dict] = {}
+        for t, d in digests.items():
+            by_dir.setdefault(t.parent, {})[t.name] = {"command": self.command, "sha256": d}
+        for parent, entries in by_dir.items():
+            reg_path = parent / REGISTRY
+            _lock(reg_path, str(reg_path), "registry")  # one writer of the registry at once
+            reg = _read_json(reg_path) if reg_path.is_file() else None
+            reg = reg if isinstance(reg, dict) else {}
+            reg = {k: v for k, v in reg.items() if (parent / k).is_file()}
+            reg.update(entries)
+            with atomic_files([reg_path]) as tmps:
+                tmps[reg_path].write_text(json.dumps(reg, indent=1, sort_keys=True) + "\n")
+            _release(reg_path)
+
+
+def _key(target: Path) -> str:
+    return hashlib.sha256(os.fsencode(target)).hexdigest()[:32]
+
+
+def _release(target: Path) -> None:
+    f = _HELD.pop(_key(target), None)
+    if f is not None:
+        f.close()
+
+
+def release_all() -> None:
+    """Give up every lock of this process (the end of a run inside a longer process)."""
+    for f in _HELD.values():
+        f.close()
+    _HELD.clear()
