@@ -84,7 +84,7 @@ def test_campaign_from_samples(tmp_path, no_warnings):
     [
         (
             ("R_mm = 12.5", "R_mm = -1"),
-            r"campaign.toml: key R_mm must be a number > 0 \(mm\), got -1",
+            r"campaign.toml: key R_mm must be a radius in \(0, 10000\] mm, got -1",
         ),
         (("R_mm = 12.5", "radius = 12.5"), r"unknown key 'radius'"),
         (("RH_pct = 43", "RH = 43"), r"key RH must be a fraction in \[0, 1\] \(0.43 for 43 %\)"),

@@ -27,26 +27,29 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import UserError
+from ..data import CAMPAIGN_CHECKS
 from ._model import ModelData, prepare_data
 from ._priors import build_priors
-from ._runner import RunConfig
+from ._runner import FIELD_CHECKS, RunConfig, _real
 
-CONFIG_KEYS = {
-    "sampler": {"chains", "warmup", "draws", "seed", "target_accept", "max_tree_depth",
-                "dense_mass", "chain_method", "init_candidates", "init_steps"},
-    "model": {"n_nodes", "smoothing", "solver", "rtol", "atol", "sample_ic_sd",
-              "ic_sd_floor", "sample_ic"},
-    "campaign": {"R_mm", "T_C", "RH", "d_min_mm", "d_max_mm", "z", "phi", "friction_deg",
-                 "gamma", "theta_deg"},
+MODEL_CHECKS = {
+    "sample_ic_sd": _real(0.0, 1.0, lo_open=True, hi_open=True),
+    "ic_sd_floor": _real(0.0, 1.0, hi_open=True),
+    "sample_ic": ((lambda v: v in ("auto", "all", "none")), "one of auto, all, none"),
+}
+CONFIG_CHECKS = {
+    "sampler": {k: FIELD_CHECKS[k] for k in (
+        "chains", "warmup", "draws", "seed", "target_accept", "max_tree_depth", "dense_mass",
+        "chain_method", "init_candidates", "init_steps")},
+    "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "rtol",
+                                                "atol")}, **MODEL_CHECKS},
+    "campaign": CAMPAIGN_CHECKS,
     "priors": None,
 }
-_TYPES = {
-    "chains": int, "warmup": int, "draws": int, "seed": int, "max_tree_depth": int,
-    "n_nodes": int, "init_candidates": int, "init_steps": int, "dense_mass": bool,
-    "chain_method": str,
-    "solver": str,
-    "sample_ic": str,
-}
+"""Every config key and what its value must be, ``(check, what)``: the sampler and model
+keys are :class:`RunConfig` fields (one table, :data:`~._runner.FIELD_CHECKS`), the
+campaign keys the physical ranges of :data:`cembond_jax.data.CAMPAIGN_CHECKS`."""
+CONFIG_KEYS = {sec: (None if v is None else set(v)) for sec, v in CONFIG_CHECKS.items()}
 
 
 def load_config(path) -> dict:
@@ -67,40 +70,56 @@ def load_config(path) -> dict:
 
 
 def check_config(cfg: dict, where: str = "config") -> None:
+    """Every section, key and value of a config (see the module docstring)."""
     for sec, val in cfg.items():
-        if sec not in CONFIG_KEYS:
-            raise UserError(f"{where}: unknown section [{sec}] (known: {', '.join(CONFIG_KEYS)})")
+        if sec not in CONFIG_CHECKS:
+            raise UserError(f"{where}: unknown section [{sec}] "
+                            f"(known: {', '.join(CONFIG_CHECKS)})")
         if not isinstance(val, dict):
             raise UserError(f"{where}: [{sec}] must be a table")
-        keys = CONFIG_KEYS[sec]
-        if keys is None:
+        checks = CONFIG_CHECKS[sec]
+        if checks is None:
             continue
         for k, v in val.items():
-            if k not in keys:
+            if k not in checks:
                 raise UserError(f"{where}: unknown key {k!r} in [{sec}] "
-                                f"(known: {', '.join(sorted(keys))})")
-            want = _TYPES.get(k, float)
-            if want is float:
-                ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            elif want is int:
-                ok = isinstance(v, int) and not isinstance(v, bool)
-            else:
-                ok = isinstance(v, want)
-            if not ok:
-                raise UserError(f"{where}: [{sec}] {k} must be {want.__name__}, got {v!r}")
+                                f"(known: {', '.join(sorted(checks))})")
+            ok, what = checks[k]
+            if not ok(v):
+                raise UserError(f"{where}: [{sec}] {k} must be {what}, got {v!r}")
+    camp = cfg.get("campaign", {})
+    if camp.get("d_min_mm", 0) > camp.get("d_max_mm", math.inf):
+        raise UserError(f"{where}: [campaign] d_min_mm = {camp['d_min_mm']} must not exceed "
+                        f"d_max_mm = {camp['d_max_mm']}")
+
+
+_OPTION = {"chains": "--chains", "warmup": "--warmup", "draws": "--draws", "seed": "--seed",
+           "solver": "--solver", "chain_method": "--chain-method"}
 
 
 def run_config(cfg: dict, **overrides) -> RunConfig:
-    """RunConfig from the config's [sampler] and [model] (explicit ``overrides`` win)."""
+    """RunConfig from the config's [sampler] and [model] (explicit ``overrides`` win).
+
+    The config's own values are checked even where an override replaces them, and each
+    override is checked like the config value it replaces (its message names the option).
+    """
+    check_config(cfg)
     kw = {}
     for sec in ("sampler", "model"):
         for k, v in cfg.get(sec, {}).items():
-            if k not in ("sample_ic_sd", "ic_sd_floor", "sample_ic"):
+            if k not in MODEL_CHECKS:
                 kw[k] = v
-    kw.update({k: v for k, v in overrides.items() if v is not None})
-    rc = RunConfig(**kw)
-    rc.check()
-    return rc
+    for k, v in overrides.items():
+        if v is None:
+            continue
+        ok, what = FIELD_CHECKS[k]
+        if not ok(v):
+            raise UserError(f"{_OPTION.get(k, k)} must be {what}, got {v!r}")
+        kw[k] = v
+    try:
+        return RunConfig(**kw)
+    except UserError as exc:
+        raise UserError(f"config: {exc}") from None
 
 
 def sigma_L_center(meta: dict) -> float | None:
@@ -117,6 +136,21 @@ def sigma_L_center(meta: dict) -> float | None:
     pk = {k: float(meta[k]) for k in ("z", "phi", "friction_deg", "gamma", "theta_deg")
           if k in meta}
     return float(sigma_L_kPa(Packing(grains=grains, **pk)))
+
+
+def warn_disjoint(ic, strength) -> None:
+    """Warn when the I_c and strength tables share no series: nothing ties them together."""
+    import warnings
+
+    from .._errors import DataWarning
+
+    a, b = set(np.asarray(ic.series).tolist()), set(np.asarray(strength.series).tolist())
+    if a and b and not a & b:
+        warnings.warn(
+            f"the I_c table ({', '.join(sorted(a))}) and the strength table "
+            f"({', '.join(sorted(b))}) have no series in common: each series is then "
+            "calibrated on one kind of data only; check the series names", DataWarning,
+            stacklevel=3)
 
 
 @dataclasses.dataclass
@@ -157,6 +191,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     run = run or run_config(config)
     center = sigma_L_center(meta) if strength.unit == "kPa" else None
     priors = build_priors(config.get("priors"), center)
+    warn_disjoint(ic, strength)
     mcfg = config.get("model", {})
     floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
     data = prepare_data(ic, strength, R_mm=float(meta.get("R_mm", 12.5)),

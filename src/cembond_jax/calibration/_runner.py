@@ -21,9 +21,54 @@ from ._model import DEFAULT_N_NODES, ModelData, calibration_model
 CHAIN_METHODS = ("auto", "parallel", "vectorized", "sequential")
 
 
-@dataclasses.dataclass
+def _int(lo, hi=None):
+    def ok(v):
+        return (not isinstance(v, bool) and isinstance(v, int) and v >= lo
+                and (hi is None or v <= hi))
+    return ok, (f"an integer >= {lo}" if hi is None else f"an integer in {lo}..{hi}")
+
+
+def _real(lo, hi, lo_open=False, hi_open=False):
+    def ok(v):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+            return False
+        return (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+    return ok, f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+
+def _choice(*names):
+    return (lambda v: v in names), f"one of {', '.join(names)}"
+
+
+FIELD_CHECKS = {
+    "chains": _int(1),
+    "warmup": _int(0),
+    "draws": _int(1),
+    "seed": _int(0, 2**31 - 1),
+    "target_accept": _real(0.5, 1.0, hi_open=True),
+    "max_tree_depth": _int(1, 15),
+    "dense_mass": ((lambda v: isinstance(v, bool)), "true or false"),
+    "chain_method": _choice(*CHAIN_METHODS),
+    "n_nodes": _int(4),
+    "smoothing": _real(0.0, 0.1, hi_open=True),
+    "solver": _choice("exact", "diffrax"),
+    "rtol": _real(0.0, 1.0, lo_open=True, hi_open=True),
+    "atol": _real(0.0, 1.0, lo_open=True, hi_open=True),
+    "init_candidates": _int(1),
+    "init_steps": _int(0),
+    "progress_bar": ((lambda v: v is None or isinstance(v, bool)), "true, false or unset"),
+}
+"""What each :class:`RunConfig` field must be: ``(check, what)``; config files and CLI
+options are validated against the same table."""
+
+
+@dataclasses.dataclass(frozen=True)
 class RunConfig:
-    """Sampler and forward-model settings (all recorded with the run)."""
+    """Sampler and forward-model settings (all recorded with the run), checked when made.
+
+    Raises:
+        UserError: a field outside :data:`FIELD_CHECKS` (or over a resource limit).
+    """
 
     chains: int = 4
     warmup: int = 1000
@@ -42,29 +87,20 @@ class RunConfig:
     init_steps: int = 300
     progress_bar: bool | None = None  # None: sys.stderr.isatty()
 
+    def __post_init__(self) -> None:
+        self.check()
+
     def check(self) -> None:
-        for name in ("chains", "warmup", "draws"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if name != "warmup" else 0):
-                raise UserError(f"{name} must be a positive integer, got {v!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise UserError(f"seed must be an integer >= 0, got {self.seed!r}")
-        if not 0.5 <= float(self.target_accept) < 1.0:
-            raise UserError(f"target_accept must be in [0.5, 1), got {self.target_accept!r}")
-        if self.chain_method not in CHAIN_METHODS:
-            raise UserError(
-                f"chain_method must be one of {', '.join(CHAIN_METHODS)}, got {self.chain_method!r}"
-            )
-        if self.solver not in ("exact", "diffrax"):
-            raise UserError(f"solver must be 'exact' or 'diffrax', got {self.solver!r}")
-        if isinstance(self.n_nodes, bool) or not isinstance(self.n_nodes, int) or self.n_nodes < 4:
-            raise UserError(f"n_nodes must be an integer >= 4, got {self.n_nodes!r}")
-        if not 0.0 <= float(self.smoothing) < 0.1:
-            raise UserError(f"smoothing must be in [0, 0.1), got {self.smoothing!r}")
-        if not (0 < self.rtol < 1 and 0 < self.atol < 1):
-            raise UserError("rtol and atol must be in (0, 1)")
-        if not 1 <= int(self.max_tree_depth) <= 15:
-            raise UserError(f"max_tree_depth must be in 1..15, got {self.max_tree_depth!r}")
+        from .._limits import check_limit
+
+        for f in dataclasses.fields(self):
+            ok, what = FIELD_CHECKS[f.name]
+            v = getattr(self, f.name)
+            if not ok(v):
+                raise UserError(f"{f.name} must be {what}, got {v!r}")
+        check_limit("chains", self.chains, "chains")
+        check_limit("samples", self.warmup + self.draws, "warmup + draws")
+        check_limit("n_nodes", self.n_nodes, "n_nodes")
 
     @property
     def n_opt(self) -> int:

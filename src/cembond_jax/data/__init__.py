@@ -27,6 +27,7 @@ _API = {
     "SampleTable": "._tables",
     "StrengthTable": "._tables",
     "DataError": "._validate",
+    "CAMPAIGN_CHECKS": "._validate",
     "DataWarning": ".._errors",
     "read_ic": "._read",
     "read_strength": "._read",
@@ -75,4 +76,5 @@ if TYPE_CHECKING:  # static tools see the explicit re-exports
     from ._tables import IcTable as IcTable
     from ._tables import SampleTable as SampleTable
     from ._tables import StrengthTable as StrengthTable
+    from ._validate import CAMPAIGN_CHECKS as CAMPAIGN_CHECKS
     from ._validate import DataError as DataError

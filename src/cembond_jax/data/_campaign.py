@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 from importlib import resources
@@ -19,7 +18,7 @@ import numpy as np
 from ._convert import Conversion, convert_samples
 from ._read import read_csv_rows, read_ic, read_samples, read_strength
 from ._tables import Campaign
-from ._validate import DataError, fail, warn
+from ._validate import CAMPAIGN_CHECKS, DataError, fail, in_range, warn
 
 CAMPAIGN_FILE = "campaign.toml"
 FILE_KINDS = ("samples", "ic_time", "strength")
@@ -29,15 +28,7 @@ def _str(v):
     return isinstance(v, str)
 
 
-def _num(lo=None, hi=None, lo_open=True, hi_open=False):
-    def ok(v):
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            return False
-        if lo is not None and (v <= lo if lo_open else v < lo):
-            return False
-        return not (hi is not None and (v >= hi if hi_open else v > hi))
-
-    return ok
+_num = in_range
 
 
 def _fraction(v):
@@ -58,12 +49,12 @@ TOP_KEYS = {
     "description": (_str, "a string"),
     "synthetic": (lambda v: isinstance(v, bool), "true or false"),
     "material": (_str_or_list, "a string or a list of strings"),
-    "d_min_mm": (_num(0.0), "a number > 0 (mm)"),
-    "d_max_mm": (_num(0.0), "a number > 0 (mm)"),
-    "R_mm": (_num(0.0), "a number > 0 (mm)"),
-    "height_mm": (_num(0.0), "a number > 0 (mm)"),
-    "T_C": (_num(0.0, 100.0, lo_open=False), "a temperature in [0, 100] °C"),
-    "RH": (_num(0.0, 1.0, lo_open=False), "a fraction in [0, 1] (0.43 for 43 %)"),
+    "d_min_mm": CAMPAIGN_CHECKS["d_min_mm"],
+    "d_max_mm": CAMPAIGN_CHECKS["d_max_mm"],
+    "R_mm": CAMPAIGN_CHECKS["R_mm"],
+    "height_mm": CAMPAIGN_CHECKS["height_mm"],
+    "T_C": CAMPAIGN_CHECKS["T_C"],
+    "RH": CAMPAIGN_CHECKS["RH"],
     "RH_pct": (_num(0.0, 100.0, lo_open=False), "a percentage in [0, 100]"),
     "w_L": (_fraction_or_list, "a fraction in (0, 1) or a list of them (0.05 for 5 %)"),
     "mass_resolution_g": (_num(0.0), "a number > 0 (g)"),
@@ -77,8 +68,8 @@ SERIES_KEYS = {
     "material": (_str, "a string"),
     "w_L": (_fraction, "a fraction in (0, 1)"),
     "description": (_str, "a string"),
-    "d_min_mm": (_num(0.0), "a number > 0 (mm)"),
-    "d_max_mm": (_num(0.0), "a number > 0 (mm)"),
+    "d_min_mm": CAMPAIGN_CHECKS["d_min_mm"],
+    "d_max_mm": CAMPAIGN_CHECKS["d_max_mm"],
 }
 
 
@@ -94,6 +85,10 @@ def _check_keys(name: str, table: dict, spec: dict, where: str) -> None:
         ok, what = spec[key]
         if not ok(value):
             _tfail(name, f"{where}key {key} must be {what}, got {value!r}", column=key, value=value)
+
+
+def _inside(p: Path, root: Path) -> bool:
+    return p == root or root in p.parents
 
 
 def _find_toml(path: Path) -> Path:
@@ -141,6 +136,11 @@ def read_metadata(path: str | os.PathLike) -> tuple[dict, dict[str, Path]]:
         if not _str(rel):
             _tfail(name, f"[files] {kind} must be a file name, got {rel!r}", column=kind)
         p = toml.parent / rel
+        root = toml.parent.resolve()
+        if not _inside(p.resolve(), root):
+            _tfail(name, f"[files] {kind} = {rel!r} points outside the campaign folder "
+                   f"{toml.parent} (symbolic links resolved): campaign files must lie in it",
+                   column=kind, value=rel)
         if not p.is_file():
             _tfail(name, f"[files] {kind} = {rel!r}: no such file in {toml.parent}", column=kind)
         files[kind] = p

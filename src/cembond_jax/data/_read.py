@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .._io import atomic_files
+from .._limits import limit
 from ._tables import IcTable, SampleTable, StrengthTable
 from ._validate import (
     IC_SCHEMA,
@@ -26,8 +27,12 @@ from ._validate import (
     check_header,
     fail,
     parse_rows,
+    warn,
     warn_suspicious,
 )
+
+MAX_LINE = 100_000
+"""Longest line (characters) of a data file; a longer one is no table of ours."""
 
 DEFAULT_SERIES = "all"
 """Series name of every row of a file without a ``series`` column."""
@@ -57,11 +62,18 @@ def read_csv_rows(path: PathLike) -> tuple[int, list[str], list[tuple[int, list[
     except UnicodeDecodeError:
         fail(name, "not UTF-8 text: export the sheet as CSV (UTF-8, comma-separated)")
     header_line, header, rows = None, None, []
+    max_rows = limit("rows")
     for lineno, raw in enumerate(text.splitlines(), start=1):
         stripped = raw.strip()
         if stripped == "" or stripped.startswith("#"):
             continue
-        cells = next(csv.reader(io.StringIO(raw)))
+        if len(raw) > MAX_LINE:
+            fail(name, f"{len(raw)} characters on one line (at most {MAX_LINE}): not a "
+                 "data table", row=lineno)
+        try:
+            cells = next(csv.reader(io.StringIO(raw)))
+        except csv.Error as exc:
+            fail(name, f"not readable as CSV ({exc})", row=lineno)
         if header is None:
             header_line = lineno
             header = [c.strip() for c in cells]
@@ -81,6 +93,9 @@ def read_csv_rows(path: PathLike) -> tuple[int, list[str], list[tuple[int, list[
         while len(cells) > len(header) and cells[-1].strip() == "":
             cells.pop()
         rows.append((lineno, cells))
+        if len(rows) > max_rows:
+            fail(name, f"more than {max_rows:g} data rows: over the limit of rows of one CSV "
+                 "file; lift it knowingly with `cembond --limit rows=N …`", row=lineno)
     if header is None:
         fail(name, "empty file (no header row)")
     if not rows:
@@ -109,7 +124,35 @@ def _read(path: PathLike, schema: Schema):
     values = parse_rows(schema, header, rows, problems)
     problems.raise_if_any()
     lines = np.array([r[0] for r in rows], dtype=np.int64)
+    warn_repeats(name, rows, values.get("series"))
     return name, values, lines, problems
+
+
+def warn_repeats(name: str, rows, series) -> None:
+    """Warn of rows repeated cell for cell, and of series names that differ only in case."""
+    first: dict[tuple, int] = {}
+    dup = []
+    for line, cells in rows:
+        key = tuple(c.strip() for c in cells)
+        if key in first:
+            dup.append((line, first[key]))
+        else:
+            first[key] = line
+    if dup:
+        pairs = ", ".join(f"{a} (= row {b})" for a, b in dup[:3])
+        more = f" and {len(dup) - 3} more" if len(dup) > 3 else ""
+        verb = "repeat earlier rows" if len(dup) > 1 else "repeats an earlier row"
+        warn(f"{name}: row{'s' if len(dup) > 1 else ''} {pairs}{more} {verb} exactly: "
+             "entered twice? Each row counts as a measurement")
+    if series:
+        by_fold: dict[str, set] = {}
+        for s in series:
+            if s is not None:
+                by_fold.setdefault(s.casefold(), set()).add(s)
+        for names in by_fold.values():
+            if len(names) > 1:
+                warn(f"{name}: series {', '.join(repr(x) for x in sorted(names))} differ only "
+                     "in case: they are treated as different series")
 
 
 def _floats(values, key, n):
@@ -254,7 +297,7 @@ def sniff_kind(path: PathLike) -> str:
     """Which format a CSV file is in, from its header: ``samples``, ``strength`` or
     ``ic_time``."""
     name = _display(path)
-    _, header, _ = read_csv_rows(path)
+    header_line, header, _ = read_csv_rows(path)
     cols = set(header)
     if cols & {"sample_id", "F_N", "m_initial_g", "m_final_g", "m_grains_g"}:
         return "samples"
@@ -262,10 +305,13 @@ def sniff_kind(path: PathLike) -> str:
         return "strength"
     if "t_h" in cols or "I_c" in cols:
         return "ic_time"
+    # The header is not echoed: a file with none of our columns may be anything at all.
     fail(
         name,
-        f"cannot tell the format from the header ({', '.join(header)}): expected the "
-        "columns of ic_time.csv, strength.csv or samples.csv (docs/data.md)",
+        f"cannot tell the format from the header ({len(header)} columns, none of them "
+        "known): expected the columns of ic_time.csv, strength.csv "
+        "or samples.csv (docs/data.md)",
+        row=header_line,
     )
 
 

@@ -60,15 +60,50 @@ class Schema:
         return tuple(c.name for c in self.columns)
 
 
+def in_range(lo=None, hi=None, lo_open=True, hi_open=False):
+    """A check that a TOML value is a finite number (not a bool) in the given range."""
+
+    def ok(v):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            return False
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            return False
+        return not (hi is not None and (v >= hi if hi_open else v > hi))
+
+    return ok
+
+
+CAMPAIGN_CHECKS = {
+    "R_mm": (in_range(0.0, 1.0e4), "a radius in (0, 10000] mm"),
+    "height_mm": (in_range(0.0, 1.0e4), "a height in (0, 10000] mm"),
+    "T_C": (in_range(0.0, 100.0, lo_open=False), "a temperature in [0, 100] °C"),
+    "RH": (in_range(0.0, 1.0, lo_open=False), "a fraction in [0, 1] (0.43 for 43 %)"),
+    "d_min_mm": (in_range(0.0, 100.0), "a grain size in (0, 100] mm"),
+    "d_max_mm": (in_range(0.0, 100.0), "a grain size in (0, 100] mm"),
+    "z": (in_range(1.0, 14.0, lo_open=False), "a coordination number in [1, 14]"),
+    "phi": (in_range(0.0, 1.0, hi_open=True), "a solid fraction in (0, 1)"),
+    "friction_deg": (in_range(0.0, 90.0, lo_open=False, hi_open=True),
+                     "an angle in [0, 90) degrees"),
+    "gamma": (in_range(0.0, 1.0), "a surface tension in (0, 1] N/m (0.082 for brine)"),
+    "theta_deg": (in_range(0.0, 90.0, lo_open=False), "a contact angle in [0, 90] degrees"),
+}
+"""Physical ranges of the campaign quantities, ``key: (check, what it must be)``: shared by
+``campaign.toml`` and the ``[campaign]`` section of a calibration config."""
+
+
+MAX_TIME_H = 1.0e4  # over a year of drying
+MAX_KPA = 1.0e6  # 1 GPa: far above any salt-cemented granular sample
+
+
 def _time(required=True):
-    return Column("t_h", required=required, lo=0.0, what="a time")
+    return Column("t_h", required=required, lo=0.0, hi=MAX_TIME_H, what="a time")
 
 
-def _positive(name, what, required=True):
-    return Column(name, required=required, lo=0.0, lo_open=True, what=what)
+def _positive(name, what, required=True, hi=None):
+    return Column(name, required=required, lo=0.0, lo_open=True, hi=hi, what=what)
 
 
-_COUNT = Column("n", "int", required=False, lo=1.0, what="a replicate count")
+_COUNT = Column("n", "int", required=False, lo=1.0, hi=1.0e6, what="a replicate count")
 _SERIES = Column("series", "str", required=False)
 _INDEX = Column("I_c", lo=0.0, hi=1.0, what="a crystallization index")
 
@@ -77,7 +112,7 @@ IC_SCHEMA = Schema(
     (
         _time(),
         _INDEX,
-        Column("I_c_sd", required=False, lo=0.0, what="a standard deviation"),
+        Column("I_c_sd", required=False, lo=0.0, hi=1.0, what="a standard deviation"),
         _COUNT,
         _SERIES,
     ),
@@ -87,9 +122,9 @@ STRENGTH_SCHEMA = Schema(
     "strength",
     (
         _INDEX,
-        _positive("sigma_ratio", "a strength ratio", required=False),
-        _positive("sigma_kPa", "a strength", required=False),
-        Column("sigma_sd", required=False, lo=0.0, what="a standard deviation"),
+        _positive("sigma_ratio", "a strength ratio", required=False, hi=1.0e4),
+        _positive("sigma_kPa", "a strength", required=False, hi=MAX_KPA),
+        Column("sigma_sd", required=False, lo=0.0, hi=MAX_KPA, what="a standard deviation"),
         _time(required=False),
         _COUNT,
         _SERIES,
@@ -103,7 +138,7 @@ SAMPLES_SCHEMA = Schema(
         Column("sample_id", "str"),
         Column("series", "str"),
         _time(),
-        _positive("m_grains_g", "a mass"),
+        _positive("m_grains_g", "a mass", hi=1.0e5),
         Column(
             "w_L",
             required=False,
@@ -122,10 +157,10 @@ SAMPLES_SCHEMA = Schema(
             hi_open=True,
             what="a liquid content in %",
         ),
-        _positive("m_initial_g", "a mass"),
-        _positive("m_final_g", "a mass"),
-        _positive("F_N", "a failure load"),
-        _positive("diameter_mm", "a diameter"),
+        _positive("m_initial_g", "a mass", hi=1.0e5),
+        _positive("m_final_g", "a mass", hi=1.0e5),
+        _positive("F_N", "a failure load", hi=1.0e6),
+        _positive("diameter_mm", "a diameter", hi=1.0e4),
         Column(
             "T_C",
             required=False,
@@ -154,6 +189,16 @@ UNIT_BASES = {
 
 _NUMBER = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")
 _NONFINITE = re.compile(r"[+-]?(nan|inf|infinity)", re.IGNORECASE)
+
+
+def short(text: str, width: int = 40) -> str:
+    """``text`` cut to ``width`` characters (a number written with thousands of digits)."""
+    return text if len(text) <= width else text[:width] + f"… ({len(text)} chars)"
+
+
+def shown(text: str, width: int = 40) -> str:
+    """``repr(text)``, cut to ``width`` characters: a message stays one readable line."""
+    return repr(text) if len(text) <= width else repr(text[:width]) + f"… ({len(text)} chars)"
 
 
 def fmt_rows(rows) -> str:
@@ -206,11 +251,12 @@ def fail(file: str, msg: str, *, row=None, column=None, value=None):
     p.raise_if_any()
 
 
-def _bound_text(col: Column) -> str:
-    if col.lo is not None and col.hi is not None:
-        left = "(" if col.lo_open else "["
-        right = ")" if col.hi_open else "]"
+def _bound_text(col: Column, above: bool = False) -> str:
+    if col.lo is not None and col.hi is not None and col.hi <= 100.0:
+        left, right = "(" if col.lo_open else "[", ")" if col.hi_open else "]"
         return f"outside {left}{col.lo:g}, {col.hi:g}{right}"
+    if above:  # a physical ceiling far above any measurement (a unit or typing error)
+        return f"must be {'<' if col.hi_open else '<='} {col.hi:g}"
     if col.lo == 0.0 and not col.lo_open:
         return "is negative"
     return f"must be {'>' if col.lo_open else '>='} {col.lo:g}"
@@ -227,24 +273,24 @@ def parse_cell(text: str, col: Column, row: int, problems: Problems):
     if col.kind == "str":
         return t
     if _NONFINITE.fullmatch(t):
-        problems.add(row, col.name, f"value {t} is not finite", t)
+        problems.add(row, col.name, f"value {short(t)} is not finite", t)
         return None
     if not _NUMBER.fullmatch(t):
         hint = " (decimal comma? use a point)" if re.fullmatch(r"[+-]?\d+,\d+", t) else ""
-        problems.add(row, col.name, f"{t!r} is not a number{hint}", t)
+        problems.add(row, col.name, f"{shown(t)} is not a number{hint}", t)
         return None
     v = float(t)
     if not math.isfinite(v):  # overflow, e.g. 1e999
-        problems.add(row, col.name, f"value {t} is not finite", t)
+        problems.add(row, col.name, f"value {short(t)} is not finite", t)
         return None
     if col.kind == "int" and v != int(v):
-        problems.add(row, col.name, f"value {t} is not a whole number", t)
+        problems.add(row, col.name, f"value {short(t)} is not a whole number", t)
         return None
     below = col.lo is not None and (v <= col.lo if col.lo_open else v < col.lo)
     above = col.hi is not None and (v >= col.hi if col.hi_open else v > col.hi)
     if below or above:
         what = f" ({col.what})" if col.what else ""
-        problems.add(row, col.name, f"value {t} {_bound_text(col)}{what}", t)
+        problems.add(row, col.name, f"value {short(t)} {_bound_text(col, above)}{what}", t)
         return None
     return int(v) if col.kind == "int" else v
 
@@ -252,6 +298,12 @@ def parse_cell(text: str, col: Column, row: int, problems: Problems):
 def check_header(schema: Schema, header: list[str], header_row: int, problems: Problems):
     """Unknown, duplicated, missing and unknown-unit columns."""
     known = set(schema.names)
+    bases = {b for b in UNIT_BASES if any(n in known for n in UNIT_BASES[b])}
+    if not any(h in known or h.rpartition("_")[0] in bases for h in header):
+        # nothing of ours in it: say so without echoing the file's content
+        problems.add(header_row, None, f"none of the {len(header)} header cells is a column of "
+                     f"a {schema.kind} file (known: {', '.join(schema.names)}; docs/data.md)")
+        return
     seen: set[str] = set()
     stands_in: set[str] = set()  # known columns that a column with a wrong unit stands for
     for name in header:
