@@ -269,9 +269,14 @@ def test_cli_round_trip(tmp_path, tables, capsys):
                "--chains", "1", "--warmup", "60", "--draws", "40", "--seed", "2",
                "--out", str(out)])
     assert rc == 0
+    err = capsys.readouterr().err.splitlines()
+    assert all(ln.startswith(("warning: ", "wrote ")) for ln in err), err  # one-line messages
     for f in ("posterior.nc", "summary.csv", "diagnostics.txt", "trace.png", "pair.png",
               "fit_Ic.png", "fit_sigma.png", "run.json"):
         assert (out / f).is_file(), f
+    marker = json.loads((out / ".cembond-output.json").read_text())
+    assert marker["command"] == "calibrate" and "posterior.nc" in marker["files"]
+    json.loads((out / "run.json").read_text(), parse_constant=pytest.fail)  # strict JSON
     head = (out / "summary.csv").read_text().splitlines()[0]
     assert head == "parameter,mean,sd,hdi_5%,hdi_95%,r_hat,ess_bulk,ess_tail"
     assert "divergences:" in (out / "diagnostics.txt").read_text()

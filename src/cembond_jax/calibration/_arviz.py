@@ -8,6 +8,7 @@ NumPy array ignores ``hdi_prob`` in 0.x, so HDIs are computed on InferenceData (
 from __future__ import annotations
 
 import json
+import logging
 import warnings
 
 import numpy as np
@@ -31,6 +32,12 @@ def az():
         warnings.simplefilter("ignore", FutureWarning)
         import arviz
 
+    # ArviZ logs shape complaints (one chain: no R-hat) straight to stderr; what matters of
+    # them is in diagnostics.txt, and the CLI prints only one-line error/warning messages.
+    # (ArviZ 0.x keeps its logger as ``arviz._log``, outside logging's registry.)
+    for log in (logging.getLogger("arviz"), getattr(arviz, "_log", None)):
+        if isinstance(log, logging.Logger):
+            log.setLevel(logging.ERROR)
     return arviz
 
 
