@@ -1,4 +1,4 @@
-"""The output policy of every command (docs/data.md §7): nothing of the user's is lost.
+"""The output policy of every command (docs/data.md §8): nothing of the user's is lost.
 
 - An output that exists is replaced only when it is an earlier output of the **same**
   command, unchanged since: a folder with the marker file :data:`MARKER` whose listed files
