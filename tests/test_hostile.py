@@ -362,3 +362,15 @@ def test_interrupting_parallel_chains(tmp_path, sig, code):
     assert err.strip().splitlines()[-1] == "error: interrupted", err
     assert not (tmp_path / "runs").exists()
     assert sorted(x.name for x in tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/zero"), reason="no /dev/zero")
+@pytest.mark.parametrize("args", [
+    ["data", "check", "/dev/zero"],
+    ["calibrate", "--campaign", "/dev/zero", "--out", "OUT"],
+    ["calibrate", "--config", "/dev/zero", "--out", "OUT"],
+    ["calibrate", "--ic", "/dev/zero", "--strength", "/dev/zero", "--out", "OUT"],
+])
+def test_devices_are_not_read(capsys, tmp_path, args):
+    args = [str(tmp_path / "o") if a == "OUT" else a for a in args]
+    refused(capsys, *args, needle="regular file")

@@ -60,7 +60,10 @@ def load_config(path) -> dict:
         import tomli as tomllib
     p = Path(path)
     if not p.is_file():
-        raise UserError(f"{p}: no such config file")
+        raise UserError(f"{p}: " + ("is not a regular file" if p.exists() else
+                                    "no such config file"))
+    if p.stat().st_size > 1 << 20:
+        raise UserError(f"{p}: over 1 MiB: not a config file")
     try:
         cfg = tomllib.loads(p.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

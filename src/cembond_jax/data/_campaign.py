@@ -16,7 +16,7 @@ else:  # pragma: no cover - Python 3.10
 import numpy as np
 
 from ._convert import Conversion, convert_samples
-from ._read import read_csv_rows, read_ic, read_samples, read_strength
+from ._read import check_regular, read_csv_rows, read_ic, read_samples, read_strength
 from ._tables import Campaign
 from ._validate import CAMPAIGN_CHECKS, DataError, fail, in_range, warn
 
@@ -106,6 +106,7 @@ def read_metadata(path: str | os.PathLike) -> tuple[dict, dict[str, Path]]:
     """Parse and validate a ``campaign.toml``: (metadata, {file kind: path})."""
     toml = _find_toml(Path(path))
     name = os.fspath(toml)
+    check_regular(toml, name)
     try:
         meta = tomllib.loads(toml.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

@@ -44,6 +44,18 @@ def _display(path: PathLike) -> str:
     return os.fspath(path)
 
 
+MAX_BYTES = 1 << 30
+
+
+def check_regular(p: Path, name: str) -> None:
+    """Refuse a device, a pipe or a file of over 1 GiB before reading it."""
+    if not p.is_file():
+        fail(name, "is not a regular file (a device, a pipe or a socket)")
+    size = p.stat().st_size
+    if size > MAX_BYTES:
+        fail(name, f"is {size / 2**30:.1f} GiB: larger than any data table (at most 1 GiB)")
+
+
 def read_csv_rows(path: PathLike) -> tuple[int, list[str], list[tuple[int, list[str]]]]:
     """Split a CSV file into (header line number, header names, [(line number, cells)]).
 
@@ -57,6 +69,7 @@ def read_csv_rows(path: PathLike) -> tuple[int, list[str], list[tuple[int, list[
         fail(name, "is a folder, not a CSV file")
     if not p.exists():
         fail(name, "no such file")
+    check_regular(p, name)
     try:
         text = p.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError:
