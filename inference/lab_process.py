@@ -1,0 +1,179 @@
+"""A lab process the calibration model does not assume (issue 16), and a coverage study.
+
+The generator is written apart from the likelihood on purpose. Each campaign draws its own
+truth, then makes raw ``samples.csv`` records the way a lab does:
+
+- every sample has its own drying clock (log-sd ``--clock-sd``, 5 %) and liquid content
+  (2 % relative), on top of the series' nominal clock (``c ∝`` initial water, as in the
+  bundled campaign);
+- masses are read from a 0.01 g balance and loads from a 0.01 N press (rounded), so a
+  sample that has lost its water shows I_c = 1 exactly after the conversion (clipped);
+- 3 to 5 replicates per drying time, each weighed and crushed (so every I_c row is a mean
+  of few samples with their sample sd);
+- about 2.5 % of the samples break early (failure load × U(0.1, 0.5));
+- the failure load scatters lognormally (log-sd 0.15) around the model.
+
+The records go through the same conversion (:func:`cembond_jax.data.convert_samples`) and
+the same calibration (:func:`cembond_jax.calibration.calibrate`, the CLI defaults unless
+``--warmup/--draws/--chains`` say otherwise) that a user runs. For each of ``i_T``, ``D``,
+``t_T`` (per series) and ``k`` the study records whether the 90 % interval of
+``summary.csv`` covers the truth, and reports the fraction with its 95 % Clopper–Pearson
+band. All data here are SYNTHETIC.
+
+Usage::
+
+    python inference/lab_process.py [--n 100] [--seed 0] [--out inference/results/lab_coverage]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+TIMES_H = (0.5, 1.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 15.0, 18.0)
+R_MM, HEIGHT_MM = 12.5, 17.0
+W_L = (0.03, 0.05, 0.07)
+RHO, PHI = 2.50, 0.60
+MASS_RES_G, LOAD_RES_N = 0.01, 0.01
+LOAD_LOG_SD = 0.15
+
+
+def draw_truth(rng) -> dict:
+    """The campaign's parameters at the reference water (w_L = 5 %)."""
+    return {"i_T": float(rng.uniform(0.85, 0.95)), "k": float(rng.uniform(20.0, 60.0)),
+            "D_ref": float(math.exp(rng.uniform(math.log(10.0), math.log(40.0)))),
+            "t_T_ref": float(rng.uniform(5.0, 12.0))}
+
+
+def lab_campaign(seed: int, *, clock_sd: float = 0.05, broken: float = 0.025):
+    """Raw records of one synthetic campaign and the truth per series."""
+    from cembond_jax import Grains, Packing, Params, sigma_L_kPa, simulate
+    from cembond_jax.data import SampleTable, nacl_solubility
+
+    rng = np.random.default_rng(seed)
+    truth = draw_truth(rng)
+    vol = math.pi * (R_MM / 10) ** 2 * (HEIGHT_MM / 10)
+
+    def water(m, w):
+        return w * m / (1.0 + nacl_solubility(20.0))
+
+    water_ref = water(PHI * vol * RHO, 0.05)
+    rows = [(w, t) for w in W_L for t in TIMES_H for _ in range(int(rng.integers(3, 6)))]
+    n = len(rows)
+    w_nom = np.array([r[0] for r in rows])
+    t = np.array([r[1] for r in rows])
+    m_grains = PHI * vol * RHO * (1 + 0.005 / PHI * rng.standard_normal(n))
+    w_true = w_nom * (1 + 0.02 * rng.standard_normal(n))
+    wat = water(m_grains, w_true)
+    clock = wat / water_ref * np.exp(clock_sd * rng.standard_normal(n))
+    params = Params(i_T=truth["i_T"], D=truth["D_ref"], t_T=truth["t_T_ref"], k=truth["k"],
+                    R=R_MM)
+    sim = simulate(params, t / clock)  # same dimensionless history on each sample's clock
+    I_c, ratio = np.asarray(sim.I_c), np.asarray(sim.sigma_ratio)
+    sigma_L = float(sigma_L_kPa(Packing(grains=Grains.sieve(0.4, 0.8))))
+    area = math.pi * (2 * R_MM) ** 2 / 4
+    F = ratio * sigma_L * 1e-3 * area * np.exp(LOAD_LOG_SD * rng.standard_normal(n))
+    bad = rng.random(n) < broken
+    F[bad] *= rng.uniform(0.1, 0.5, bad.sum())
+
+    def rec(x, res):
+        return np.maximum(np.round(x / res) * res, res)
+
+    series = np.array([f"w{round(w * 100)}" for w in w_nom])
+    table = SampleTable(
+        sample_id=np.array([f"S{j + 1:04d}" for j in range(n)]), series=series, t_h=t,
+        m_grains_g=rec(m_grains, MASS_RES_G), w_L=np.round(w_true, 5),
+        m_initial_g=rec(m_grains + w_true * m_grains, MASS_RES_G),
+        m_final_g=rec(m_grains + w_true * m_grains - I_c * wat, MASS_RES_G),
+        F_N=rec(F, LOAD_RES_N), diameter_mm=np.full(n, 2 * R_MM), T_C=np.full(n, 20.0),
+        line=np.arange(n) + 2, source=f"lab-process seed {seed} (SYNTHETIC)")
+    per_series = {}
+    for w in W_L:
+        c = water(PHI * vol * RHO, w) / water_ref
+        per_series[f"w{round(w * 100)}"] = {"D": truth["D_ref"] / c,
+                                           "t_T": truth["t_T_ref"] * c}
+    return table, {**truth, "series": per_series, "n_samples": n, "n_broken": int(bad.sum())}
+
+
+def covers(summary, truth) -> dict:
+    """Whether each 90 % interval of ``summary`` (a DataFrame) covers the truth."""
+    rows = summary.set_index("parameter") if "parameter" in summary.columns else summary
+    out = {}
+
+    def hit(name, value):
+        lo, hi = rows.loc[name, "hdi_5%"], rows.loc[name, "hdi_95%"]
+        return bool(lo <= value <= hi)
+
+    out["i_T"] = [hit("i_T", truth["i_T"])]
+    out["k"] = [hit("k", truth["k"])]
+    out["D"] = [hit(f"D_mm2_per_h[{s}]", v["D"]) for s, v in truth["series"].items()]
+    out["t_T"] = [hit(f"t_T_h[{s}]", v["t_T"]) for s, v in truth["series"].items()]
+    return out
+
+
+def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    from scipy import stats
+
+    a = (1 - level) / 2
+    lo = 0.0 if k == 0 else float(stats.beta.ppf(a, k, n - k + 1))
+    hi = 1.0 if k == n else float(stats.beta.ppf(1 - a, k + 1, n - k))
+    return lo, hi
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=100, help="campaigns")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--chains", type=int, default=4)
+    ap.add_argument("--warmup", type=int, default=1000)
+    ap.add_argument("--draws", type=int, default=1000)
+    ap.add_argument("--clock-sd", type=float, default=0.05)
+    ap.add_argument("--broken", type=float, default=0.025)
+    ap.add_argument("--out", default="inference/results/lab_coverage")
+    args = ap.parse_args(argv)
+
+    import warnings
+
+    from cembond_jax.calibration import RunConfig, calibrate, configure_devices
+    from cembond_jax.data import convert_samples
+
+    configure_devices(args.chains)
+    records, t0 = [], time.perf_counter()
+    for i in range(args.n):
+        seed = args.seed * 100_000 + i
+        table, truth = lab_campaign(seed, clock_sd=args.clock_sd, broken=args.broken)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            conv = convert_samples(table, mass_resolution_g=MASS_RES_G)
+            run = RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws,
+                            seed=seed % (2**31 - 1), progress_bar=False)
+            cal = calibrate(conv.ic, conv.strength, metadata={"R_mm": R_MM, "T_C": 20.0,
+                            "d_min_mm": 0.4, "d_max_mm": 0.8}, run=run)
+        rec = {"seed": seed, "truth": truth, "covers": covers(cal.summary, truth),
+               **{k: cal.numbers[k] for k in ("divergences", "max_r_hat", "min_ess_bulk")}}
+        records.append(rec)
+        print(f"campaign {i + 1}/{args.n}: {rec['covers']} "
+              f"({time.perf_counter() - t0:.0f} s)", flush=True)
+
+    result = {"settings": vars(args), "synthetic": True, "coverage": {}}
+    for name in ("i_T", "D", "t_T", "k"):
+        hits = [h for r in records for h in r["covers"][name]]
+        k, n = sum(hits), len(hits)
+        result["coverage"][name] = {"covered": k, "of": n, "fraction": k / n,
+                                    "band95": clopper_pearson(k, n)}
+    result["campaigns"] = records
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "lab_coverage.json").write_text(json.dumps(result, indent=1, default=float) + "\n")
+    for name, c in result["coverage"].items():
+        print(f"{name}: {c['covered']}/{c['of']} = {c['fraction']:.2f} of the 90 % intervals "
+              f"cover the truth (95 % band {c['band95'][0]:.2f}–{c['band95'][1]:.2f})")
+
+
+if __name__ == "__main__":
+    main()
