@@ -4,3 +4,22 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 warnings.filterwarnings("ignore", category=FutureWarning, module="arviz")
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def calibration_run(tmp_path_factory):
+    """Output folder of one tiny CLI calibration of the bundled reference campaign (SYNTHETIC
+    data), made once per session for the report, browser and docs-example tests."""
+    from cembond_jax.cli import main
+
+    base = tmp_path_factory.mktemp("calibration_run")
+    cfg = base / "tiny.toml"
+    cfg.write_text("[sampler]\ninit_candidates = 32\ninit_steps = 100\n")
+    out = base / "reference"
+    argv = ["calibrate", "--chains", "2", "--warmup", "50", "--draws", "50",
+            "--config", str(cfg), "--out", str(out)]
+    assert main(argv) == 0
+    return out

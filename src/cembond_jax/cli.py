@@ -35,8 +35,9 @@ def _register() -> None:
     from .calibration._cli import register as reg_calibration
     from .data._cli import register as reg_data
     from .design._cli import register as reg_design
+    from .report._cli import register as reg_report
 
-    for reg in (reg_simulate, reg_data, reg_calibration, reg_design):
+    for reg in (reg_simulate, reg_data, reg_calibration, reg_design, reg_report):
         reg(app)
 
 

@@ -245,6 +245,7 @@ def _loglik_and_predictive(data, priors, kw, flat, key):
 def write_outputs(cal: Calibration, out_dir, *, figures: bool = True) -> Path:
     """Write posterior.nc, summary.csv, diagnostics.txt, run.json and figures atomically."""
     from .._io import atomic_dir
+    from ..report import provenance, write_report
     from ._arviz import to_netcdf
 
     out_dir = Path(out_dir)
@@ -253,12 +254,13 @@ def write_outputs(cal: Calibration, out_dir, *, figures: bool = True) -> Path:
         cal.summary.to_csv(tmp / "summary.csv", float_format="%.6g")
         (tmp / "diagnostics.txt").write_text(cal.diagnostics)
         (tmp / "run.json").write_text(json.dumps(
-            {**{k: v for k, v in cal.attrs.items()}, "diagnostics": cal.numbers},
-            indent=2, default=_json_default))
+            {**{k: v for k, v in cal.attrs.items()}, "diagnostics": cal.numbers,
+             "provenance": provenance()}, indent=2, default=_json_default))
         if figures:
             from ._plots import calibration_figures
 
             calibration_figures(cal, tmp)
+        write_report(tmp)  # report.html, read back from the files just written (issue 15)
     return out_dir
 
 

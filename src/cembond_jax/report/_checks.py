@@ -1,0 +1,123 @@
+"""Plain-language verdicts on the sampler and the fit (pure functions of arrays and numbers).
+
+Thresholds are those of diagnostics.txt (docs/calibration.md §5): R-hat <= 1.01, bulk and
+tail ESS >= 400, no divergences, E-BFMI >= 0.3.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+SITE_LABELS = {"Ic_obs": "I_c(t) table", "Ic_sample_obs": "I_c of strength samples",
+               "sigma_obs": "strength samples"}
+# observed site -> (constant_data variable with each observation's series, its dimension)
+SITE_SERIES = {"Ic_obs": "ic_series", "sigma_obs": "strength_series"}
+
+
+def _ok(good: bool | None, yes: str, no: str) -> dict:
+    if good is None:
+        return {"status": "unknown", "text": no}
+    return {"status": "ok" if good else "warn", "text": yes if good else no}
+
+
+def sampler_verdicts(nums: dict) -> list[dict]:
+    """One verdict per diagnostic of run.json's ``diagnostics`` numbers (missing: unknown)."""
+
+    def num(key):
+        v = nums.get(key)
+        return None if v is None or (isinstance(v, float) and math.isnan(v)) else v
+
+    out = []
+    d, n = num("divergences"), num("transitions")
+    out.append({"name": "divergences", "value": "not recorded" if d is None else f"{d} of {n}",
+                **_ok(None if d is None else d == 0,
+                      "none: the sampler followed the posterior's curvature everywhere",
+                      "some transitions diverged: the posterior may be biased; raise "
+                      "target_accept or tighten unidentified priors" if d else "not recorded")})
+    r = num("max_r_hat")
+    nm = int(num("n_modes") or 1)
+    out.append({"name": "max R-hat",
+                "value": "not recorded" if r is None else f"{r:.4f} ({nums.get('worst_r_hat')})",
+                **_ok(None if r is None else (r <= 1.01 or nm > 1),
+                      "the chains agree (R-hat <= 1.01)" if nm == 1 else
+                      "large across modes by construction; see the modes row",
+                      "the chains disagree (R-hat > 1.01): run longer before using the "
+                      "results" if r is not None else "not recorded")})
+    e, et = num("min_ess_bulk"), num("min_ess_tail")
+    out.append({"name": "min ESS (bulk / tail)",
+                "value": "not recorded" if e is None else f"{e:.0f} / {et:.0f}",
+                **_ok(None if e is None else (e >= 400 and et >= 400),
+                      "enough independent draws for means and 90 % intervals (>= 400)",
+                      "fewer than 400 effective draws: means and intervals carry a large "
+                      "Monte Carlo error; increase --draws" if e is not None else "not recorded")})
+    b = num("min_bfmi")
+    out.append({"name": "min E-BFMI", "value": "not recorded" if b is None else f"{b:.3f}",
+                **_ok(None if b is None else b >= 0.3,
+                      "the sampler explored the energy distribution well (>= 0.3)",
+                      "poor exploration (< 0.3): a funnel or heavy tail; consider dense_mass"
+                      if b is not None else "not recorded")})
+    t = num("tree_depth_saturated")
+    out.append({"name": "tree depth saturated", "value": "not recorded" if t is None else str(t),
+                **_ok(None if t is None else t == 0,
+                      "no trajectory was cut short",
+                      "some trajectories hit max_tree_depth (efficiency, not validity)"
+                      if t else "not recorded")})
+    shares = nums.get("mode_shares")
+    if shares is None:
+        out.append({"name": "modes", "value": "not recorded", "status": "unknown",
+                    "text": "not recorded"})
+    else:
+        val = f"{nm}" + (f" (weights {', '.join(f'{s:.3f}' for s in shares)})" if nm > 1 else "")
+        out.append({"name": "modes", "value": val,
+                    **_ok(nm == 1, "all chains found the same explanation of the data",
+                          "the chains settled in separate modes: the data admit more than one "
+                          "explanation; summaries weigh each mode by its mass")})
+    return out
+
+
+def outside_share(pred: np.ndarray, obs: np.ndarray, prob: float) -> np.ndarray:
+    """Per observation: 1.0 when ``obs`` lies outside the central ``prob`` interval of its
+    predictive draws ``pred`` (draws on axis 0), else 0.0."""
+    lo, hi = np.quantile(pred, [(1 - prob) / 2, (1 + prob) / 2], axis=0)
+    return ((obs < lo) | (obs > hi)).astype(float)
+
+
+def misfit_rows(idata, probs=(0.9, 0.99)) -> list[dict]:
+    """Share of observations outside their posterior-predictive intervals, per observed site
+    and series, with the binomial tail probability of seeing that many or more by chance."""
+    from scipy.stats import binom
+
+    pp = getattr(idata, "posterior_predictive", None)
+    od = getattr(idata, "observed_data", None)
+    if pp is None or od is None:
+        return []
+    cd = getattr(idata, "constant_data", None)
+    rows = []
+    for site in SITE_LABELS:
+        if site not in pp.data_vars or site not in od.data_vars:
+            continue
+        v = pp[site]
+        dim = [d for d in v.dims if d not in ("chain", "draw")]
+        pred = np.asarray(v.stack(_s=("chain", "draw")).transpose("_s", *dim).values, float)
+        obs = np.asarray(od[site].values, float)
+        groups = [("all", np.ones(obs.shape, bool))]
+        sv = SITE_SERIES.get(site)
+        if cd is not None and sv in cd.data_vars and cd[sv].size == obs.size:
+            ser = np.asarray(cd[sv].values).astype(str)
+            groups += [(s, ser == s) for s in dict.fromkeys(ser)]
+        for name, m in groups:
+            row = {"site": SITE_LABELS[site], "series": name, "n": int(m.sum())}
+            for p in probs:
+                out = outside_share(pred[:, m], obs[m], p)
+                k = int(out.sum())
+                row[f"out{round(p * 100)}"] = k / max(out.size, 1)
+                row[f"p{round(p * 100)}"] = float(binom.sf(k - 1, out.size, 1 - p))
+            bad = min(row[f"p{round(p * 100)}"] for p in probs) < 0.01
+            row["status"] = "warn" if bad else "ok"
+            row["text"] = ("more observations outside their intervals than chance allows "
+                           "(p < 0.01): the model misses something in these data" if bad else
+                           "consistent with the model")
+            rows.append(row)
+    return rows

@@ -1,0 +1,191 @@
+"""Build report.html from a calibration folder: context from the files, jinja2 template."""
+
+from __future__ import annotations
+
+import datetime
+import math
+import platform
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ._checks import misfit_rows, sampler_verdicts
+from ._figures import (
+    png_data_uri,
+    prediction_bands_figure,
+    prior_posterior_figure,
+    prior_table,
+)
+from ._run import FIGURES, RunFolder, data_checksum, read_run
+
+REPORT_NAME = "report.html"
+NOT_RECORDED = "not recorded"
+_EXTRA_VERSIONS = ("numpy", "scipy", "matplotlib", "equinox", "optax", "h5netcdf", "jinja2")
+
+
+def provenance() -> dict:
+    """What reproduces a run beyond its config and seed: the command line, Python, the
+    platform and the versions of the other packages (stored in run.json by write_outputs)."""
+    import importlib.metadata as md
+
+    argv = list(sys.argv)
+    prog = Path(argv[0]).name if argv else ""
+    command = (shlex.join(["cembond", *argv[1:]]) if prog == "cembond"
+               else f"Python API (process: {shlex.join(argv)})")
+    versions = {}
+    for pkg in _EXTRA_VERSIONS:
+        try:
+            versions[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:  # pragma: no cover
+            versions[pkg] = "unknown"
+    return {"command": command, "python": platform.python_version(),
+            "platform": platform.platform(), "versions": versions}
+
+
+def _fmt(x, digits: int = 4) -> str:
+    if x is None:
+        return NOT_RECORDED
+    if isinstance(x, float):
+        return "nan" if math.isnan(x) else f"{x:.{digits}g}"
+    return str(x)
+
+
+def _data_summary(rf: RunFolder) -> dict:
+    a = rf.attrs
+    cd = getattr(rf.idata, "constant_data", None)
+    series = [str(s) for s in rf.idata.posterior["D_mm2_per_h"].coords["series"].values]
+
+    def counts(var):
+        if cd is None or var not in cd.data_vars:
+            return None
+        v = np.asarray(cd[var].values).astype(str)
+        return {s: int(np.sum(v == s)) for s in series}
+
+    n_ic, n_st = counts("ic_series"), counts("strength_series")
+    rows = [{"series": s,
+             "n_ic": NOT_RECORDED if n_ic is None else n_ic[s],
+             "n_st": NOT_RECORDED if n_st is None else n_st[s]} for s in series]
+    warnings = list(a.get("data_warnings", []))
+    for r in rows:
+        if isinstance(r["n_ic"], int) and 0 < r["n_ic"] < 3:
+            warnings.append(f"series {r['series']}: only {r['n_ic']} I_c(t) points")
+        if r["n_ic"] == 0:
+            warnings.append(f"series {r['series']}: no I_c(t) table (strength samples only)")
+        if r["n_st"] == 0:
+            warnings.append(f"series {r['series']}: no strength samples")
+    floor = a.get("ic_sd_floor")
+    conditions = [
+        ("campaign", a.get("campaign") or NOT_RECORDED),
+        ("sample radius R (mm)", _fmt(a.get("R_mm"))),
+        ("temperature (°C)", _fmt(a.get("T_C"))),
+        ("relative humidity", _fmt(a.get("RH"))),
+        ("strength unit", a.get("strength_unit", NOT_RECORDED)),
+        ("I_c of strength samples observed", _fmt(a.get("n_sample_ic_observed"))),
+        ("I_c standard-error floor", ", ".join(f"{k} {v:.3g}" for k, v in floor.items())
+         if isinstance(floor, dict) else _fmt(floor)),
+    ]
+    return {"rows": rows, "conditions": conditions, "warnings": warnings,
+            "n_ic": sum(n_ic.values()) if n_ic else NOT_RECORDED,
+            "n_st": sum(n_st.values()) if n_st else NOT_RECORDED}
+
+
+def _parameter_rows(rf: RunFolder, priors: dict) -> list[dict]:
+    rows = []
+    for name, r in rf.summary.iterrows():
+        base = str(name).split("[")[0]
+        p = priors.get(base)
+        rows.append({"name": name, "prior": p.describe() if p is not None else NOT_RECORDED,
+                     **{k: _fmt(float(r[k])) if k in r else NOT_RECORDED
+                        for k in ("mean", "sd", "hdi_5%", "hdi_95%", "r_hat", "ess_bulk")}})
+    return rows
+
+
+def _provenance_rows(rf: RunFolder) -> list[tuple[str, str]]:
+    a = rf.attrs
+    prov = a.get("provenance") or {}
+    versions = {**a.get("versions", {}), **prov.get("versions", {})}
+    rc = a.get("run_config")
+    cfg = a.get("config")
+    return [
+        ("command line", prov.get("command", NOT_RECORDED)),
+        ("created", a.get("created", NOT_RECORDED)),
+        ("seed", _fmt(a.get("seed"))),
+        ("sampler", NOT_RECORDED if rc is None else
+         ", ".join(f"{k}={v}" for k, v in rc.items())),
+        ("config (TOML sections)", NOT_RECORDED if cfg is None else (
+            ", ".join(f"[{k}] {v}" for k, v in cfg.items()) or "none (defaults)")),
+        ("package versions", ", ".join(f"{k} {v}" for k, v in versions.items())
+         or NOT_RECORDED),
+        ("Python / platform", NOT_RECORDED if not prov else
+         f"{prov.get('python')} on {prov.get('platform')}"),
+        ("data checksum (SHA-256 of posterior.nc's observed and constant data)",
+         data_checksum(rf.idata)),
+        ("input file checksums", ", ".join(f"{k} {v}" for k, v in
+                                           a.get("input_checksums", {}).items())
+         or NOT_RECORDED),
+        ("run folder", str(rf.path)),
+    ]
+
+
+def report_context(rf: RunFolder, *, bands: bool = True) -> dict:
+    """Everything the template shows, computed from the run folder's files."""
+    a = rf.attrs
+    priors = prior_table(a.get("priors"))
+    nums = a.get("diagnostics") or {}
+    figures = [{"id": f.removesuffix(".png"), "caption": cap,
+                "src": png_data_uri(rf.figures[f]) if f in rf.figures else None}
+               for f, cap in FIGURES.items()]
+    prior_fig = png_data_uri(prior_posterior_figure(rf.idata, priors, rf.synthetic))
+    band_fig = png_data_uri(prediction_bands_figure(rf.idata)) if bands else None
+    verdicts = sampler_verdicts(nums)
+    misfit = misfit_rows(rf.idata)
+    return {
+        "title": f"cembond calibration: {a.get('campaign') or rf.path.name}",
+        "synthetic": rf.synthetic,
+        "generated": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "data": _data_summary(rf),
+        "priors_recorded": bool(priors),
+        "prior_fig": prior_fig,
+        "parameters": _parameter_rows(rf, priors),
+        "verdicts": verdicts,
+        "sampler_ok": all(v["status"] == "ok" for v in verdicts),
+        "diagnostics_text": rf.diagnostics_text,
+        "fit_figures": [f for f in figures if f["id"].startswith("fit_")],
+        "sampler_figures": [f for f in figures if not f["id"].startswith("fit_")],
+        "misfit": misfit,
+        "band_fig": band_fig,
+        "provenance": _provenance_rows(rf),
+        "not_recorded": NOT_RECORDED,
+    }
+
+
+def _environment():
+    import jinja2
+
+    return jinja2.Environment(
+        loader=jinja2.PackageLoader("cembond_jax.report", "templates"),
+        autoescape=jinja2.select_autoescape(["html", "j2"]),
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
+
+
+def render_report(rf: RunFolder, **kw) -> str:
+    """The report's HTML text (one self-contained page)."""
+    return _environment().get_template("report.html.j2").render(
+        **report_context(rf, **kw))
+
+
+def write_report(run_dir, out=None) -> Path:
+    """Read the calibration folder ``run_dir`` and write its report (default
+    ``run_dir/report.html``, atomically). Raises :class:`UserError` on a folder that is
+    not a run, before anything is written."""
+    from .._io import atomic_write_text
+
+    rf = read_run(run_dir)
+    out = Path(out) if out is not None else rf.path / REPORT_NAME
+    atomic_write_text(out, render_report(rf))
+    return out

@@ -1,0 +1,147 @@
+"""report.html of a calibration folder, ``cembond report``, and the report in a browser.
+
+One tiny CLI calibration (SYNTHETIC reference campaign, conftest ``calibration_run``) serves
+every test here.
+"""
+
+import json
+import re
+import shutil
+
+import numpy as np
+import pytest
+from _browser import find_browser, open_page
+
+from cembond_jax.cli import main
+from cembond_jax.report import misfit_rows, sampler_verdicts
+from cembond_jax.report._checks import outside_share
+
+SECTIONS = ("data", "priors", "parameters", "sampler", "fit", "misfit", "bands", "provenance")
+FIGURES = ("fig-priors", "fig-trace", "fig-pair", "fig-fit_Ic", "fig-fit_sigma", "fig-bands")
+
+
+@pytest.fixture(scope="module")
+def report(calibration_run):
+    return (calibration_run / "report.html").read_text()
+
+
+def test_calibrate_writes_a_self_contained_report(calibration_run, report):
+    size = (calibration_run / "report.html").stat().st_size
+    assert size < 4e6
+    for s in SECTIONS:
+        assert f'<section id="{s}">' in report
+    for f in FIGURES:
+        img = rf'<figure id="{f}"><img src="data:image/png;base64,[A-Za-z0-9+/=]{{1000,}}"'
+        assert re.search(img, report), f
+    # nothing is fetched: no src/href other than data: URIs and in-page anchors
+    refs = re.findall(r'(?:src|href)="([^"]*)"', report)
+    assert refs and all(r.startswith(("data:", "#")) for r in refs)
+    assert "<link" not in report and "<script" not in report
+    assert 'id="synthetic-banner"' in report  # the reference campaign is synthetic
+    assert report.index("synthetic-banner") < report.index('<section id="data">')
+    assert "not recorded" not in report.split('<section id="provenance">')[1].split(
+        "input file checksums")[0]  # a new run records its provenance
+
+
+def test_run_json_records_provenance(calibration_run):
+    run = json.loads((calibration_run / "run.json").read_text())
+    prov = run["provenance"]
+    assert prov["command"].startswith("Python API") or prov["command"].startswith("cembond")
+    assert set(prov["versions"]) >= {"numpy", "matplotlib", "jinja2"}
+
+
+def test_report_rebuilds_an_older_run_folder(calibration_run, tmp_path, capsys):
+    old = tmp_path / "old"
+    shutil.copytree(calibration_run, old)
+    (old / "report.html").unlink()
+    (old / "trace.png").unlink()
+    run = json.loads((old / "run.json").read_text())
+    for key in ("provenance", "priors", "config"):
+        run.pop(key)
+    (old / "run.json").write_text(json.dumps(run))
+    from cembond_jax.calibration._arviz import from_netcdf, to_netcdf
+
+    idata = from_netcdf(calibration_run / "posterior.nc")
+    for group in (idata.posterior, idata.sample_stats):
+        group.attrs.pop("priors", None)
+    idata.posterior.attrs.pop("config", None)
+    to_netcdf(idata, old / "posterior.nc")
+    assert main(["report", str(old)]) == 0
+    text = (old / "report.html").read_text()
+    prov = text.split('<section id="provenance">')[1]
+    assert prov.count("not recorded") >= 3  # command line, config, Python/platform
+    assert "Priors: not recorded" in text
+    assert "trace.png: not recorded" in text
+    assert 'id="fig-fit_Ic"' in text
+    assert f"wrote {old / 'report.html'}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("case", ["empty", "missing", "file", "no_summary"])
+def test_report_on_a_folder_that_is_not_a_run(case, calibration_run, tmp_path, capsys):
+    target = tmp_path / "x"
+    if case == "empty":
+        target.mkdir()
+    elif case == "file":
+        target.write_text("not a folder")
+    elif case == "no_summary":
+        target.mkdir()
+        shutil.copy(calibration_run / "posterior.nc", target)
+    before = sorted(p.name for p in tmp_path.rglob("*"))
+    assert main(["report", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.rglob("*")) == before
+
+
+def test_outside_share_counts_observations_beyond_their_interval():
+    # 1001 predictive draws 0..1000 for each observation: the central 90 % interval is
+    # [50, 950]; observations at 10, 500, 990 and 950 -> outside, inside, outside, inside.
+    pred = np.repeat(np.arange(1001.0)[:, None], 4, axis=1)
+    out = outside_share(pred, np.array([10.0, 500.0, 990.0, 950.0]), 0.9)
+    np.testing.assert_array_equal(out, [1.0, 0.0, 1.0, 0.0])
+
+
+def test_misfit_rows_of_the_run_flag_a_shifted_observation(calibration_run):
+    from cembond_jax.calibration._arviz import from_netcdf
+
+    idata = from_netcdf(calibration_run / "posterior.nc")
+    rows = misfit_rows(idata)
+    assert {r["site"] for r in rows} >= {"I_c(t) table", "strength samples"}
+    alls = [r for r in rows if r["series"] == "all"]
+    assert all(0.0 <= r["out90"] <= 1.0 and r["out99"] <= r["out90"] for r in alls)
+    # move every I_c observation far above its predictive draws: all outside, flagged
+    idata.observed_data["Ic_obs"] = idata.observed_data["Ic_obs"] + 10.0
+    shifted = next(r for r in misfit_rows(idata)
+                   if r["site"] == "I_c(t) table" and r["series"] == "all")
+    assert shifted["out90"] == 1.0 and shifted["out99"] == 1.0 and shifted["status"] == "warn"
+
+
+def test_sampler_verdicts_follow_the_thresholds():
+    good = {"divergences": 0, "transitions": 4000, "max_r_hat": 1.004, "worst_r_hat": "k",
+            "min_ess_bulk": 900.0, "min_ess_tail": 800.0, "min_bfmi": 0.9,
+            "tree_depth_saturated": 0, "n_modes": 1, "mode_shares": [1.0]}
+    assert [v["status"] for v in sampler_verdicts(good)] == ["ok"] * 6
+    bad = {**good, "divergences": 3, "max_r_hat": 1.05, "min_ess_tail": 120.0}
+    assert [v["status"] for v in sampler_verdicts(bad)][:3] == ["warn"] * 3
+    assert {v["status"] for v in sampler_verdicts({})} == {"unknown"}
+
+
+def test_report_in_a_browser(calibration_run, tmp_path):
+    browser = find_browser()
+    if browser is None:
+        pytest.skip("no Chromium/Chrome on PATH (.ci/run installs Debian's chromium)")
+    # the check itself catches errors: a page with a console error and a broken image
+    bad = tmp_path / "bad.html"
+    bad.write_text('<title>bad</title><script>console.error("boom")</script>'
+                   '<img src="data:image/png;base64,AAAA">')
+    res = open_page(browser, bad)
+    assert any("boom" in e for e in res["errors"]) and not res["images"][0]["loaded"]
+
+    shot = calibration_run / "report_screenshot.png"
+    res = open_page(browser, calibration_run / "report.html", screenshot=shot)
+    assert res["errors"] == []
+    assert res["title"].startswith("cembond calibration")
+    assert sorted(i["figure"] for i in res["images"]) == sorted(FIGURES)
+    assert all(i["loaded"] and i["width"] > 300 for i in res["images"])
+    assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    shutil.copy(shot, tmp_path.parent / "report_screenshot.png")  # kept for a look
