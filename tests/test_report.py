@@ -94,11 +94,15 @@ def test_report_on_a_folder_that_is_not_a_run(case, calibration_run, tmp_path, c
 
 
 def test_outside_share_counts_observations_beyond_their_interval():
-    # 1001 predictive draws 0..1000 for each observation: the central 90 % interval is
-    # [50, 950]; observations at 10, 500, 990 and 950 -> outside, inside, outside, inside.
+    # 1001 predictive draws 0..1000 for each observation; observations at 10, 500, 990 and
+    # 950 -> outside, inside, outside, inside the central 90 % interval.
+    # Ranks 10, 500, 990, 950 of 1001 draws against the cut-offs 50.05 and 950.95.
     pred = np.repeat(np.arange(1001.0)[:, None], 4, axis=1)
-    out = outside_share(pred, np.array([10.0, 500.0, 990.0, 950.0]), 0.9)
+    out, expected = outside_share(pred, np.array([10.0, 500.0, 990.0, 950.0]), 0.9)
     np.testing.assert_array_equal(out, [1.0, 0.0, 1.0, 0.0])
+    assert expected == pytest.approx(102 / 1002)  # ranks 0..50 and 951..1001 of 0..1001
+    # 100 draws: 2 of the 101 equally likely ranks fall outside a "99 %" interval
+    assert outside_share(pred[:100], np.zeros(4), 0.99)[1] == pytest.approx(2 / 101)
 
 
 def test_misfit_rows_of_the_run_flag_a_shifted_observation(calibration_run):

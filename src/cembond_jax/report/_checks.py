@@ -77,16 +77,28 @@ def sampler_verdicts(nums: dict) -> list[dict]:
     return out
 
 
-def outside_share(pred: np.ndarray, obs: np.ndarray, prob: float) -> np.ndarray:
-    """Per observation: 1.0 when ``obs`` lies outside the central ``prob`` interval of its
-    predictive draws ``pred`` (draws on axis 0), else 0.0."""
-    lo, hi = np.quantile(pred, [(1 - prob) / 2, (1 + prob) / 2], axis=0)
-    return ((obs < lo) | (obs > hi)).astype(float)
+def outside_share(pred: np.ndarray, obs: np.ndarray, prob: float) -> tuple[np.ndarray, float]:
+    """Which observations lie outside the central ``prob`` interval of their predictive
+    draws ``pred`` (draws on axis 0), and the share expected outside by chance.
+
+    The test is on ranks: with N draws, an observation that is exchangeable with them has a
+    rank r (number of draws below it) uniform on 0..N; it is outside when r < N(1-p)/2 or
+    r > N(1+p)/2. The expected share counts those ranks exactly, so a small run (100 draws:
+    ~2 % outside a "99 %" interval) is not mistaken for a misfit.
+    """
+    pred, obs = np.asarray(pred, float), np.asarray(obs, float)
+    n = pred.shape[0]
+    lo, hi = n * (1 - prob) / 2, n * (1 + prob) / 2
+    rank = np.sum(pred < obs[None], axis=0)
+    r = np.arange(n + 1)
+    expected = float(np.mean((r < lo) | (r > hi)))
+    return ((rank < lo) | (rank > hi)).astype(float), expected
 
 
 def misfit_rows(idata, probs=(0.9, 0.99)) -> list[dict]:
     """Share of observations outside their posterior-predictive intervals, per observed site
-    and series, with the binomial tail probability of seeing that many or more by chance."""
+    and series, the share expected by chance, and the binomial tail probability of seeing
+    that many or more outside (see :func:`outside_share`)."""
     from scipy.stats import binom
 
     pp = getattr(idata, "posterior_predictive", None)
@@ -110,14 +122,17 @@ def misfit_rows(idata, probs=(0.9, 0.99)) -> list[dict]:
         for name, m in groups:
             row = {"site": SITE_LABELS[site], "series": name, "n": int(m.sum())}
             for p in probs:
-                out = outside_share(pred[:, m], obs[m], p)
-                k = int(out.sum())
-                row[f"out{round(p * 100)}"] = k / max(out.size, 1)
-                row[f"p{round(p * 100)}"] = float(binom.sf(k - 1, out.size, 1 - p))
-            bad = min(row[f"p{round(p * 100)}"] for p in probs) < 0.01
-            row["status"] = "warn" if bad else "ok"
-            row["text"] = ("more observations outside their intervals than chance allows "
-                           "(p < 0.01): the model misses something in these data" if bad else
-                           "consistent with the model")
+                out, expected = outside_share(pred[:, m], obs[m], p)
+                k, tag = int(out.sum()), round(p * 100)
+                row[f"out{tag}"] = k / max(out.size, 1)
+                row[f"exp{tag}"] = expected
+                row[f"p{tag}"] = float(binom.sf(k - 1, out.size, expected))
             rows.append(row)
+    alpha = 0.01 / max(len(rows) * len(probs), 1)  # Bonferroni over every row and interval
+    for row in rows:
+        bad = min(row[f"p{round(p * 100)}"] for p in probs) < alpha
+        row["status"] = "warn" if bad else "ok"
+        row["text"] = (f"more observations outside their intervals than chance allows "
+                       f"(p < {alpha:.2g}): the model misses something in these data" if bad
+                       else "consistent with the model")
     return rows
