@@ -118,6 +118,12 @@ def test_misfit_rows_of_the_run_flag_a_shifted_observation(calibration_run):
     shifted = next(r for r in misfit_rows(idata)
                    if r["site"] == "I_c(t) table" and r["series"] == "all")
     assert shifted["out90"] == 1.0 and shifted["out99"] == 1.0 and shifted["status"] == "warn"
+    # every strength sample at the median of its predictive draws: none outside, noted
+    pp = idata.posterior_predictive["sigma_obs"]
+    idata.observed_data["sigma_obs"] = pp.median(("chain", "draw"))
+    central = next(r for r in misfit_rows(idata)
+                   if r["site"] == "strength samples" and r["series"] == "all")
+    assert central["out90"] == 0.0 and central["status"] == "unknown"
 
 
 def test_sampler_verdicts_follow_the_thresholds():

@@ -127,12 +127,20 @@ def misfit_rows(idata, probs=(0.9, 0.99)) -> list[dict]:
                 row[f"out{tag}"] = k / max(out.size, 1)
                 row[f"exp{tag}"] = expected
                 row[f"p{tag}"] = float(binom.sf(k - 1, out.size, expected))
+                row[f"plow{tag}"] = float(binom.cdf(k, out.size, expected))
             rows.append(row)
     alpha = 0.01 / max(len(rows) * len(probs), 1)  # Bonferroni over every row and interval
     for row in rows:
         bad = min(row[f"p{round(p * 100)}"] for p in probs) < alpha
-        row["status"] = "warn" if bad else "ok"
-        row["text"] = (f"more observations outside their intervals than chance allows "
-                       f"(p < {alpha:.2g}): the model misses something in these data" if bad
-                       else "consistent with the model")
+        wide = min(row[f"plow{round(p * 100)}"] for p in probs) < alpha
+        if bad:
+            row["status"], row["text"] = "warn", (
+                f"more observations outside their intervals than chance allows (p < "
+                f"{alpha:.2g}): the model misses something in these data")
+        elif wide:
+            row["status"], row["text"] = "unknown", (
+                f"fewer observations outside than chance allows (p < {alpha:.2g}): the "
+                "intervals are wider than these data need (noise overestimated)")
+        else:
+            row["status"], row["text"] = "ok", "consistent with the model"
     return rows
