@@ -4,6 +4,7 @@ docs_dir: docs
 strict: true
 theme:
   name: material
+  font: false  # system fonts: the site reads offline and fetches nothing
   features:
     - navigation.sections
     - content.code.copy

@@ -13,7 +13,7 @@ import pytest
 from _browser import find_browser, open_page
 
 from cembond_jax.cli import main
-from cembond_jax.report import misfit_rows, sampler_verdicts
+from cembond_jax.report import misfit_rows, provenance, sampler_verdicts
 from cembond_jax.report._checks import outside_share
 
 SECTIONS = ("data", "priors", "parameters", "sampler", "fit", "misfit", "bands", "provenance")
@@ -43,11 +43,34 @@ def test_calibrate_writes_a_self_contained_report(calibration_run, report):
         "input file checksums")[0]  # a new run records its provenance
 
 
-def test_run_json_records_provenance(calibration_run):
+def test_run_json_records_provenance(calibration_run, monkeypatch):
     run = json.loads((calibration_run / "run.json").read_text())
     prov = run["provenance"]
-    assert prov["command"].startswith("Python API") or prov["command"].startswith("cembond")
+    assert prov["command"].startswith("Python API (process: ")  # made under pytest
     assert set(prov["versions"]) >= {"numpy", "matplotlib", "jinja2"}
+    monkeypatch.setattr("sys.argv", ["/venv/bin/cembond", "calibrate", "--out", "my runs/a"])
+    assert provenance()["command"] == "cembond calibrate --out 'my runs/a'"
+
+
+def test_synthetic_label_clears_the_title():
+    from cembond_jax.calibration._plots import _grid_axes, _plt, label_synthetic
+
+    plt = _plt()
+    fig, ax = _grid_axes(plt, 3)
+    for a in ax:
+        a.set_title("series")
+    fig.suptitle("a long centred title that used to run into the label " * 2)
+    fig.tight_layout()
+    label_synthetic(fig, True)
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    label = next(t for t in fig.texts if t.get_text().startswith("SYNTHETIC"))
+    boxes = [fig._suptitle.get_window_extent(r), *(a.get_tightbbox(r) for a in ax)]
+    lab = label.get_window_extent(r)
+    assert not any(lab.overlaps(b) for b in boxes)
+    assert not boxes[0].overlaps(boxes[1])  # the title clears the panels
+    assert fig.bbox.contains(lab.x0, lab.y1 - 1)
+    plt.close(fig)
 
 
 def test_report_rebuilds_an_older_run_folder(calibration_run, tmp_path, capsys):
