@@ -36,6 +36,7 @@ def test_site_has_every_page(site):
                  "api/index.html"):
         assert (site / page).is_file(), page
     assert (site / "img" / "report.png").is_file()
+    assert "fonts.googleapis" not in (site / "index.html").read_text()  # nothing fetched
 
 
 def test_api_reference_lists_every_public_name(site):

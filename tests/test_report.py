@@ -157,6 +157,8 @@ def test_sampler_verdicts_follow_the_thresholds():
     bad = {**good, "divergences": 3, "max_r_hat": 1.05, "min_ess_tail": 120.0}
     assert [v["status"] for v in sampler_verdicts(bad)][:3] == ["warn"] * 3
     assert {v["status"] for v in sampler_verdicts({})} == {"unknown"}
+    one_chain = sampler_verdicts({**good, "max_r_hat": float("nan")})[1]
+    assert one_chain["status"] == "unknown" and "one chain" in one_chain["text"]
 
 
 def test_report_in_a_browser(calibration_run, tmp_path):

@@ -38,13 +38,16 @@ def sampler_verdicts(nums: dict) -> list[dict]:
                       "target_accept or tighten unidentified priors" if d else "not recorded")})
     r = num("max_r_hat")
     nm = int(num("n_modes") or 1)
+    no_rhat = ("cannot be computed (one chain?): run >= 4 chains before trusting "
+               "convergence" if "max_r_hat" in nums else "not recorded")
     out.append({"name": "max R-hat",
-                "value": "not recorded" if r is None else f"{r:.4f} ({nums.get('worst_r_hat')})",
+                "value": ("n/a" if "max_r_hat" in nums else "not recorded") if r is None
+                else f"{r:.4f} ({nums.get('worst_r_hat')})",
                 **_ok(None if r is None else (r <= 1.01 or nm > 1),
                       "the chains agree (R-hat <= 1.01)" if nm == 1 else
                       "large across modes by construction; see the modes row",
                       "the chains disagree (R-hat > 1.01): run longer before using the "
-                      "results" if r is not None else "not recorded")})
+                      "results" if r is not None else no_rhat)})
     e, et = num("min_ess_bulk"), num("min_ess_tail")
     out.append({"name": "min ESS (bulk / tail)",
                 "value": "not recorded" if e is None else f"{e:.0f} / {et:.0f}",

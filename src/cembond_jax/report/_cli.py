@@ -8,7 +8,8 @@ import typer
 
 
 def report_cmd(
-    run_dir: str = typer.Argument(..., help="Calibration output folder (cembond calibrate "
+    run_dir: str = typer.Argument(..., metavar="RUN_DIR",
+                                  help="Calibration output folder (cembond calibrate "
                                   "--out)."),
 ) -> None:
     """Rebuild RUN_DIR/report.html from the folder's files (also older folders)."""
