@@ -180,3 +180,11 @@ def test_report_in_a_browser(calibration_run, tmp_path):
     assert all(i["loaded"] and i["width"] > 300 for i in res["images"])
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     shutil.copy(shot, tmp_path.parent / "report_screenshot.png")  # kept for a look
+
+
+def test_a_report_failure_inside_calibrate_only_warns(tmp_path):
+    from cembond_jax.report._render import write_report_or_warn
+
+    with pytest.warns(RuntimeWarning, match="report.html not written"):
+        assert write_report_or_warn(tmp_path) is None
+    assert list(tmp_path.iterdir()) == []

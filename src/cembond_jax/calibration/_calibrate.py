@@ -245,7 +245,7 @@ def _loglik_and_predictive(data, priors, kw, flat, key):
 def write_outputs(cal: Calibration, out_dir, *, figures: bool = True) -> Path:
     """Write posterior.nc, summary.csv, diagnostics.txt, run.json and figures atomically."""
     from .._io import atomic_dir
-    from ..report import provenance, write_report
+    from ..report._render import provenance, write_report_or_warn
     from ._arviz import to_netcdf
 
     out_dir = Path(out_dir)
@@ -260,7 +260,7 @@ def write_outputs(cal: Calibration, out_dir, *, figures: bool = True) -> Path:
             from ._plots import calibration_figures
 
             calibration_figures(cal, tmp)
-        write_report(tmp)  # report.html, read back from the files just written (issue 15)
+        write_report_or_warn(tmp)  # report.html, from the files just written (issue 15)
     return out_dir
 
 

@@ -36,24 +36,30 @@ def prior_table(priors: dict | None) -> dict:
 
 def prior_posterior_figure(idata, priors: dict, synthetic: bool, n_prior: int = 20000):
     """One panel per scalar parameter: prior density (grey) against the posterior of each
-    series (colours); log axis for the positive parameters."""
+    series (colours, mode-weighted like summary.csv); log axis for the positive ones."""
     from matplotlib.ticker import NullFormatter
 
-    from ..calibration._arviz import PARAM_ORDER
+    from ..calibration._arviz import PARAM_ORDER, resample_index
     from ..calibration._plots import _grid_axes, _plt, label_synthetic
     from ..calibration._priors import numpy_draws
 
     plt = _plt()
     post = idata.posterior
     names = [n for n in PARAM_ORDER if n in post.data_vars and n != "I_c_true"]
+    idx = resample_index(idata)  # several modes: draws follow the mode weights (eq. W2)
+
+    def flat(v):
+        x = np.asarray(v.transpose("chain", "draw").values, float).ravel()
+        return x if idx is None else x[idx]
+
     fig, ax = _grid_axes(plt, len(names), w=3.2, h=2.4)
     rng = np.random.default_rng(0)
     first_per = next((n for n in names if "series" in post[n].dims), None)
     for a, name in zip(ax, names, strict=False):
         v = post[name]
         per = "series" in v.dims
-        cols = ([(str(s), v.sel(series=s).values.ravel()) for s in v.coords["series"].values]
-                if per else [("posterior", v.values.ravel())])
+        cols = ([(str(s), flat(v.sel(series=s))) for s in v.coords["series"].values]
+                if per else [("posterior", flat(v))])
         pri = priors.get(name)
         allv = np.concatenate([c for _, c in cols])
         logx = name not in ("i_T",) and np.all(allv > 0)

@@ -179,6 +179,19 @@ def render_report(rf: RunFolder, **kw) -> str:
         **report_context(rf, **kw))
 
 
+def write_report_or_warn(run_dir) -> Path | None:
+    """:func:`write_report` for ``cembond calibrate``: a failure warns instead of raising,
+    so that a report problem never costs the calibration it describes."""
+    import warnings
+
+    try:
+        return write_report(run_dir)
+    except Exception as exc:  # noqa: BLE001 - the run's other files are what matter
+        warnings.warn(f"report.html not written ({type(exc).__name__}: {exc}); rebuild it "
+                      "with: cembond report RUN_DIR", RuntimeWarning, stacklevel=2)
+        return None
+
+
 def write_report(run_dir, out=None) -> Path:
     """Read the calibration folder ``run_dir`` and write its report (default
     ``run_dir/report.html``, atomically). Raises :class:`UserError` on a folder that is
