@@ -138,7 +138,8 @@ def report_context(rf: RunFolder, *, bands: bool = True) -> dict:
                 "src": png_data_uri(rf.figures[f]) if f in rf.figures else None}
                for f, cap in FIGURES.items()]
     prior_fig = png_data_uri(prior_posterior_figure(rf.idata, priors, rf.synthetic))
-    band_fig = png_data_uri(prediction_bands_figure(rf.idata)) if bands else None
+    n_band = 400
+    band_fig = png_data_uri(prediction_bands_figure(rf.idata, n_band)) if bands else None
     verdicts = sampler_verdicts(nums)
     misfit = misfit_rows(rf.idata)
     return {
@@ -156,6 +157,8 @@ def report_context(rf: RunFolder, *, bands: bool = True) -> dict:
         "sampler_figures": [f for f in figures if not f["id"].startswith("fit_")],
         "misfit": misfit,
         "band_fig": band_fig,
+        "band_draws": min(n_band, rf.idata.posterior.sizes["chain"]
+                          * rf.idata.posterior.sizes["draw"]),
         "provenance": _provenance_rows(rf),
         "not_recorded": NOT_RECORDED,
     }
