@@ -67,14 +67,16 @@ def _inside(a: Path, b: Path) -> bool:
 
 def _lock(target: Path, display: str, option: str) -> None:
     """Take this process's exclusive lock on ``target``; a second run fails at once."""
-    d = Path(tempfile.gettempdir()) / "cembond-locks"
-    with contextlib.suppress(FileExistsError):
-        d.mkdir()
-        os.chmod(d, 0o1777)
     key = _key(target)
     if key in _HELD:
         return
-    f = open(d / f"{key}.lock", "a+")  # noqa: SIM115 - held until the process ends
+    d = Path(tempfile.gettempdir()) / f"cembond-locks-{os.getuid()}"
+    try:
+        d.mkdir(mode=0o700, exist_ok=True)
+        f = open(d / f"{key}.lock", "a+")  # noqa: SIM115 - held until the process ends
+    except OSError as exc:
+        raise UserError(f"{option} {display}: cannot create its lock in {d} "
+                        f"({exc.strerror})") from None
     try:
         fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
@@ -280,3 +282,34 @@ def release_all() -> None:
     for f in _HELD.values():
         f.close()
     _HELD.clear()
+
+
+def update_output_file(folder, name: str, write, *, overwrite: bool = False,
+                       option: str = "RUN_DIR") -> Path:
+    """Write (or rewrite) the file ``name`` inside an output folder, keeping its marker true.
+
+    For ``cembond report RUN_DIR``: the folder is locked; an existing ``name`` is replaced
+    only when the folder's marker lists it unchanged (or with ``overwrite``); the marker is
+    then updated with the new checksum, so that the folder stays an unchanged output of the
+    command that made it. A folder without a marker (made before markers existed) gets the
+    file only when it has none of that name yet (or with ``overwrite``). ``write(tmp_path)``
+    writes the content.
+    """
+    folder = _absolute(Path(folder))
+    _lock(folder, os.fspath(folder), option)
+    target = folder / name
+    marker_path = folder / MARKER
+    marker = _read_json(marker_path) if marker_path.is_file() else None
+    listed = (marker or {}).get("files", {}) if isinstance(marker, dict) else {}
+    if target.is_symlink() or (target.exists() and not target.is_file()):
+        raise UserError(f"{target}: not a regular file: never replaced")
+    if target.exists() and not overwrite:
+        if name not in listed or listed[name] != _sha256(target):
+            raise UserError(f"{target} exists and was not written (or was changed since) by "
+                            "cembond: give --overwrite to replace it")
+    with atomic_files([target] + ([marker_path] if isinstance(marker, dict) else [])) as tmps:
+        write(tmps[target])
+        if isinstance(marker, dict):
+            marker = {**marker, "files": {**listed, name: _sha256(tmps[target])}}
+            tmps[marker_path].write_text(json.dumps(marker, indent=1) + "\n")
+    return target

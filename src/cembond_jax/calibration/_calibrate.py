@@ -288,6 +288,7 @@ def write_outputs(cal: Calibration, out_dir, *, figures: bool = True, plan=None)
     """
     from .._io import strict_json
     from .._outputs import OutputPlan
+    from ..report._render import provenance, write_report_or_warn
     from ._arviz import to_netcdf
 
     if plan is None:
@@ -299,9 +300,11 @@ def write_outputs(cal: Calibration, out_dir, *, figures: bool = True, plan=None)
         cal.summary.to_csv(tmp / "summary.csv", float_format="%.6g")
         (tmp / "diagnostics.txt").write_text(cal.diagnostics)
         (tmp / "run.json").write_text(strict_json(
-            {**cal.attrs, "diagnostics": cal.numbers}, indent=2) + "\n")
+            {**cal.attrs, "diagnostics": cal.numbers, "provenance": provenance()},
+            indent=2) + "\n")
         if figures:
             from ._plots import calibration_figures
 
             calibration_figures(cal, tmp)
+        write_report_or_warn(tmp)  # report.html, from the files just written (issue 15)
     return out_dir
