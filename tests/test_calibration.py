@@ -276,7 +276,11 @@ def test_cli_round_trip(tmp_path, tables, capsys):
         assert (out / f).is_file(), f
     marker = json.loads((out / ".cembond-output.json").read_text())
     assert marker["command"] == "calibrate" and "posterior.nc" in marker["files"]
-    json.loads((out / "run.json").read_text(), parse_constant=pytest.fail)  # strict JSON
+    run = json.loads((out / "run.json").read_text(), parse_constant=pytest.fail)  # strict
+    import hashlib
+
+    assert run["input_checksums"][str(icp)] == hashlib.sha256(icp.read_bytes()).hexdigest()
+    assert isinstance(run["data_warnings"], list)
     head = (out / "summary.csv").read_text().splitlines()[0]
     assert head == "parameter,mean,sd,hdi_5%,hdi_95%,r_hat,ess_bulk,ess_tail"
     assert "divergences:" in (out / "diagnostics.txt").read_text()

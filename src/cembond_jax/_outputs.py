@@ -40,7 +40,7 @@ REGISTRY = ".cembond-outputs.json"
 _HELD: dict = {}  # lock key -> open lock file of this process (the flock lives with it)
 
 
-def _sha256(path: Path) -> str:
+def sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
@@ -110,7 +110,7 @@ def _folder_owner(p: Path, command: str) -> str | None:
         return f"holds files cembond did not write ({', '.join(extra[:3])})"
     for name, digest in files.items():
         q = p / name
-        if not q.is_file() or q.is_symlink() or _sha256(q) != digest:
+        if not q.is_file() or q.is_symlink() or sha256_file(q) != digest:
             return f"holds {name}, changed since cembond wrote it"
     return None
 
@@ -122,7 +122,7 @@ def _file_owner(p: Path, command: str) -> str | None:
         return "was not written by cembond"
     if entry.get("command") != command:
         return f"was written by `cembond {entry.get('command')}`"
-    if entry.get("sha256") != _sha256(p):
+    if entry.get("sha256") != sha256_file(p):
         return "was changed since cembond wrote it"
     return None
 
@@ -223,7 +223,7 @@ class OutputPlan:
         self._recheck(target, folder=True)
         with atomic_dir(target) as tmp:
             yield tmp
-            files = {p.name: _sha256(p) for p in sorted(tmp.iterdir()) if p.is_file()}
+            files = {p.name: sha256_file(p) for p in sorted(tmp.iterdir()) if p.is_file()}
             marker = {"command": self.command, "files": files, "written":
                       datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
             (tmp / MARKER).write_text(json.dumps(marker, indent=1) + "\n")
@@ -238,7 +238,7 @@ class OutputPlan:
                     c(tmps[t])
                 else:
                     tmps[t].write_bytes(c.encode("utf-8") if isinstance(c, str) else c)
-            digests = {t: _sha256(tmps[t]) for t in contents}
+            digests = {t: sha256_file(tmps[t]) for t in contents}
         self._register(digests)
         return list(contents)
 
@@ -304,12 +304,12 @@ def update_output_file(folder, name: str, write, *, overwrite: bool = False,
     if target.is_symlink() or (target.exists() and not target.is_file()):
         raise UserError(f"{target}: not a regular file: never replaced")
     if target.exists() and not overwrite:
-        if name not in listed or listed[name] != _sha256(target):
+        if name not in listed or listed[name] != sha256_file(target):
             raise UserError(f"{target} exists and was not written (or was changed since) by "
                             "cembond: give --overwrite to replace it")
     with atomic_files([target] + ([marker_path] if isinstance(marker, dict) else [])) as tmps:
         write(tmps[target])
         if isinstance(marker, dict):
-            marker = {**marker, "files": {**listed, name: _sha256(tmps[target])}}
+            marker = {**marker, "files": {**listed, name: sha256_file(tmps[target])}}
             tmps[marker_path].write_text(json.dumps(marker, indent=1) + "\n")
     return target

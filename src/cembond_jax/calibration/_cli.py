@@ -3,6 +3,7 @@ command bodies so that ``cembond --help`` does not start JAX."""
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 
@@ -65,6 +66,38 @@ def _campaign_inputs(path):
     return camp.ic, camp.strength, meta
 
 
+@contextlib.contextmanager
+def _recorded_warnings():
+    """Collect the data warnings of a run (for run.json and the report), then pass them on
+    to the CLI, which prints each as one ``warning:`` line."""
+    import warnings
+
+    from .._errors import DataWarning
+
+    texts: list[str] = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DataWarning)
+        try:
+            yield texts
+        finally:
+            texts += [str(w.message) for w in caught if issubclass(w.category, DataWarning)]
+    for w in caught:
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+
+
+def input_checksums(paths) -> dict:
+    """SHA-256 of every input file (a folder: of each file in it), by path."""
+    from .._outputs import sha256_file
+
+    out = {}
+    for p in map(Path, dict.fromkeys(map(str, paths))):
+        files = sorted(q for q in p.rglob("*") if q.is_file()) if p.is_dir() else [p]
+        for f in files:
+            if f.is_file():
+                out[str(f)] = sha256_file(f)
+    return out
+
+
 def calibrate_cmd(
     campaign: str = typer.Option(None, "--campaign", help="Campaign folder (campaign.toml)."),
     ic: str = typer.Option(None, "--ic", help="I_c(t) CSV (ic_time format)."),
@@ -104,16 +137,20 @@ def calibrate_cmd(
         inputs.append(reference_campaign_path())
     plan = OutputPlan("calibrate", overwrite=overwrite, inputs=inputs)
     out_dir = plan.folder(out, "--out")
-    ic_t, st_t, meta, cfg = load_inputs(campaign, ic, strength, samples, config)
-    rc = run_config(cfg, chains=chains, warmup=warmup, draws=draws, seed=seed, solver=solver,
-                    chain_method=chain_method)
-    # JAX's CPU device count must be set before the backend starts (first computation).
-    from ._runner import configure_devices
+    with _recorded_warnings() as data_warnings:
+        ic_t, st_t, meta, cfg = load_inputs(campaign, ic, strength, samples, config)
+        rc = run_config(cfg, chains=chains, warmup=warmup, draws=draws, seed=seed,
+                        solver=solver, chain_method=chain_method)
+        # JAX's CPU device count must be set before the backend starts (first computation).
+        from ._runner import configure_devices
 
-    configure_devices(rc.chains, rc.solver)
-    from ._calibrate import calibrate, write_outputs
+        configure_devices(rc.chains, rc.solver)
+        from ._calibrate import calibrate, write_outputs
 
-    cal = calibrate(ic_t, st_t, metadata=meta, config=cfg, run=rc)
+        cal = calibrate(ic_t, st_t, metadata=meta, config=cfg, run=rc)
+    cal.attrs["data_warnings"] = data_warnings
+    cal.attrs["input_checksums"] = input_checksums(
+        [p for p in inputs if p is not None] + list(meta.get("files", {}).values()))
     write_outputs(cal, out_dir, figures=figures, plan=plan)
     n = cal.numbers
     print(
