@@ -90,9 +90,14 @@ def outside_share(pred: np.ndarray, obs: np.ndarray, prob: float) -> tuple[np.nd
     ~2 % outside a "99 %" interval) is not mistaken for a misfit.
     """
     pred, obs = np.asarray(pred, float), np.asarray(obs, float)
-    n = pred.shape[0]
+    return outside_by_rank(np.sum(pred < obs[None], axis=0), pred.shape[0], prob)
+
+
+def outside_by_rank(rank: np.ndarray, n: int, prob: float) -> tuple[np.ndarray, float]:
+    """:func:`outside_share` from the ranks ``rank`` (draws below each observation) among
+    ``n`` predictive draws: what ``posterior.nc`` keeps when it has no predictive draws."""
+    rank = np.asarray(rank)
     lo, hi = n * (1 - prob) / 2, n * (1 + prob) / 2
-    rank = np.sum(pred < obs[None], axis=0)
     r = np.arange(n + 1)
     expected = float(np.mean((r < lo) | (r > hi)))
     return ((rank < lo) | (rank > hi)).astype(float), expected
@@ -106,17 +111,25 @@ def misfit_rows(idata, probs=(0.9, 0.99)) -> list[dict]:
 
     pp = getattr(idata, "posterior_predictive", None)
     od = getattr(idata, "observed_data", None)
-    if pp is None or od is None:
-        return []
     cd = getattr(idata, "constant_data", None)
+    if od is None:
+        return []
     rows = []
     for site in SITE_LABELS:
-        if site not in pp.data_vars or site not in od.data_vars:
+        if site not in od.data_vars:
             continue
-        v = pp[site]
-        dim = [d for d in v.dims if d not in ("chain", "draw")]
-        pred = np.asarray(v.stack(_s=("chain", "draw")).transpose("_s", *dim).values, float)
         obs = np.asarray(od[site].values, float)
+        if pp is not None and site in pp.data_vars:
+            v = pp[site]
+            dim = [d for d in v.dims if d not in ("chain", "draw")]
+            pred = np.asarray(v.stack(_s=("chain", "draw")).transpose("_s", *dim).values,
+                              float)
+            n_pred, rank = pred.shape[0], np.sum(pred < obs[None], axis=0)
+        elif cd is not None and f"rank_{site}" in cd.data_vars:
+            rank = np.asarray(cd[f"rank_{site}"].values)
+            n_pred = int(cd[f"rank_{site}"].attrs["n_draws"])
+        else:
+            continue
         groups = [("all", np.ones(obs.shape, bool))]
         sv = SITE_SERIES.get(site)
         if cd is not None and sv in cd.data_vars and cd[sv].size == obs.size:
@@ -125,7 +138,7 @@ def misfit_rows(idata, probs=(0.9, 0.99)) -> list[dict]:
         for name, m in groups:
             row = {"site": SITE_LABELS[site], "series": name, "n": int(m.sum())}
             for p in probs:
-                out, expected = outside_share(pred[:, m], obs[m], p)
+                out, expected = outside_by_rank(rank[m], n_pred, p)
                 k, tag = int(out.sum()), round(p * 100)
                 row[f"out{tag}"] = k / max(out.size, 1)
                 row[f"exp{tag}"] = expected
