@@ -338,6 +338,9 @@ def test_cli_round_trip(post_path, tmp_path, optimum, capsys):
     assert res["iterations"] == optimum.iterations and res["converged"] is True
     assert res["settings"]["series"] == "s1" and res["settings"]["vary"] == ["T", "RH"]
     assert "drying time" in capsys.readouterr().out
+    page = (out.parent / "design.html").read_text()  # the design's page, self-contained
+    assert 'id="fig-design" src="data:image/png;base64,' in page
+    assert f"{res['design']['T_C']:.4g}" in page and "http" not in page.split("<body>")[1]
 
 
 @pytest.mark.parametrize(

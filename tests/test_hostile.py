@@ -374,3 +374,14 @@ def test_interrupting_parallel_chains(tmp_path, sig, code):
 def test_devices_are_not_read(capsys, tmp_path, args):
     args = [str(tmp_path / "o") if a == "OUT" else a for a in args]
     refused(capsys, *args, needle="regular file")
+
+
+def test_file_outputs_of_other_suffixes_are_replaced_again(tmp_path):
+    """A rerun rechecks each output with its own suffixes (a .json was once checked as .csv)."""
+    for _ in range(2):
+        plan = OutputPlan("design")
+        j = plan.file(tmp_path / "d.json", suffixes=(".json",))
+        h = plan.file(tmp_path / "d.html", "--out (its page)", suffixes=(".html",))
+        plan.write_files({j: "{}\n", h: "<html></html>\n"})
+        release_all()
+    assert (tmp_path / "d.json").read_text() == "{}\n"

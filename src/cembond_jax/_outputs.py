@@ -141,7 +141,7 @@ class OutputPlan:
         self.command = command
         self.overwrite = overwrite
         self.inputs = [(os.fspath(i), _absolute(Path(i))) for i in inputs if i is not None]
-        self._paths: dict[Path, str] = {}
+        self._paths: dict[Path, tuple[str, tuple]] = {}  # target -> (option, suffixes)
 
     # ---------------------------------------------------------------- checks
     def _common(self, path, option: str, suffixes) -> tuple[Path, str]:
@@ -170,7 +170,7 @@ class OutputPlan:
                                                   else "lies inside")
                 raise UserError(f"{option} {display} {rel} the input {shown}: "
                                 "choose an output outside the inputs")
-        for other, opt in self._paths.items():
+        for other, (opt, _) in self._paths.items():
             if _inside(target, other) or _inside(other, target):
                 raise UserError(f"{option} {display} collides with {opt} {other}: "
                                 "give the outputs different paths")
@@ -193,7 +193,7 @@ class OutputPlan:
                 raise UserError(f"{option} {display} {why}: give --overwrite to replace it, "
                                 "or choose a new folder")
         _lock(target, display, option)
-        self._paths[target] = option
+        self._paths[target] = (option, ())
         return target
 
     def file(self, path, option: str = "--out", suffixes=(".csv",)) -> Path:
@@ -213,7 +213,7 @@ class OutputPlan:
                 raise UserError(f"{option} {display} exists and {why}: give --overwrite to "
                                 "replace it, or choose another name")
         _lock(target, display, option)
-        self._paths[target] = option
+        self._paths[target] = (option, tuple(suffixes))
         return target
 
     # ---------------------------------------------------------------- writing
@@ -247,9 +247,11 @@ class OutputPlan:
         if target not in self._paths:
             raise RuntimeError(f"{target} was not planned")  # a programming error
         if target.exists() or target.is_symlink():
-            opt = self._paths[target]
-            del self._paths[target]
-            (self.folder if folder else self.file)(target, opt)
+            opt, suffixes = self._paths.pop(target)
+            if folder:
+                self.folder(target, opt)
+            else:
+                self.file(target, opt, suffixes)
 
     def _register(self, digests: dict) -> None:
         by_dir: dict[Path, dict] = {}

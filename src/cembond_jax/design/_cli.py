@@ -95,6 +95,7 @@ def design_cmd(
     fig_arg = figure if figure is not None else os.path.splitext(out)[0] + ".png"
     fig_p = (plan.file(fig_arg, "--figure", suffixes=(".png",))
              if fig_arg.lower() != "none" else None)
+    html_p = plan.file(out_p.with_suffix(".html"), "--out (its page)", suffixes=(".html",))
     names = parse_vary(vary)
     b = parse_assignments(bounds, "--bounds", pairs=True)
     fx = parse_assignments(fix, "--fix", pairs=False)
@@ -110,6 +111,7 @@ def design_cmd(
     if schedule_steps >= 2 and objective == "min-time" and "time" not in fx and "time" not in names:
         raise UserError("a min-time schedule needs its horizon: --time H (or vary time)")
 
+    import json
     import warnings
 
     from .._io import strict_json
@@ -162,7 +164,10 @@ def design_cmd(
         },
     }
     files = {out_p: strict_json(res.to_dict(), indent=2) + "\n"}
+    png = None
     if fig_p is not None:
+        import io
+
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             fig = _figure(problem, res)
@@ -170,7 +175,13 @@ def design_cmd(
                 from ..calibration._plots import label_synthetic
 
                 label_synthetic(fig, True)
-        files[fig_p] = lambda tmp: fig.savefig(tmp, format="png", dpi=120)
+            buf = io.BytesIO()
+            fig.savefig(buf, format="png", dpi=120)
+        files[fig_p] = png = buf.getvalue()
+    from ..report._design import render_design
+
+    files[html_p] = render_design(json.loads(files[out_p]), json_name=out_p.name,
+                                  figure_png=png)
     plan.write_files(files)
     rep = res.report
     for c in rep["constraints"]:
