@@ -190,11 +190,14 @@ def test_folder_policy_of_the_library_writer(tmp_path):
     (out / "bands.csv").write_text("user's")
     from cembond_jax import UserError
 
-    with pytest.raises(UserError, match="did not write"):
+    with pytest.raises(UserError, match="did not write.*never deleted"):
         OutputPlan("calibrate").folder(out)
+    with pytest.raises(UserError, match="never deleted"):
+        OutputPlan("calibrate", overwrite=True).folder(out)
+    assert (out / "bands.csv").read_text() == "user's"
+    (out / "bands.csv").unlink()
     with pytest.raises(UserError, match="output of `cembond calibrate`"):
         OutputPlan("design").folder(out)
-    assert (out / "bands.csv").read_text() == "user's"
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporaries
     release_all()
 

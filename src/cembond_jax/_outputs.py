@@ -3,9 +3,10 @@
 - An output that exists is replaced only when it is an earlier output of the **same**
   command, unchanged since: a folder with the marker file :data:`MARKER` whose listed files
   are all there is in it, with the checksums it recorded; a file listed, with its checksum,
-  in the :data:`REGISTRY` beside it. ``--overwrite`` also replaces a regular file or an
-  output folder that is not (or no longer) such an output; a folder cembond did not write,
-  a symbolic link, a device or any other non-regular file is never replaced.
+  in the :data:`REGISTRY` beside it. ``--overwrite`` also replaces a regular file, or an
+  output folder whose files changed or that another command wrote; a folder cembond did not
+  write (or one holding files it did not write), a symbolic link, a device or any other
+  non-regular file is never replaced.
 - An output never equals, contains or sits inside an input (data files, campaign folder,
   config, posterior), and no two outputs of one run share a path.
 - Every output path is checked, and locked against a second run, **before** any work: a
@@ -102,12 +103,12 @@ def _folder_owner(p: Path, command: str) -> str | None:
     marker = _read_json(p / MARKER) if MARKER in names else None
     if not isinstance(marker, dict) or not isinstance(marker.get("files"), dict):
         return "never"
-    if marker.get("command") != command:
-        return f"holds the output of `cembond {marker.get('command')}`"
     files = marker["files"]
     extra = [n for n in names if n != MARKER and n not in files]
-    if extra:
-        return f"holds files cembond did not write ({', '.join(extra[:3])})"
+    if extra:  # someone else's files: not even --overwrite deletes them
+        return f"extra:holds files cembond did not write ({', '.join(extra[:3])})"
+    if marker.get("command") != command:
+        return f"holds the output of `cembond {marker.get('command')}`"
     for name, digest in files.items():
         q = p / name
         if not q.is_file() or q.is_symlink() or sha256_file(q) != digest:
@@ -189,6 +190,9 @@ class OutputPlan:
             if why == "never":
                 raise UserError(f"{option} {display} is a folder that cembond did not write: "
                                 "it is never replaced; choose a new folder")
+            if why is not None and why.startswith("extra:"):
+                raise UserError(f"{option} {display} {why[6:]}: they are never deleted; move "
+                                "them out, or choose a new folder")
             if why is not None and not self.overwrite:
                 raise UserError(f"{option} {display} {why}: give --overwrite to replace it, "
                                 "or choose a new folder")
