@@ -29,6 +29,8 @@ _API = {
     "KineticsSolution": ".kinetics",
     "ExponentialSurface": ".kinetics",
     "PiecewiseRateSurface": ".kinetics",
+    "SurfaceLaw": ".kinetics",
+    "SOLVERS": ".kinetics",
     "solve_exact": ".kinetics",
     "solve_diffrax": ".kinetics",
     "axis_time": ".kinetics",
@@ -51,6 +53,8 @@ _API = {
     "strength_ratio_front": ".strength",
     "third_regime_ratio": ".strength",
     "DEFAULT_SMOOTHING": ".strength",
+    "STRENGTH_LAWS": ".strength",
+    "StrengthLaw": ".strength",
     # one-call simulation
     "Simulation": "._simulate",
     "simulate": "._simulate",

@@ -7,12 +7,8 @@ import equinox as eqx
 from ._errors import UserError
 from ._jax import jax, jnp
 from ._params import Params
-from .kinetics import radial_operator, solve_diffrax, solve_exact
-from .kinetics._solution import front_position
-from .strength import DEFAULT_SMOOTHING, strength_ratio_field, strength_ratio_front
-
-SOLVERS = ("exact", "diffrax")
-LAWS = ("field", "front")
+from .kinetics import SurfaceLaw, front_position, kinetics_solver, radial_operator
+from .strength import DEFAULT_SMOOTHING, strength_law
 
 
 class Simulation(eqx.Module):
@@ -45,7 +41,7 @@ def simulate(
     solver: str = "exact",
     law: str = "field",
     smoothing: float = DEFAULT_SMOOTHING,
-    surface=None,
+    surface: SurfaceLaw | None = None,
     **solver_options,
 ) -> Simulation:
     """Simulate drying and strength gain at times ``t_h`` (hours).
@@ -54,10 +50,13 @@ def simulate(
         params: model parameters.
         t_h: output times (T,) in hours, ≥ 0 (ascending for ``solver="diffrax"``).
         n_nodes: number of radial cells N (default 64).
-        solver: ``"exact"`` (eigen propagator, paper's surface law only) or ``"diffrax"``.
-        law: ``"field"`` (exact field average, eq. S1) or ``"front"`` (paper's eq. S2).
+        solver: a name of :data:`~cembond_jax.kinetics.SOLVERS`: ``"exact"`` (eigen
+            propagator, eqs. E1/SC3) or ``"diffrax"`` (eq. M2).
+        law: a name of :data:`~cembond_jax.strength.STRENGTH_LAWS`: ``"field"`` (exact
+            field average, eq. S1) or ``"front"`` (paper's eq. S2).
         smoothing: Heaviside width ε (eq. B2); 0 is sharp. Used by ``law="field"``.
-        surface: a surface history for ``solver="diffrax"`` (default: the paper's law).
+        surface: a :class:`~cembond_jax.kinetics.SurfaceLaw` in hours (default: the paper's
+            law, eq. K2).
         **solver_options: passed to :func:`solve_diffrax` (``rtol``, ``atol``, ``adjoint``…).
 
     Examples:
@@ -66,36 +65,29 @@ def simulate(
         >>> [round(float(x), 3) for x in sim.sigma_ratio]
         [1.0, 6.108]
     """
-    if solver not in SOLVERS:
-        raise UserError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
-    if law not in LAWS:
-        raise UserError(f"law must be one of {', '.join(LAWS)}, got {law!r}")
-    if solver == "exact" and surface is not None:
-        raise UserError("a custom surface history needs solver='diffrax'")
+    solve = kinetics_solver(solver)
+    strength = strength_law(law)
+    if solver == "exact" and solver_options:
+        raise UserError(f"solver options {', '.join(solver_options)} need solver='diffrax'")
     op = radial_operator() if n_nodes is None else radial_operator(n_nodes)
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
-    if law == "front":
+    if strength.needs_onset:
         # I_T = I_c(t_T) is needed as well: solve at t_T together with the outputs.
         t_all = jnp.sort(jnp.concatenate([t, jnp.atleast_1d(params.t_T)]))
     else:
         t_all = t
 
-    if solver == "exact":
-        sol = solve_exact(params, t_all, op)
-    else:
-        sol = solve_diffrax(params, t_all, op, surface=surface, **solver_options)
+    sol = solve(params, t_all, op, surface=surface, **solver_options)
 
-    if law == "front":
+    if strength.needs_onset:
         I_T = jnp.interp(params.t_T, sol.t, sol.I_c)
         field = jax.vmap(lambda x: jnp.interp(t, sol.t, x), in_axes=1, out_axes=1)(sol.field)
-        I_c = field @ op.weights
     else:
-        field, I_c = sol.field, sol.I_c
+        I_T, field = None, sol.field
+    I_c = field @ op.weights
     rho_T = front_position(field, op.rho, params.i_T)
-    if law == "front":
-        ratio = strength_ratio_front(I_c, rho_T, I_T, params.i_T, params.k)
-    else:
-        ratio = strength_ratio_field(field, op.weights, params.i_T, params.k, smoothing)
+    ratio = strength.ratio(field, op.weights, op.rho, params.i_T, params.k, I_T=I_T,
+                           smoothing=smoothing)
     return Simulation(
         t=t,
         I_c=I_c,

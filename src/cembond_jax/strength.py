@@ -6,8 +6,13 @@ batches (leading axes are broadcast).
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
+
+from ._errors import UserError
 from ._jax import jax, jnp
-from .physics._bond import cemented_excess
+from .kinetics import front_position
+from .physics import cemented_excess
 
 DEFAULT_SMOOTHING = 0.002
 """Default width ε of the smoothed Heaviside (eq. B2), in units of the bond index."""
@@ -43,3 +48,46 @@ def strength_ratio_front(I_c, rho_T, I_T, i_T, k) -> jax.Array:
 def third_regime_ratio(I_c, i_T, k) -> jax.Array:
     """Regime 3 (all bonds cemented): ``1 + (k − 1)/(1 − i_T)(I_c − i_T)`` (eq. S3)."""
     return 1.0 + (k - 1.0) / (1.0 - i_T) * (jnp.asarray(I_c) - i_T)
+
+
+# --------------------------------------------------------------------------- the registry
+
+
+@dataclasses.dataclass(frozen=True)
+class StrengthLaw:
+    """A strength law as every layer calls it.
+
+    Attributes:
+        ratio: ``ratio(field, weights, rho, i_T, k, *, I_T, smoothing)``: σ/σ_L (…,) from
+            nodal profiles (…, N + 1), quadrature weights and node radii (N + 1,).
+        needs_onset: the law needs ``I_T = I_c(t_T)`` (then passed as ``I_T``; else ``None``).
+        equation: its number in docs/model.md.
+    """
+
+    ratio: Callable[..., jax.Array]
+    needs_onset: bool
+    equation: str
+
+
+def _field_law(field, weights, rho, i_T, k, *, I_T, smoothing):
+    return strength_ratio_field(field, weights, i_T, k, smoothing)
+
+
+def _front_law(field, weights, rho, i_T, k, *, I_T, smoothing):
+    rho_T = front_position(field, rho, i_T)
+    return strength_ratio_front(field @ weights, rho_T, I_T, i_T, k)
+
+
+STRENGTH_LAWS: dict[str, StrengthLaw] = {
+    "field": StrengthLaw(_field_law, needs_onset=False, equation="S1"),
+    "front": StrengthLaw(_front_law, needs_onset=True, equation="S2"),
+}
+"""Strength laws by name: ``simulate``, the calibration, predict and the CLIs look them up
+here (docs/architecture.md shows how to add one)."""
+
+
+def strength_law(name: str) -> StrengthLaw:
+    """The registered law ``name``; a :class:`UserError` naming the choices otherwise."""
+    if name not in STRENGTH_LAWS:
+        raise UserError(f"law must be one of {', '.join(STRENGTH_LAWS)}, got {name!r}")
+    return STRENGTH_LAWS[name]

@@ -23,6 +23,10 @@ from .._errors import UserError
 from ..data._tables import IcTable, StrengthTable
 
 DEFAULT_N_NODES = 32
+CURVE_J0_ROOT_SQ = 5.78
+"""``j₁² ≈ 5.7832`` (the first root of ``J₀`` squared, the slowest continuum decay rate),
+rounded as it always was: :func:`curve_grid` needs only its scale ``R²/(j₁² D)``, and the
+rounded value keeps the grid, hence the likelihood, unchanged."""
 GRID = 128  # times of the per-series I_c → σ curve used for samples of unknown drying time
 
 
@@ -199,11 +203,14 @@ def resolution_floor(samples, resolution_g: float, T_C: float = 20.0) -> dict:
 # --------------------------------------------------------------------------- forward model
 
 
-def forward(i_T, D, t_T, k, t_h, *, R_mm, n_nodes, smoothing, solver, solver_opts=None):
+def forward(i_T, D, t_T, k, t_h, *, R_mm, n_nodes, smoothing, solver, solver_opts=None,
+            law="field"):
     """I_c, σ/σ_L and r_T of every series at times ``t_h``: arrays (S, T) and ok (S,).
 
-    ``D`` and ``t_T`` have one entry per series; ``i_T`` and ``k`` are shared. Differentiable;
-    jit/vmap friendly.
+    ``D`` and ``t_T`` have one entry per series; ``i_T`` and ``k`` are shared; ``law`` and
+    ``solver`` are names of the registries (``STRENGTH_LAWS``, ``SOLVERS``). One
+    :func:`~cembond_jax.simulate` per series: the calibration, predict and their tests share
+    it. Differentiable; jit/vmap friendly.
     """
     import jax
 
@@ -218,6 +225,7 @@ def forward(i_T, D, t_T, k, t_h, *, R_mm, n_nodes, smoothing, solver, solver_opt
             t_h,
             n_nodes=n_nodes,
             solver=solver,
+            law=law,
             smoothing=smoothing,
             **opts,
         )
@@ -231,7 +239,7 @@ def curve_grid(i_T, D, t_T, R_mm):
     import jax.numpy as jnp
 
     beta = -jnp.log1p(-i_T) / t_T
-    tau = R_mm**2 / (5.78 * D) + 1.0 / beta
+    tau = R_mm**2 / (CURVE_J0_ROOT_SQ * D) + 1.0 / beta
     g = jnp.geomspace(1e-3, 40.0, GRID)
     return tau[:, None] * g[None, :]
 
@@ -244,6 +252,7 @@ def calibration_model(
     smoothing: float = 0.002,
     solver: str = "exact",
     solver_opts: dict | None = None,
+    law: str = "field",
     observe: bool = True,
     obs: dict | None = None,
 ):
@@ -283,7 +292,7 @@ def calibration_model(
     sigma_log = numpyro.sample("sigma_log", numpyro_dist(priors["sigma_log"]))
 
     kw = dict(R_mm=data.R_mm, n_nodes=n_nodes, smoothing=smoothing, solver=solver,
-              solver_opts=solver_opts)
+              solver_opts=solver_opts, law=law)
     I_all, ratio_all, _, ok = forward(i_T, D, t_T, k, jnp.asarray(data.times), **kw)
     ok_all = jnp.all(ok) & jnp.all(jnp.isfinite(I_all)) & jnp.all(jnp.isfinite(ratio_all))
     # A failed solve (diffrax only) rejects the proposal instead of crashing the run.

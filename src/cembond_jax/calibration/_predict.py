@@ -34,6 +34,7 @@ class PosteriorDraws:
     n_nodes: int
     smoothing: float
     solver: str
+    law: str
     attrs: dict
 
     @property
@@ -71,8 +72,20 @@ def draws_from_idata(idata) -> PosteriorDraws:
         n_nodes=int(attrs.get("n_nodes", 32)),
         smoothing=float(attrs.get("smoothing", 0.002)),
         solver="exact",  # predictions always use the exact path (same model, ~µs per curve)
+        law=str(_run_setting(attrs, "law", "field")),
         attrs=attrs,
     )
+
+
+def _run_setting(attrs: dict, key: str, default):
+    """A RunConfig field recorded in the posterior's ``run_config`` attribute (JSON)."""
+    run = attrs.get("run_config", {})
+    if isinstance(run, str):
+        try:
+            run = json.loads(run)
+        except ValueError:
+            run = {}
+    return run.get(key, default) if isinstance(run, dict) else default
 
 
 def load_posterior(path) -> PosteriorDraws:
@@ -92,41 +105,24 @@ def load_posterior(path) -> PosteriorDraws:
     return draws_from_idata(idata)
 
 
-def _curves_fn(n_nodes: int, smoothing: float, R_mm: float, batch: int):
-    """jit-compiled, one series: draws (n,) → I_c, ratio, r_T (n, T), in chunks of ``batch``
-    draws (the fields, n × T × (N + 1), are never all in memory)."""
+def _curves_fn(n_nodes: int, smoothing: float, R_mm: float, law: str, batch: int):
+    """jit-compiled: draws → I_c, ratio, r_T (n, S, T), by the calibration's :func:`forward`
+    (one ``simulate`` per series), ``batch`` draws at a time (the fields, n × S × T × (N + 1),
+    are never all in memory)."""
     import jax
-    import jax.numpy as jnp
 
-    from ..kinetics import radial_operator
-    from ..kinetics._exact import duhamel_phi
-    from ..kinetics._solution import front_position
-    from ..physics._bond import cemented_excess
+    from ._model import forward
 
-    op = radial_operator(n_nodes)
-
-    def chunk(args, t):
-        i_T, D, t_T, k = args  # (m,)
-        b = (-jnp.log1p(-i_T) / t_T * R_mm**2 / D)[:, None]  # (m, 1)
-        s = t[None, :] * (D / R_mm**2)[:, None]  # (m, T)
-        g = -jnp.expm1(-b * s)
-        phi = duhamel_phi(b, s, op.mu)  # (m, T, N)
-        field = jnp.concatenate([g[..., None] - (phi * op.a) @ op.P.T, g[..., None]], axis=-1)
-        I = field @ op.weights
-        exc = cemented_excess(field, i_T[:, None, None], smoothing) @ op.weights
-        ratio = 1.0 + ((k - 1.0) / (1.0 - i_T))[:, None] * exc
-        rT = front_position(field, op.rho, i_T[:, None]) * R_mm
+    def one(args, t):
+        i_T, D, t_T, k = args  # D, t_T: (S,)
+        I, ratio, rT, _ = forward(i_T, D, t_T, k, t, R_mm=R_mm, n_nodes=n_nodes,
+                                  smoothing=smoothing, solver="exact", law=law)
         return I, ratio, rT
 
     @jax.jit
     def run(i_T, D, t_T, k, t):
-        n = i_T.shape[0]
-        m = min(batch, n)
-        n_pad = -(-n // m) * m
-        pad = lambda x: jnp.concatenate([x, jnp.broadcast_to(x[:1], (n_pad - n,))])  # noqa: E731
-        xs = tuple(pad(x).reshape(-1, m) for x in (i_T, D, t_T, k))
-        out = jax.lax.map(lambda a: chunk(a, t), xs)
-        return tuple(o.reshape(n_pad, -1)[:n] for o in out)
+        m = max(1, batch // D.shape[1])
+        return jax.lax.map(lambda a: one(a, t), (i_T, D, t_T, k), batch_size=min(m, i_T.shape[0]))
 
     return run
 
@@ -138,14 +134,14 @@ def curves(post: PosteriorDraws, t_h, *, batch: int = 500):
     """Model curves of every draw and series at ``t_h``: I_c, ratio, r_T as NumPy (n, S, T)."""
     import jax.numpy as jnp
 
-    key = (post.n_nodes, post.smoothing, post.R_mm, batch)
+    key = (post.n_nodes, post.smoothing, post.R_mm, post.law, batch)
     fn = _CACHE.get(key)
     if fn is None:
-        fn = _CACHE[key] = _curves_fn(post.n_nodes, post.smoothing, post.R_mm, batch)
+        fn = _CACHE[key] = _curves_fn(*key)
     t = jnp.asarray(np.atleast_1d(np.asarray(t_h, float)))
-    outs = [fn(jnp.asarray(post.i_T), jnp.asarray(post.D[:, s]), jnp.asarray(post.t_T[:, s]),
-               jnp.asarray(post.k), t) for s in range(len(post.series))]
-    return tuple(np.stack([np.asarray(o[j]) for o in outs], axis=1) for j in range(3))
+    out = fn(jnp.asarray(post.i_T), jnp.asarray(post.D), jnp.asarray(post.t_T),
+             jnp.asarray(post.k), t)
+    return tuple(np.asarray(o) for o in out)
 
 
 def quantiles(x, axis: int = 0):
@@ -203,7 +199,8 @@ def sigma_vs_ic_band(post: PosteriorDraws, ic_grid=None, *, n_draws: int | None 
 
         def per_series(bs, cs, ts):
             I, r, _, _ = forward(a, bs[None], cs[None], d, ts, R_mm=post.R_mm,
-                                 n_nodes=post.n_nodes, smoothing=post.smoothing, solver="exact")
+                                 n_nodes=post.n_nodes, smoothing=post.smoothing, solver="exact",
+                                 law=post.law)
             return jnp.interp(jnp.asarray(ic_grid), I[0], r[0], right=jnp.nan)
 
         return jax.vmap(per_series)(b, c, tt)
@@ -231,7 +228,7 @@ def profile_bands(post: PosteriorDraws, times) -> dict:
         a, b, c, d = args
         return jax.vmap(lambda bs, cs: simulate(
             Params(a, bs, cs, d, post.R_mm), jnp.asarray(t), n_nodes=post.n_nodes,
-            smoothing=post.smoothing).field)(b, c)
+            smoothing=post.smoothing, law=post.law).field)(b, c)
 
     f = jax.jit(lambda *x: jax.lax.map(one, x, batch_size=500))(
         jnp.asarray(post.i_T), jnp.asarray(post.D), jnp.asarray(post.t_T), jnp.asarray(post.k))

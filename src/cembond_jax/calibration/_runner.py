@@ -36,6 +36,7 @@ class RunConfig:
     n_nodes: int = DEFAULT_N_NODES
     smoothing: float = 0.002
     solver: str = "exact"
+    law: str = "field"  # a name of strength.STRENGTH_LAWS
     rtol: float = 1e-7
     atol: float = 1e-10
     init_candidates: int = 256
@@ -72,7 +73,8 @@ class RunConfig:
         return max(2 * self.chains, 8)
 
     def model_kwargs(self) -> dict:
-        kw = dict(n_nodes=self.n_nodes, smoothing=float(self.smoothing), solver=self.solver)
+        kw = dict(n_nodes=self.n_nodes, smoothing=float(self.smoothing), solver=self.solver,
+                  law=self.law)
         if self.solver == "diffrax":
             kw["solver_opts"] = {"rtol": float(self.rtol), "atol": float(self.atol),
                                  "adjoint": "forward"}

@@ -33,8 +33,7 @@ import numpy as np
 from .._errors import UserError
 from .._jax import jax, jnp
 from .._params import Params
-from ..kinetics import radial_operator
-from ..kinetics._exact import exact_field
+from ..kinetics import SOLVERS, exact_field, radial_operator
 from ..physics._drying import DryingMap
 from ..strength import DEFAULT_SMOOTHING, strength_ratio_field
 from ._conditions import VARIABLES, DesignSpace
@@ -42,7 +41,6 @@ from ._posterior import PosteriorDraws
 from ._schedule import Schedule, piecewise_states, solve_schedule
 
 OBJECTIVES = ("min-time", "max-strength", "uniform")
-SOLVERS = ("exact", "diffrax")
 T_MIN_H = 1e-3  # lower end of the crossing-time bracket (h)
 
 

@@ -5,7 +5,7 @@ diffusion coefficient ``D_k`` (eqs. D6–D7). Because ``D`` changes with ``T``, 
 solved in the *diffusion clock* ``τ(t) = ∫₀ᵗ D(t')/R² dt'`` (eq. SC1): in ``τ`` the MOL system
 is the parameter-free ``du/dτ = A u + e g``, and the surface history is again first order with
 piecewise-constant rates ``b_k = β_k R²/D_k`` and breaks ``τ(t_k)`` (eq. SC2). That is the
-kinetics layer's :class:`PiecewiseRateSurface`, integrated by :func:`solve_diffrax` (which
+kinetics layer's :class:`PiecewiseRateSurface`, integrated by :func:`mol_diffrax` (which
 steps exactly to the breaks). With one piece, ``τ = D t/R²`` and ``b = βR²/D``: the
 constant-condition solution, which the exact propagator computes too.
 """
@@ -17,9 +17,14 @@ import equinox as eqx
 from .._errors import UserError
 from .._jax import jax, jnp
 from .._params import Params
-from ..kinetics import PiecewiseRateSurface, radial_operator, solve_diffrax
-from ..kinetics._exact import _expm1_ratio
-from ..kinetics._solution import KineticsSolution
+from ..kinetics import (
+    KineticsSolution,
+    ModalStates,
+    PiecewiseRateSurface,
+    modal_states,
+    mol_diffrax,
+    radial_operator,
+)
 from ..physics._drying import DryingMap, check_drying
 
 
@@ -95,82 +100,42 @@ def solve_schedule(
         dmap: the conditions → kinetics mapping (default :class:`DryingMap`).
         R: sample radius (mm); default ``params.R``.
         op: MOL operator (default 64 cells).
-        **diffrax_options: passed to :func:`solve_diffrax` (``rtol``, ``atol``, ``adjoint``…).
+        **diffrax_options: passed to :func:`mol_diffrax` (``rtol``, ``atol``, ``adjoint``…).
     """
     dmap = DryingMap() if dmap is None else dmap
     op = radial_operator() if op is None else op
     R = params.R if R is None else R
     clock, surface = schedule_clock(params, schedule, dmap, R)
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
-    # In the diffusion clock the time scale is 1: D = R = 1 in the unit parameters.
-    unit = Params(i_T=params.i_T, D=1.0, t_T=1.0, k=params.k, R=1.0)
-    sol = solve_diffrax(unit, clock.cumulative_rate(t), op, surface=surface, **diffrax_options)
+    # The diffusion clock τ is already dimensionless: time scale 1.
+    sol = mol_diffrax(surface, clock.cumulative_rate(t), 1.0, op, **diffrax_options)
     return KineticsSolution(t=t, I_c=sol.I_c, field=sol.field, r=op.rho * R, ok=sol.ok)
 
 
-def _psi(b, s, mu):
-    """``(e^{−bs} − e^{−μs})/(μ − b)`` for all ``mu``, stable (``s e^{−bs}`` at ``μ = b``)."""
-    b = jnp.asarray(b)[..., None]
-    s = jnp.asarray(s)[..., None]
-    return s * jnp.exp(-jnp.minimum(b, mu) * s) * _expm1_ratio(jnp.abs(mu - b) * s)
-
-
 class PiecewiseStates(eqx.Module):
-    """Modal states at the start of every schedule piece (eq. SC3), for fast evaluation.
+    """A schedule's diffusion clock and the modal states of its pieces (eq. SC3).
 
     Attributes:
         clock: the diffusion clock ``τ(t)`` (a :class:`PiecewiseRateSurface` of ``D_k/R²``).
-        tau_breaks: breaks in ``τ`` (K − 1,); b: surface rates in ``τ`` (K,).
-        v_starts: modal states ``v(τ_k)`` (K, N); B_starts: ``B(τ_k)`` (K,).
+        states: the kinetics layer's :class:`ModalStates` of the surface law in ``τ``.
     """
 
     clock: PiecewiseRateSurface
-    tau_breaks: jax.Array
-    b: jax.Array
-    v_starts: jax.Array
-    B_starts: jax.Array
+    states: ModalStates
 
     def field(self, t_h, op) -> jax.Array:
         """Nodal field (T, N + 1) at times ``t_h`` (h), any order."""
-        mu, a = op.mu, op.a
         tau = self.clock.cumulative_rate(jnp.atleast_1d(jnp.asarray(t_h, dtype=float)))
-        tau_starts = jnp.concatenate([jnp.zeros(1), self.tau_breaks])
-        k = jnp.searchsorted(self.tau_breaks, tau, side="right")
-        sig = jnp.maximum(tau - tau_starts[k], 0.0)
-        b = self.b[k]
-        c = jnp.exp(-self.B_starts[k])[:, None]
-        e = jnp.exp(-mu * sig[:, None])
-        v = self.v_starts[k] * e + a * (1.0 - e) - c * mu * a * _psi(b, sig, mu)
-        g = 1.0 - c[:, 0] * jnp.exp(-b * sig)
-        return jnp.concatenate([v @ op.P.T, g[:, None]], axis=-1)
+        return self.states.field(tau, op)
 
 
 def piecewise_states(params: Params, schedule: Schedule, dmap: DryingMap, R, op) -> PiecewiseStates:
-    """Propagate the modes exactly from piece to piece (eq. SC3).
+    """Propagate the modes exactly from piece to piece (eq. SC3, :func:`modal_states`).
 
     See :func:`solve_schedule_exact`; ``.field(t, op)`` evaluates the result at any time.
     """
     clock, surface = schedule_clock(params, schedule, dmap, R)
-    tau_b = surface.t_breaks  # (K−1,)
-    b = surface.betas  # (K,)
-    mu, a = op.mu, op.a
-
-    def advance(carry, piece):
-        v, B = carry
-        b_k, dtau = piece
-        c = jnp.exp(-B)
-        e = jnp.exp(-mu * dtau)
-        v_new = v * e + a * (1.0 - e) - c * mu * a * _psi(b_k, dtau, mu)
-        return (v_new, B + b_k * dtau), (v, B)
-
-    dtaus = jnp.diff(jnp.concatenate([jnp.zeros(1), tau_b]))
-    # States at the start of every piece (the last piece's start comes out of the carry).
-    (v_last, B_last), (v_starts, B_starts) = jax.lax.scan(
-        advance, (jnp.zeros_like(mu), jnp.zeros(())), (b[:-1], dtaus)
-    )
-    v_starts = jnp.concatenate([v_starts, v_last[None]], axis=0)  # (K, N)
-    B_starts = jnp.concatenate([B_starts, B_last[None]])
-    return PiecewiseStates(clock, tau_b, b, v_starts, B_starts)
+    return PiecewiseStates(clock, modal_states(surface, op))
 
 
 def solve_schedule_exact(

@@ -1,17 +1,57 @@
-"""Surface histories ``i_c(R, t)`` (docs/model.md eqs. K2, K3).
+"""Surface laws ``i_c(R, t)`` (docs/model.md eqs. K2, K3): one protocol, two laws.
 
-A history is a pytree with ``__call__(t_h) -> value`` in physical time (hours). Its leaves
-(rates, break times) are traced, so they can be calibrated or optimised through diffrax.
+A surface law is a first-order drying history ``i(R, t) = 1 − e^{−B(t)}`` given by its
+cumulative rate ``B(t) = ∫₀ᵗ β``; the rate is piecewise constant. Every solver takes the law
+as an object (:class:`SurfaceLaw`) and asks it only for
+
+* its value ``__call__(t)`` (the boundary value, eq. K3; written once, here),
+* its cumulative rate ``cumulative_rate(t)`` and its pieces ``pieces()`` (the exact path:
+  eq. E1 for one piece, eq. SC3 for several),
+* its jump times ``jump_times()`` (diffrax steps exactly to them),
+* the same law in another clock ``rescaled(time_scale)`` (``s = t/time_scale``, eq. K4).
+
+Leaves (rates, break times) are traced, so laws can be calibrated or optimised.
 """
 
 from __future__ import annotations
+
+import abc
 
 import equinox as eqx
 
 from .._jax import jax, jnp
 
 
-class ExponentialSurface(eqx.Module):
+class SurfaceLaw(eqx.Module):
+    """The surface-law protocol: first-order drying ``1 − e^{−B(t)}`` with a piecewise rate.
+
+    A new law implements :meth:`cumulative_rate`, :meth:`pieces` and :meth:`rescaled`
+    (docs/architecture.md, "Adding a surface law").
+    """
+
+    @abc.abstractmethod
+    def cumulative_rate(self, t):
+        """``B(t) = ∫₀ᵗ β(t') dt'`` (dimensionless), broadcast over ``t``."""
+
+    @abc.abstractmethod
+    def pieces(self) -> tuple[jax.Array, jax.Array]:
+        """``(t_breaks (K − 1,), rates (K,))`` of the piecewise-constant rate."""
+
+    @abc.abstractmethod
+    def rescaled(self, time_scale) -> SurfaceLaw:
+        """The same law in the clock ``s = t/time_scale``."""
+
+    def __call__(self, t):
+        """The boundary value ``1 − e^{−B(t)}`` (eq. K3)."""
+        return -jnp.expm1(-self.cumulative_rate(t))
+
+    def jump_times(self) -> jax.Array | None:
+        """Times where the rate jumps (``None`` when it never does), for diffrax."""
+        t_breaks = self.pieces()[0]
+        return t_breaks if t_breaks.shape[-1] else None
+
+
+class ExponentialSurface(SurfaceLaw):
     """The paper's law ``i(R, t) = 1 − (1 − i_T)^{t/t_T} = 1 − e^{−βt}`` (eq. K2).
 
     Attributes:
@@ -20,14 +60,18 @@ class ExponentialSurface(eqx.Module):
 
     beta: jax.Array | float
 
-    def __call__(self, t_h):
-        return -jnp.expm1(-self.beta * jnp.asarray(t_h))
+    def cumulative_rate(self, t):
+        return self.beta * jnp.asarray(t)
 
-    def cumulative_rate(self, t_h):
-        return self.beta * jnp.asarray(t_h)
+    def pieces(self):
+        beta = jnp.asarray(self.beta)
+        return jnp.zeros(beta.shape + (0,)), beta[..., None]
+
+    def rescaled(self, time_scale):
+        return ExponentialSurface(self.beta * time_scale)
 
 
-class PiecewiseRateSurface(eqx.Module):
+class PiecewiseRateSurface(SurfaceLaw):
     """First-order surface drying with a piecewise-constant rate (eq. K3).
 
     ``i(R, t) = 1 − exp(−B(t))`` with ``B(t) = ∫₀ᵗ β(t') dt'`` and ``β = betas[k]`` on
@@ -54,5 +98,8 @@ class PiecewiseRateSurface(eqx.Module):
         dt = jnp.clip(t[..., None], edges, ends) - edges
         return jnp.sum(dt * self.betas, axis=-1)
 
-    def __call__(self, t_h):
-        return -jnp.expm1(-self.cumulative_rate(t_h))
+    def pieces(self):
+        return self.t_breaks, self.betas
+
+    def rescaled(self, time_scale):
+        return PiecewiseRateSurface(self.t_breaks / time_scale, self.betas * time_scale)

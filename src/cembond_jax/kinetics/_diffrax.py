@@ -24,7 +24,7 @@ import lineax as lx
 from .._errors import UserError
 from .._jax import jnp
 from .._params import Params
-from ._boundary import ExponentialSurface, PiecewiseRateSurface
+from ._boundary import ExponentialSurface, SurfaceLaw
 from ._operator import RadialOperator, radial_operator
 from ._solution import KineticsSolution
 
@@ -67,7 +67,26 @@ def solve_diffrax(
     t_h,
     op: RadialOperator | None = None,
     *,
-    surface=None,
+    surface: SurfaceLaw | None = None,
+    **options,
+) -> KineticsSolution:
+    """Integrate the MOL kinetics with an implicit adaptive solver (Kvaerno5 + PID).
+
+    ``params`` give the time scale ``R²/D`` and the default surface law (the paper's,
+    :class:`ExponentialSurface` with ``params.beta``); ``options`` are those of
+    :func:`mol_diffrax`, which does the work.
+    """
+    surface = ExponentialSurface(params.beta) if surface is None else surface
+    sol = mol_diffrax(surface, t_h, params.time_scale, op, **options)
+    return KineticsSolution(t=sol.t, I_c=sol.I_c, field=sol.field, r=sol.r * params.R, ok=sol.ok)
+
+
+def mol_diffrax(
+    surface: SurfaceLaw,
+    t_h,
+    time_scale,
+    op: RadialOperator | None = None,
+    *,
     rtol: float = 1e-7,
     atol: float = 1e-10,
     max_steps: int = 16384,
@@ -78,12 +97,12 @@ def solve_diffrax(
     """Integrate the MOL kinetics with an implicit adaptive solver (Kvaerno5 + PID).
 
     Args:
-        params: model parameters (D and R set the time scale; i_T, t_T the default surface).
+        surface: the surface law (a :class:`SurfaceLaw` called with hours); its
+            ``jump_times()`` are stepped to exactly.
         t_h: output times (T,) in hours, ascending, ≥ 0.
+        time_scale: ``R²/D`` in hours (``s = t/time_scale``); 1 when ``t_h`` is already a
+            diffusion clock (a drying schedule, design eq. SC1).
         op: the MOL operator (default 64 cells).
-        surface: surface history (a pytree called with hours); default the paper's law
-            :class:`ExponentialSurface` with ``params.beta``. Breaks of a
-            :class:`PiecewiseRateSurface` are stepped to exactly.
         rtol, atol: tolerances of the PID step-size controller.
         max_steps: step budget; exceeding it marks the solution as failed.
         adjoint: ``"forward"`` (forward-mode sensitivities, best with few parameters, and
@@ -94,17 +113,15 @@ def solve_diffrax(
             diagonal linear solve).
 
     Returns:
-        A :class:`KineticsSolution`. A failed solve is not an exception: ``ok`` is ``False``
-        and the outputs are NaN, so that a sampler can reject the proposal.
+        A :class:`KineticsSolution` with dimensionless radii ``r = ρ``. A failed solve is
+        not an exception: ``ok`` is ``False`` and the outputs are NaN, so that a sampler can
+        reject the proposal.
     """
     op = radial_operator() if op is None else op
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
-    surface = ExponentialSurface(params.beta) if surface is None else surface
-    time_scale = params.time_scale
     s_out = t / time_scale
-    jump_ts = None
-    if isinstance(surface, PiecewiseRateSurface) and surface.t_breaks.size:
-        jump_ts = surface.t_breaks / time_scale
+    jumps = surface.jump_times()
+    jump_ts = None if jumps is None else jumps / time_scale
     controller = diffrax.PIDController(rtol=rtol, atol=atol)
     if jump_ts is not None:
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jump_ts)
@@ -139,8 +156,7 @@ def solve_diffrax(
     g = surface(t)
     field = jnp.concatenate([ys, g[:, None]], axis=-1)
     field = jnp.where(ok, field, jnp.nan)
-    return KineticsSolution(t=t, I_c=field @ op.weights, field=field, r=op.rho * params.R, ok=ok)
-
+    return KineticsSolution(t=t, I_c=field @ op.weights, field=field, r=op.rho, ok=ok)
 
 
 def _modal_input(op: RadialOperator):

@@ -1,19 +1,28 @@
-"""Exact propagator of the semi-discrete system for the exponential surface law.
+"""The exact propagator of the semi-discrete system: one kernel for every surface law.
 
-For ``g(s) = 1 − e^{−bs}`` and ``u(0) = 0`` the MOL system ``u' = Au + e g`` has the closed
-form (docs/model.md eq. E1; Duhamel's theorem applied to the discrete system)
+For a surface law with one piece, ``g(s) = 1 − e^{−bs}``, and ``u(0) = 0``, the MOL system
+``u' = Au + e g`` has the closed form (docs/model.md eq. E1; Duhamel's theorem applied to the
+discrete system)
 
     u(s) = g(s) 1 − P (φ(s) ⊙ a),   φ_n(s) = b (e^{−bs} − e^{−μ_n s})/(μ_n − b),
 
 and, with the conserving quadrature, ``I(s) = g(s) − 2 Σ_n a_n² φ_n(s)`` (E2). ``φ_n`` is
 evaluated as ``b s e^{−min(b, μ_n) s} (1 − e^{−|μ_n − b| s})/(|μ_n − b| s)``, which is exact,
 never overflows and tends to ``b s e^{−bs}`` at ``μ_n = b``.
+
+For a law with several pieces the modes are propagated exactly from piece to piece (eq.
+SC3, :func:`modal_states`). :func:`mol_field` is the one dimensionless kernel: every
+exact path (``solve_exact``, ``simulate``, the calibration's forward, predict, design) ends
+there.
 """
 
 from __future__ import annotations
 
+import equinox as eqx
+
 from .._jax import jax, jnp
 from .._params import Params
+from ._boundary import ExponentialSurface, SurfaceLaw
 from ._operator import RadialOperator, radial_operator
 from ._solution import KineticsSolution
 
@@ -25,40 +34,139 @@ def _expm1_ratio(y):
     return jnp.where(small, 1.0 - 0.5 * y, -jnp.expm1(-y_safe) / y_safe)
 
 
+def _overlap(c, b, s, mu):
+    """``c (e^{−bs} − e^{−μs})/(μ − b)``, stable; ``c`` and ``b`` already carry the mode axis."""
+    return c * s * jnp.exp(-jnp.minimum(b, mu) * s) * _expm1_ratio(jnp.abs(mu - b) * s)
+
+
 def duhamel_phi(b, s, mu):
     """``φ_n(s) = b (e^{−bs} − e^{−μ_n s})/(μ_n − b)`` for all rates ``mu`` (eq. E1).
 
     ``b`` and ``s`` broadcast against each other; the result has a trailing axis over ``mu``.
     """
     b = jnp.asarray(b)[..., None]
-    s = jnp.asarray(s)[..., None]
-    return b * s * jnp.exp(-jnp.minimum(b, mu) * s) * _expm1_ratio(jnp.abs(mu - b) * s)
+    return _overlap(b, b, jnp.asarray(s)[..., None], mu)
 
 
-def exact_index(params: Params, t_h, op: RadialOperator) -> jax.Array:
-    """Global index ``I_c(t)`` of the MOL system, exactly (eq. E2). Cheapest path."""
-    s = params.s(t_h)
-    g = -jnp.expm1(-params.b * s)
-    phi = duhamel_phi(params.b, s, op.mu)
-    return g - 2.0 * jnp.sum(op.a**2 * phi, axis=-1)
-
-
-def exact_field(params: Params, t_h, op: RadialOperator) -> jax.Array:
-    """Nodal field ``i_c(ρ_j, t)`` (…, N + 1) of the MOL system, exactly (eq. E1)."""
-    s = params.s(t_h)
-    g = -jnp.expm1(-params.b * s)
-    phi = duhamel_phi(params.b, s, op.mu)
+def _one_piece_field(b, s, op: RadialOperator) -> jax.Array:
+    """Eq. E1: the nodal field (…, N + 1) for ``g = 1 − e^{−bs}``."""
+    g = ExponentialSurface(b)(s)
+    phi = duhamel_phi(b, s, op.mu)
     interior = g[..., None] - (phi * op.a) @ op.P.T
     return jnp.concatenate([interior, g[..., None]], axis=-1)
 
 
-def solve_exact(params: Params, t_h, op: RadialOperator | None = None) -> KineticsSolution:
-    """Solve the drying kinetics with the exact eigen propagator (eqs. E1–E2).
+class ModalStates(eqx.Module):
+    """Modal states at the start of every piece of a surface law (eq. SC3).
+
+    Attributes:
+        s_breaks: breaks (K − 1,) and b: rates (K,) of the law, dimensionless.
+        v_starts: modal states ``v(s_k)`` (K, N); B_starts: ``B(s_k)`` (K,).
+    """
+
+    s_breaks: jax.Array
+    b: jax.Array
+    v_starts: jax.Array
+    B_starts: jax.Array
+
+    def field(self, s, op: RadialOperator) -> jax.Array:
+        """Nodal field (T, N + 1) at dimensionless times ``s`` (any order)."""
+        s = jnp.atleast_1d(jnp.asarray(s, dtype=float))
+        s_starts = jnp.concatenate([jnp.zeros(1), self.s_breaks])
+        k = jnp.searchsorted(self.s_breaks, s, side="right")
+        sig = jnp.maximum(s - s_starts[k], 0.0)
+        b = self.b[k]
+        c = jnp.exp(-self.B_starts[k])[:, None]
+        v = _advance(self.v_starts[k], c, b[:, None], sig[:, None], op)
+        g = 1.0 - c[:, 0] * jnp.exp(-b * sig)
+        return jnp.concatenate([v @ op.P.T, g[:, None]], axis=-1)
+
+
+def _advance(v, c, b, sig, op: RadialOperator):
+    """Eq. SC3: modes after ``sig`` on a piece of rate ``b`` entered with ``1 − g = c``.
+
+    ``v(σ) = v e^{−μσ} + a (1 − e^{−μσ}) − c μ a (e^{−bσ} − e^{−μσ})/(μ − b)`` (the MOL
+    steady state is ``u = 1``, so ``P⁻¹e = μ a``).
+    """
+    mu, a = op.mu, op.a
+    e = jnp.exp(-mu * sig)
+    return v * e + a * (1.0 - e) - c * mu * a * _overlap(1.0, b, sig, mu)
+
+
+def modal_states(surface: SurfaceLaw, op: RadialOperator) -> ModalStates:
+    """Propagate the modes exactly through the pieces of a dimensionless law (eq. SC3)."""
+    s_b, b = surface.pieces()
+    mu = op.mu
+
+    def step(carry, piece):
+        v, B = carry
+        b_k, ds = piece
+        return (_advance(v, jnp.exp(-B), b_k, ds, op), B + b_k * ds), (v, B)
+
+    ds = jnp.diff(jnp.concatenate([jnp.zeros(1), s_b]))
+    # States at the start of every piece (the last piece's start comes out of the carry).
+    (v_last, B_last), (v_starts, B_starts) = jax.lax.scan(
+        step, (jnp.zeros_like(mu), jnp.zeros(())), (b[:-1], ds)
+    )
+    v_starts = jnp.concatenate([v_starts, v_last[None]], axis=0)  # (K, N)
+    B_starts = jnp.concatenate([B_starts, B_last[None]])
+    return ModalStates(s_b, b, v_starts, B_starts)
+
+
+def mol_field(surface: SurfaceLaw, s, op: RadialOperator) -> jax.Array:
+    """The exact kernel: nodal field (…, N + 1) of the MOL system at dimensionless times ``s``.
+
+    Args:
+        surface: the surface law in the clock ``s`` (:meth:`SurfaceLaw.rescaled`).
+        s: dimensionless times (…,), ≥ 0.
+        op: the MOL operator.
+
+    One piece: eq. E1 (broadcast over ``s`` and the rate); several: eq. SC3. ``I_c`` is
+    ``mol_field(...) @ op.weights`` (eq. M3).
+    """
+    s_breaks, rates = surface.pieces()
+    if s_breaks.shape[-1] == 0:
+        return _one_piece_field(rates[..., 0], s, op)
+    return modal_states(surface, op).field(s, op)
+
+
+def _dimensionless(params: Params, surface: SurfaceLaw | None) -> SurfaceLaw:
+    """The law in ``s = D t/R²`` (default: the paper's law with ``params.beta``)."""
+    if surface is None:
+        return ExponentialSurface(params.b)
+    return surface.rescaled(params.time_scale)
+
+
+def exact_index(params: Params, t_h, op: RadialOperator, surface=None) -> jax.Array:
+    """Global index ``I_c(t)`` of the MOL system, exactly (eq. E2). Cheapest path.
+
+    Only for the paper's law (``surface=None``); other laws go through :func:`exact_field`.
+    """
+    s = params.s(t_h)
+    g = ExponentialSurface(params.b)(s)
+    phi = duhamel_phi(params.b, s, op.mu)
+    return g - 2.0 * jnp.sum(op.a**2 * phi, axis=-1)
+
+
+def exact_field(params: Params, t_h, op: RadialOperator, surface=None) -> jax.Array:
+    """Nodal field ``i_c(ρ_j, t)`` (…, N + 1) of the MOL system, exactly (eqs. E1, SC3).
+
+    ``surface``: a :class:`SurfaceLaw` in hours (default the paper's law, eq. K2).
+    """
+    return mol_field(_dimensionless(params, surface), params.s(t_h), op)
+
+
+def solve_exact(
+    params: Params, t_h, op: RadialOperator | None = None, *, surface=None
+) -> KineticsSolution:
+    """Solve the drying kinetics with the exact eigen propagator (eqs. E1–E2, SC3).
 
     Args:
         params: model parameters (i_T, D, t_T, R are used).
         t_h: output times (T,) in hours, ≥ 0.
         op: the MOL operator (default: :func:`radial_operator` with 64 cells).
+        surface: a :class:`SurfaceLaw` in hours (default: the paper's law with
+            ``params.beta``, eq. K2).
 
     Returns:
         A :class:`KineticsSolution`; ``ok`` is always ``True``.
@@ -71,7 +179,7 @@ def solve_exact(params: Params, t_h, op: RadialOperator | None = None) -> Kineti
     """
     op = radial_operator() if op is None else op
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
-    field = exact_field(params, t, op)
+    field = exact_field(params, t, op, surface)
     I_c = field @ op.weights
     return KineticsSolution(
         t=t, I_c=I_c, field=field, r=op.rho * params.R, ok=jnp.asarray(True)
@@ -89,7 +197,7 @@ def axis_time(params: Params, op: RadialOperator | None = None, *, iters: int = 
     b = params.b
 
     def axis_value(s):
-        g = -jnp.expm1(-b * s)
+        g = ExponentialSurface(b)(s)
         phi = duhamel_phi(b, s, op.mu)
         return g - jnp.sum(phi * op.a * op.P[0])
 

@@ -12,7 +12,8 @@ The paper's product form (its eqs. Bessel and Ic_Global, with J₀ roots)
     I_P(s)    = g(s) {1 − 4 Σ_n e^{−j_n² s}/j_n²}                      (C4)
 
 is not a solution of the PDE with a time-varying boundary value; it is kept as the paper's
-approximation (it overestimates i_c by up to ~0.2).
+approximation (it overestimates i_c by up to ~0.2). Both are for the paper's law (eq. K2)
+only: ``g`` is :class:`ExponentialSurface` with ``b = params.b``.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import scipy.special as sp
 
 from .._jax import jax, jnp
 from .._params import Params
+from ._boundary import ExponentialSurface
 from ._exact import duhamel_phi
 
 
@@ -43,7 +45,7 @@ def series_index(params: Params, t_h, n_terms: int = 2000) -> jax.Array:
     """Exact continuum ``I_c(t)`` by the Duhamel series (eq. C2). Truncation ≈ n_terms⁻³."""
     j = jnp.asarray(bessel_roots(n_terms))
     s = params.s(jnp.atleast_1d(jnp.asarray(t_h, dtype=float)))
-    g = -jnp.expm1(-params.b * s)
+    g = ExponentialSurface(params.b)(s)
     return g - jnp.sum(4.0 / j**2 * duhamel_phi(params.b, s, j**2), axis=-1)
 
 
@@ -55,7 +57,7 @@ def series_field(params: Params, t_h, r_mm, n_terms: int = 4000) -> jax.Array:
     rho = np.asarray(r_mm, dtype=float) / float(params.R)
     j, coef = _field_coeffs(rho, n_terms)
     s = params.s(jnp.atleast_1d(jnp.asarray(t_h, dtype=float)))
-    g = -jnp.expm1(-params.b * s)
+    g = ExponentialSurface(params.b)(s)
     return g[:, None] - duhamel_phi(params.b, s, j**2) @ coef.T
 
 
@@ -63,7 +65,7 @@ def product_index(params: Params, t_h, n_terms: int = 2000) -> jax.Array:
     """The paper's product form of ``I_c(t)`` with J₀ roots (eq. C4): an approximation."""
     j = jnp.asarray(bessel_roots(n_terms))
     s = params.s(jnp.atleast_1d(jnp.asarray(t_h, dtype=float)))
-    g = -jnp.expm1(-params.b * s)
+    g = ExponentialSurface(params.b)(s)
     return g * (1.0 - jnp.sum(4.0 / j**2 * jnp.exp(-(j**2) * s[:, None]), axis=-1))
 
 
@@ -72,5 +74,5 @@ def product_field(params: Params, t_h, r_mm, n_terms: int = 4000) -> jax.Array:
     rho = np.asarray(r_mm, dtype=float) / float(params.R)
     j, coef = _field_coeffs(rho, n_terms)
     s = params.s(jnp.atleast_1d(jnp.asarray(t_h, dtype=float)))
-    g = -jnp.expm1(-params.b * s)
+    g = ExponentialSurface(params.b)(s)
     return g[:, None] * (1.0 - jnp.exp(-(j**2) * s[:, None]) @ coef.T)

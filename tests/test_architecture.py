@@ -1,0 +1,84 @@
+"""One source per equation (issue 9): predict, simulate and the exact/diffrax paths agree.
+
+The predictive band of a one-draw posterior is that draw's curve, so every band column must
+equal ``simulate`` for the same parameters, for each strength law of the registry. Synthetic
+parameters (no data).
+"""
+
+import numpy as np
+import pytest
+
+import cembond_jax as cj
+from cembond_jax import UserError
+from cembond_jax.calibration._predict import PosteriorDraws, profile_bands, time_bands
+from cembond_jax.kinetics import SOLVERS, SurfaceLaw, mol_field, radial_operator
+from cembond_jax.strength import STRENGTH_LAWS
+
+T_H = np.array([0.5, 2.0, 6.0, 9.0, 14.0, 30.0])
+I_T, K, R, N = 0.82, 9.0, 11.0, 12
+D_S, TT_S = np.array([14.0, 30.0]), np.array([6.0, 11.0])  # two series (synthetic)
+
+
+def _one_draw(law: str) -> PosteriorDraws:
+    return PosteriorDraws(
+        i_T=np.array([I_T]), D=D_S[None], t_T=TT_S[None], k=np.array([K]),
+        sigma_L=np.array([1.7]), series=("a", "b"), R_mm=R, n_nodes=N, smoothing=0.002,
+        solver="exact", law=law, attrs={},
+    )
+
+
+@pytest.mark.parametrize("law", sorted(STRENGTH_LAWS))
+def test_one_draw_band_is_simulate(law):
+    bands = time_bands(_one_draw(law), T_H)
+    for s in range(2):
+        sim = cj.simulate(cj.Params(I_T, D_S[s], TT_S[s], K, R), T_H, n_nodes=N, law=law)
+        want = {"I_c": sim.I_c, "sigma_ratio": sim.sigma_ratio, "r_T_mm": sim.r_T,
+                "sigma_kPa": 1.7 * sim.sigma_ratio}
+        for q, v in want.items():
+            # all seven band columns of one draw are that draw's curve
+            np.testing.assert_allclose(bands[q][:, s], np.broadcast_to(v, (7, T_H.size)),
+                                       rtol=1e-12, atol=1e-14, err_msg=f"{law} {q}")
+    prof = profile_bands(_one_draw(law), [6.0])
+    sim = cj.simulate(cj.Params(I_T, D_S[0], TT_S[0], K, R), [6.0], n_nodes=N)
+    np.testing.assert_allclose(prof["i_c"][3, 0], sim.field, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(prof["r_mm"], sim.r, rtol=1e-14)
+
+
+def test_laws_differ():
+    """The law name is threaded: field (S1) and front (S2) give different curves."""
+    a = time_bands(_one_draw("field"), T_H)["sigma_ratio"]
+    b = time_bands(_one_draw("front"), T_H)["sigma_ratio"]
+    assert np.max(np.abs(a - b)) > 0.05
+
+
+def test_piecewise_law_exact_equals_diffrax():
+    """The exact kernel takes any SurfaceLaw (eq. SC3); diffrax (eq. M2) is independent."""
+    p = cj.Params(I_T, 20.0, 7.0, K, R)
+    surf = cj.PiecewiseRateSurface([3.0, 8.0], [p.beta, 3.0 * p.beta, 0.5 * p.beta])
+    assert isinstance(surf, SurfaceLaw)
+    np.testing.assert_array_equal(surf.jump_times(), [3.0, 8.0])
+    assert cj.ExponentialSurface(p.beta).jump_times() is None
+    t = np.linspace(0.5, 20.0, 9)
+    ex = cj.solve_exact(p, t, radial_operator(N), surface=surf)
+    dx = cj.solve_diffrax(p, t, radial_operator(N), surface=surf, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(ex.field, dx.field, atol=1e-7)
+    # one piece of the piecewise law is the paper's law, through the same kernel (eq. E1)
+    one = cj.PiecewiseRateSurface([], [p.beta])
+    np.testing.assert_allclose(
+        cj.solve_exact(p, t, radial_operator(N), surface=one).field,
+        cj.solve_exact(p, t, radial_operator(N)).field, rtol=1e-13, atol=1e-15)
+    # the kernel is dimensionless: the law rescaled by R²/D at s = t D/R²
+    op = radial_operator(N)
+    np.testing.assert_allclose(mol_field(surf.rescaled(p.time_scale), p.s(t), op), ex.field,
+                               rtol=1e-13, atol=1e-15)
+
+
+def test_registries_validate_names():
+    assert set(SOLVERS) == {"exact", "diffrax"} and set(STRENGTH_LAWS) == {"field", "front"}
+    p = cj.Params(I_T, 20.0, 7.0, K, R)
+    with pytest.raises(UserError, match="law must be one of field, front"):
+        cj.simulate(p, [1.0], law="nope")
+    with pytest.raises(UserError, match="solver must be one of exact, diffrax"):
+        cj.simulate(p, [1.0], solver="nope")
+    with pytest.raises(UserError, match="need solver='diffrax'"):
+        cj.simulate(p, [1.0], rtol=1e-6)
