@@ -10,7 +10,7 @@ import pytest
 
 import cembond_jax as cj
 from cembond_jax import UserError
-from cembond_jax.calibration._predict import PosteriorDraws, profile_bands, time_bands
+from cembond_jax.calibration import Posterior, RunSettings, profile_bands, time_bands
 from cembond_jax.kinetics import SOLVERS, SurfaceLaw, mol_field, radial_operator
 from cembond_jax.strength import STRENGTH_LAWS
 
@@ -19,12 +19,10 @@ I_T, K, R, N = 0.82, 9.0, 11.0, 12
 D_S, TT_S = np.array([14.0, 30.0]), np.array([6.0, 11.0])  # two series (synthetic)
 
 
-def _one_draw(law: str) -> PosteriorDraws:
-    return PosteriorDraws(
-        i_T=np.array([I_T]), D=D_S[None], t_T=TT_S[None], k=np.array([K]),
-        sigma_L=np.array([1.7]), series=("a", "b"), R_mm=R, n_nodes=N, smoothing=0.002,
-        solver="exact", law=law, attrs={},
-    )
+def _one_draw(law: str) -> Posterior:
+    params = cj.Params(np.array([I_T]), D_S[None], TT_S[None], np.array([K]), R)
+    settings = RunSettings(series=("a", "b"), R_mm=R, n_nodes=N, law=law)
+    return Posterior(params, np.array([1.7]), None, settings, {})
 
 
 @pytest.mark.parametrize("law", sorted(STRENGTH_LAWS))
@@ -82,3 +80,51 @@ def test_registries_validate_names():
         cj.simulate(p, [1.0], solver="nope")
     with pytest.raises(UserError, match="need solver='diffrax'"):
         cj.simulate(p, [1.0], rtol=1e-6)
+
+
+def test_one_posterior_reader(tmp_path):
+    """predict and design read posterior.nc through one reader: same draws, same settings,
+    and design evaluates on the calibration's grid. Synthetic draws (no calibration run)."""
+    import json
+    import warnings
+
+    from cembond_jax.calibration import load_posterior as predict_posterior
+    from cembond_jax.calibration import read_posterior
+    from cembond_jax.design import DesignProblem, DesignSpace
+    from cembond_jax.design import load_posterior as design_posterior
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        import arviz as az
+    rng = np.random.default_rng(3)
+    sh = (2, 5)
+    post = {"i_T": rng.uniform(0.85, 0.9, sh), "k": rng.uniform(20, 30, sh),
+            "D_mm2_per_h": rng.uniform(10, 20, sh + (2,)), "t_T_h": rng.uniform(5, 9, sh + (2,))}
+    w = np.where(np.arange(2)[:, None] == 0, 3.0, 1.0) * np.ones(sh)  # chain 0 weighs 3x
+    attrs = {"R_mm": 11.0, "T_C": 25.0, "RH": 0.3, "n_nodes": 12, "smoothing": 0.004,
+             "synthetic": 1, "run_config": json.dumps({"law": "field", "n_nodes": 12})}
+    idata = az.from_dict(posterior=post, sample_stats={"mode_weight": w},
+                         coords={"series": ["a", "b"]},
+                         dims={"D_mm2_per_h": ["series"], "t_T_h": ["series"]}, attrs=attrs)
+    path = tmp_path / "posterior.nc"
+    idata.to_netcdf(str(path))
+
+    full = read_posterior(path)
+    st = full.settings
+    assert (st.series, st.R_mm, st.T_C, st.RH, st.n_nodes, st.smoothing, st.law, st.synthetic) \
+        == (("a", "b"), 11.0, 25.0, 0.3, 12, 0.004, "field", True)
+    assert full.params.D.shape == (10, 2) and full.params.i_T.shape == (10,)
+    np.testing.assert_allclose(full.weights, w.ravel() / w.sum())
+    np.testing.assert_array_equal(full.params.D[:, 1], post["D_mm2_per_h"][..., 1].ravel())
+    # predict: draws resampled by the mode weights (chain 0 three times as often)
+    pred = predict_posterior(path)
+    from_chain0 = np.isin(pred.params.i_T, post["i_T"][0])
+    assert pred.weights is None and abs(from_chain0.sum() - 0.75 * pred.n) <= 1  # systematic
+    # design: one series, seeded draws, the calibration's grid and smoothing by default
+    d = design_posterior(path, series="b", n_draws=4, seed=0)
+    assert (d.R_ref, d.T_ref, d.RH_ref, d.series, d.n_nodes) == (11.0, 25.0, 0.3, "b", 12)
+    assert np.all(np.isin(np.asarray(d.params.D), post["D_mm2_per_h"][..., 1]))
+    prob = DesignProblem(d, DesignSpace(("RH",)), "min-time", target_ratio=5.0)
+    assert prob.op.n == 12 and prob.smoothing == 0.004
+    with pytest.raises(UserError, match="no such file"):
+        read_posterior(tmp_path / "missing.nc")

@@ -3,6 +3,7 @@
 ``calibrate(ic, strength, metadata=..., config=...)`` runs NUTS on the joint model and
 returns a :class:`Calibration` (ArviZ InferenceData, summary, diagnostics);
 ``write_outputs`` writes posterior.nc, summary.csv, diagnostics.txt and figures.
+``read_posterior`` is the one reader of ``posterior.nc`` (predict and design use it);
 ``load_posterior`` + ``time_bands`` / ``sigma_vs_ic_band`` / ``profile_bands`` give
 prediction bands. Submodules load on first use (NumPyro and ArviZ are heavy).
 """
@@ -25,6 +26,10 @@ _API = {
     "default_priors": "._priors",
     "build_priors": "._priors",
     "Prior": "._priors",
+    "Posterior": "._posterior",
+    "RunSettings": "._posterior",
+    "read_posterior": "._posterior",
+    "posterior_from_idata": "._posterior",
     "load_posterior": "._predict",
     "time_bands": "._predict",
     "sigma_vs_ic_band": "._predict",

@@ -6,8 +6,6 @@ keeps the figures fast and predictable.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 
@@ -103,9 +101,7 @@ def fit_figures(cal, n_draws: int = 400):
     plt = _plt()
     post = draws_from_idata(cal.idata)
     sel = np.random.default_rng(0).choice(post.n, min(n_draws, post.n), replace=False)
-    sub = dataclasses.replace(
-        post, i_T=post.i_T[sel], D=post.D[sel], t_T=post.t_T[sel], k=post.k[sel],
-        sigma_L=None if post.sigma_L is None else post.sigma_L[sel])
+    sub = post.take(sel)
     data = cal.data
     t_max = max(float(np.nanmax(np.concatenate([data.ic_t, data.st_t[data.st_has_t], [1.0]]))),
                 1.0)

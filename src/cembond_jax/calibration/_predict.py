@@ -8,101 +8,31 @@ the observations is in ``posterior.nc``, group ``posterior_predictive``).
 
 from __future__ import annotations
 
-import dataclasses
-import json
-
 import numpy as np
 
 from .._errors import UserError
+from ._posterior import Posterior, decode_attr, posterior_from_idata, read_posterior
 
 PROBS = (0.025, 0.05, 0.25, 0.5, 0.75, 0.95, 0.975)
 BAND_COLUMNS = ("median", "lo50", "hi50", "lo90", "hi90", "lo95", "hi95")
 _Q_ORDER = (3, 2, 4, 1, 5, 0, 6)  # indices of PROBS in BAND_COLUMNS order
 
 
-@dataclasses.dataclass(frozen=True)
-class PosteriorDraws:
-    """Flattened posterior draws (chains × draws) and the run's settings."""
-
-    i_T: np.ndarray  # (n,)
-    D: np.ndarray  # (n, S)
-    t_T: np.ndarray  # (n, S)
-    k: np.ndarray  # (n,)
-    sigma_L: np.ndarray | None  # (n,) or None (strength as ratio)
-    series: tuple[str, ...]
-    R_mm: float
-    n_nodes: int
-    smoothing: float
-    solver: str
-    law: str
-    attrs: dict
-
-    @property
-    def n(self) -> int:
-        return self.i_T.size
+PosteriorDraws = Posterior  # the predictions take the one reader's Posterior
 
 
-def draws_from_idata(idata) -> PosteriorDraws:
-    post = idata.posterior
-    for name in ("i_T", "D_mm2_per_h", "t_T_h", "k"):
-        if name not in post.data_vars:
-            raise UserError(f"posterior has no variable {name!r}: not a cembond calibration")
-
-    from ._arviz import resample_index
-
-    idx = resample_index(idata)  # several modes: draws follow the mode weights (eq. W2)
-
-    def flat(name):
-        v = post[name]
-        extra = [d for d in v.dims if d not in ("chain", "draw")]
-        v = v.stack(sample=("chain", "draw")).transpose("sample", *extra)
-        x = np.asarray(v.values, float)
-        return x if idx is None else x[idx]
-
-    attrs = dict(post.attrs)
-    series = tuple(str(s) for s in post["D_mm2_per_h"].coords["series"].values)
-    return PosteriorDraws(
-        i_T=flat("i_T"),
-        D=flat("D_mm2_per_h"),
-        t_T=flat("t_T_h"),
-        k=flat("k"),
-        sigma_L=flat("sigma_L_kPa") if "sigma_L_kPa" in post.data_vars else None,
-        series=series,
-        R_mm=float(attrs.get("R_mm", 12.5)),
-        n_nodes=int(attrs.get("n_nodes", 32)),
-        smoothing=float(attrs.get("smoothing", 0.002)),
-        solver="exact",  # predictions always use the exact path (same model, ~µs per curve)
-        law=str(_run_setting(attrs, "law", "field")),
-        attrs=attrs,
-    )
+def draws_from_idata(idata) -> Posterior:
+    """The posterior's draws, resampled to follow the mode weights (eq. W2)."""
+    return posterior_from_idata(idata).resampled()
 
 
-def _run_setting(attrs: dict, key: str, default):
-    """A RunConfig field recorded in the posterior's ``run_config`` attribute (JSON)."""
-    run = attrs.get("run_config", {})
-    if isinstance(run, str):
-        try:
-            run = json.loads(run)
-        except ValueError:
-            run = {}
-    return run.get(key, default) if isinstance(run, dict) else default
+def load_posterior(path) -> Posterior:
+    """Read ``posterior.nc`` (:func:`read_posterior`) for predictions (resampled draws).
 
-
-def load_posterior(path) -> PosteriorDraws:
-    from pathlib import Path
-
-    from ._arviz import from_netcdf
-
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"{p}: no such posterior file")
-    try:
-        idata = from_netcdf(p)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is a user error
-        raise UserError(f"{p}: not a readable posterior.nc ({type(exc).__name__})") from None
-    if "posterior" not in idata.groups():
-        raise UserError(f"{p}: no posterior group")
-    return draws_from_idata(idata)
+    Predictions always use the exact path (same model, ~µs per curve) on the calibration's
+    grid, smoothing and strength law.
+    """
+    return read_posterior(path).resampled()
 
 
 def _curves_fn(n_nodes: int, smoothing: float, R_mm: float, law: str, batch: int):
@@ -277,13 +207,7 @@ def profile_table(post: PosteriorDraws, prof: dict) -> str:
 
 
 def attrs_json(post: PosteriorDraws, key: str, default=None):
-    v = post.attrs.get(key, default)
-    if isinstance(v, str):
-        try:
-            return json.loads(v)
-        except ValueError:
-            return v
-    return v
+    return decode_attr(post.attrs.get(key, default))
 
 
 def write_predictions(post: PosteriorDraws, times, out, *, profile_times=None,

@@ -35,7 +35,7 @@ from .._jax import jax, jnp
 from .._params import Params
 from ..kinetics import SOLVERS, exact_field, radial_operator
 from ..physics._drying import DryingMap
-from ..strength import DEFAULT_SMOOTHING, strength_ratio_field
+from ..strength import strength_law, strength_ratio_field
 from ._conditions import VARIABLES, DesignSpace
 from ._posterior import PosteriorDraws
 from ._schedule import Schedule, piecewise_states, solve_schedule
@@ -102,8 +102,9 @@ class DesignProblem(eqx.Module):
         solver: ``"exact"`` (piecewise eigen propagator, default) or ``"diffrax"``.
         tau: soft-quantile width, in log units (0.02 = 2 % in time or strength).
         penalty: weight of the strength constraint of ``uniform`` (eq. O6).
-        n_nodes: MOL cells.
-        smoothing: Heaviside width of the strength law (model.md eq. B2).
+        n_nodes: MOL cells (default: the calibration's, ``draws.n_nodes``).
+        smoothing: Heaviside width of the strength law (model.md eq. B2; default the
+            calibration's).
         n_grid: output times of the diffrax path for crossing times (log-spaced).
         cost: ``{name: weight}``: a linear conditioning cost ``Σ_v w_v · x_v`` added to the
             loss, in the loss's units (eq. O8; ``x_v`` averaged over schedule steps). A
@@ -140,8 +141,8 @@ class DesignProblem(eqx.Module):
         solver: str = "exact",
         tau: float = 0.02,
         penalty: float = 1e3,
-        n_nodes: int = 64,
-        smoothing: float = DEFAULT_SMOOTHING,
+        n_nodes: int | None = None,
+        smoothing: float | None = None,
         n_grid: int = 128,
         diffrax_options: dict | None = None,
         cost: dict | None = None,
@@ -152,6 +153,9 @@ class DesignProblem(eqx.Module):
             )
         if solver not in SOLVERS:
             raise UserError(f"--solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+        if strength_law(draws.law).needs_onset:
+            raise UserError(f"design evaluates the field law (eq. S1) only; the posterior was "
+                            f"calibrated with law {draws.law!r}")
         if target_ratio is not None and target_kPa is not None:
             raise UserError("give at most one of --target-ratio and --target-kpa")
         if objective == "min-time" and target_ratio is None and target_kPa is None:
@@ -183,7 +187,7 @@ class DesignProblem(eqx.Module):
         self.draws = draws
         self.space = space
         self.dmap = DryingMap(draws.T_ref, draws.RH_ref) if dmap is None else dmap
-        self.op = radial_operator(n_nodes)
+        self.op = radial_operator(draws.n_nodes if n_nodes is None else n_nodes)
         self.objective = objective
         self.target_ratio = None if target_ratio is None else float(target_ratio)
         self.target_kPa = None if target_kPa is None else float(target_kPa)
@@ -191,7 +195,7 @@ class DesignProblem(eqx.Module):
         self.solver = solver
         self.tau = float(tau)
         self.penalty = float(penalty)
-        self.smoothing = float(smoothing)
+        self.smoothing = float(draws.smoothing if smoothing is None else smoothing)
         self.n_grid = int(n_grid)
         self.diffrax_options = tuple(sorted((diffrax_options or {}).items()))
         self.cost = tuple((k, float(cost[k])) for k in VARIABLES if k in cost and cost[k] != 0)
