@@ -81,10 +81,13 @@ def simulate_cmd(
         if n_times < 2:
             raise UserError(f"--n-times must be >= 2, got {n_times}")
         t = [t_end * i / (n_times - 1) for i in range(n_times)]
-    if solver not in ("exact", "diffrax"):
-        raise UserError(f"--solver must be exact or diffrax, got {solver!r}")
-    if law not in ("field", "front"):
-        raise UserError(f"--law must be field or front, got {law!r}")
+    from .kinetics import SOLVERS
+    from .strength import STRENGTH_LAWS
+
+    if solver not in SOLVERS:
+        raise UserError(f"--solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    if law not in STRENGTH_LAWS:
+        raise UserError(f"--law must be one of {', '.join(STRENGTH_LAWS)}, got {law!r}")
     if not math.isfinite(smoothing) or smoothing < 0:
         raise UserError(f"--smoothing must be >= 0, got {smoothing}")
     if n_nodes < 2:
