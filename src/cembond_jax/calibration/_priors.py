@@ -21,20 +21,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 import numpy as np
 
 from .._errors import UserError
-
-# family -> (required keys, optional keys)
-FAMILIES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
-    "lognormal": (("median", "sd_log"), ("low", "high")),
-    "normal": (("mean", "sd"), ("low", "high")),
-    "uniform": (("low", "high"), ()),
-    "loguniform": (("low", "high"), ()),
-    "beta": (("a", "b"), ()),
-    "halfnormal": (("scale",), ()),
-}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,7 +96,7 @@ def _check_prior(name: str, spec: dict, default: Prior | None) -> Prior:
         raise UserError(
             f"config [priors.{name}] dist must be one of {', '.join(FAMILIES)}, got {dist!r}"
         )
-    req, opt = FAMILIES[dist]
+    req, opt = FAMILIES[dist].required, FAMILIES[dist].optional
     if default is not None and dist == default.dist:
         args = {**default.args}
     else:
@@ -174,99 +165,147 @@ def prior_table_markdown(table: dict[str, Prior]) -> str:
     return "\n".join(rows)
 
 
-# --------------------------------------------------------------------------- numpyro side
+# --------------------------------------------------------------------------- the families table
+#
+# One entry per family: its keys, its NumPyro distribution, its NumPy draw (start points and
+# SBC without compiling) and the NumPy twin of its bijector ``biject_to(dist.support).inv``,
+# the unconstrained coordinate NUTS samples (tests/test_calibration.py checks the twin
+# against numpyro.distributions.biject_to).
 
 
-def _numpyro_dist(p: Prior):
-    """The NumPyro distribution of a prior (imported lazily: numpyro starts JAX)."""
+def _logit(y):
+    y = np.clip(y, 1e-12, 1 - 1e-12)
+    return np.log(y) - np.log1p(-y)
+
+
+def _bounded(a) -> bool:
+    return a.get("low", 0.0) > 0 and math.isfinite(a.get("high", math.inf))
+
+
+def _log_interval(x, lo, hi):
+    """``logit`` of the position of ``ln x`` in ``[ln lo, ln hi]`` (bounded log scales)."""
+    return _logit((np.log(x) - math.log(lo)) / (math.log(hi) - math.log(lo)))
+
+
+def _truncated_draw(loc, sc, lo, hi, tr, shape, rng):
+    """Inverse-CDF draw of a normal (after ``tr``) truncated to ``[lo, hi]``."""
+    from scipy.special import ndtr, ndtri
+
+    za = -np.inf if lo is None else (tr(lo) - loc) / sc
+    zb = np.inf if hi is None else (tr(hi) - loc) / sc
+    u = rng.uniform(ndtr(za), ndtr(zb), size=shape)
+    return loc + sc * ndtri(np.clip(u, 1e-15, 1 - 1e-15))
+
+
+def _lognormal_dist(a):
     import numpyro.distributions as dist
 
     from ._bounded import BoundedLogNormal
 
-    a = p.args
-    if p.dist == "lognormal":
-        lo = a.get("low", 0.0)
-        hi = a.get("high", math.inf)
-        if lo > 0 and math.isfinite(hi):
-            return BoundedLogNormal(math.log(a["median"]), a["sd_log"], lo, hi)
-        return dist.LogNormal(math.log(a["median"]), a["sd_log"])
-    if p.dist == "normal":
-        return dist.TruncatedNormal(a["mean"], a["sd"], low=a["low"], high=a["high"])
-    if p.dist == "uniform":
-        return dist.Uniform(a["low"], a["high"])
-    if p.dist == "loguniform":
-        return BoundedLogNormal(0.5 * (math.log(a["low"]) + math.log(a["high"])), 1e6,
-                                a["low"], a["high"])
-    if p.dist == "beta":
-        from ._bounded import ConstBeta
+    if _bounded(a):
+        return BoundedLogNormal(math.log(a["median"]), a["sd_log"], a["low"], a["high"])
+    return dist.LogNormal(math.log(a["median"]), a["sd_log"])
 
-        return ConstBeta(a["a"], a["b"])
-    if p.dist == "halfnormal":
-        return dist.HalfNormal(a["scale"])
-    raise UserError(f"unknown prior family {p.dist!r}")  # pragma: no cover
+
+def _lognormal_draw(a, shape, rng):
+    lo, hi = a.get("low"), a.get("high")
+    x = np.exp(_truncated_draw(math.log(a["median"]), a["sd_log"], lo, hi, math.log, shape, rng))
+    return x if lo is None else np.clip(x, lo, hi)
+
+
+def _normal_dist(a):
+    import numpyro.distributions as dist
+
+    return dist.TruncatedNormal(a["mean"], a["sd"], low=a["low"], high=a["high"])
+
+
+def _normal_draw(a, shape, rng):
+    lo, hi = a.get("low"), a.get("high")
+    x = _truncated_draw(a["mean"], a["sd"], lo, hi, float, shape, rng)
+    return x if lo is None else np.clip(x, lo, hi)
+
+
+def _uniform_dist(a):
+    import numpyro.distributions as dist
+
+    return dist.Uniform(a["low"], a["high"])
+
+
+def _loguniform_dist(a):
+    from ._bounded import BoundedLogNormal
+
+    return BoundedLogNormal(0.5 * (math.log(a["low"]) + math.log(a["high"])), 1e6,
+                            a["low"], a["high"])
+
+
+def _beta_dist(a):
+    from ._bounded import ConstBeta
+
+    return ConstBeta(a["a"], a["b"])
+
+
+def _halfnormal_dist(a):
+    import numpyro.distributions as dist
+
+    return dist.HalfNormal(a["scale"])
+
+
+@dataclasses.dataclass(frozen=True)
+class Family:
+    """A prior family: its keys and its three faces (NumPyro, NumPy draw, bijector twin)."""
+
+    required: tuple[str, ...]
+    optional: tuple[str, ...]
+    numpyro: Callable[[dict], object]
+    draw: Callable[[dict, tuple, np.random.Generator], np.ndarray]
+    unconstrain: Callable[[dict, np.ndarray], np.ndarray]
+
+
+FAMILIES: dict[str, Family] = {
+    "lognormal": Family(
+        ("median", "sd_log"), ("low", "high"), _lognormal_dist, _lognormal_draw,
+        lambda a, x: _log_interval(x, a["low"], a["high"]) if _bounded(a) else np.log(x)),
+    "normal": Family(
+        ("mean", "sd"), ("low", "high"), _normal_dist, _normal_draw,
+        lambda a, x: _logit((x - a["low"]) / (a["high"] - a["low"]))),
+    "uniform": Family(
+        ("low", "high"), (), _uniform_dist,
+        lambda a, shape, rng: rng.uniform(a["low"], a["high"], size=shape),
+        lambda a, x: _logit((x - a["low"]) / (a["high"] - a["low"]))),
+    "loguniform": Family(
+        ("low", "high"), (), _loguniform_dist,
+        lambda a, shape, rng: np.exp(
+            rng.uniform(math.log(a["low"]), math.log(a["high"]), size=shape)),
+        lambda a, x: _log_interval(x, a["low"], a["high"])),
+    "beta": Family(
+        ("a", "b"), (), _beta_dist,
+        lambda a, shape, rng: np.clip(rng.beta(a["a"], a["b"], size=shape), 1e-9, 1 - 1e-9),
+        lambda a, x: _logit(x)),
+    "halfnormal": Family(
+        ("scale",), (), _halfnormal_dist,
+        lambda a, shape, rng: np.abs(rng.normal(0.0, a["scale"], size=shape)) + 1e-12,
+        lambda a, x: np.log(x)),
+}
+"""Prior families by the name a TOML ``dist`` gives."""
 
 
 def numpyro_dist(p: Prior):
-    return _numpyro_dist(p)
+    """The NumPyro distribution of a prior (imported lazily: numpyro starts JAX)."""
+    return FAMILIES[p.dist].numpyro(p.args)
 
 
 def prior_draws(p: Prior, n: int, seed: int = 0) -> np.ndarray:
     """``n`` draws of a prior (NumPy), for the simulation-based calibration."""
     import jax
 
-    d = _numpyro_dist(p)
-    return np.asarray(d.sample(jax.random.PRNGKey(seed), (n,)))
+    return np.asarray(numpyro_dist(p).sample(jax.random.PRNGKey(seed), (n,)))
 
 
 def numpy_draws(p: Prior, shape, rng: np.random.Generator) -> np.ndarray:
     """Draws of a prior with NumPy (no JAX compilation), for starting points and SBC."""
-    from scipy.special import ndtr, ndtri
-
-    a = p.args
-    if p.dist in ("lognormal", "normal"):
-        loc, sc = ((math.log(a["median"]), a["sd_log"]) if p.dist == "lognormal"
-                   else (a["mean"], a["sd"]))
-        lo, hi = a.get("low"), a.get("high")
-        tr = (math.log if p.dist == "lognormal" else float)
-        za = -np.inf if lo is None else (tr(lo) - loc) / sc
-        zb = np.inf if hi is None else (tr(hi) - loc) / sc
-        u = rng.uniform(ndtr(za), ndtr(zb), size=shape)
-        z = loc + sc * ndtri(np.clip(u, 1e-15, 1 - 1e-15))
-        x = np.exp(z) if p.dist == "lognormal" else z
-        if lo is not None:
-            x = np.clip(x, lo, hi)
-        return x
-    if p.dist == "uniform":
-        return rng.uniform(a["low"], a["high"], size=shape)
-    if p.dist == "loguniform":
-        return np.exp(rng.uniform(math.log(a["low"]), math.log(a["high"]), size=shape))
-    if p.dist == "beta":
-        return np.clip(rng.beta(a["a"], a["b"], size=shape), 1e-9, 1 - 1e-9)
-    if p.dist == "halfnormal":
-        return np.abs(rng.normal(0.0, a["scale"], size=shape)) + 1e-12
-    raise UserError(f"unknown prior family {p.dist!r}")  # pragma: no cover
+    return FAMILIES[p.dist].draw(p.args, shape, rng)
 
 
 def numpy_unconstrain(p: Prior, x) -> np.ndarray:
     """The unconstrained coordinate NUTS uses for a prior's values (NumPy)."""
-    a = p.args
-    x = np.asarray(x, float)
-
-    def logit(y):
-        y = np.clip(y, 1e-12, 1 - 1e-12)
-        return np.log(y) - np.log1p(-y)
-
-    if p.dist == "lognormal":
-        lo, hi = a.get("low", 0.0), a.get("high", math.inf)
-        if lo > 0 and math.isfinite(hi):
-            return logit((np.log(x) - math.log(lo)) / (math.log(hi) - math.log(lo)))
-        return np.log(x)
-    if p.dist == "loguniform":
-        return logit((np.log(x) - math.log(a["low"])) / (math.log(a["high"]) - math.log(a["low"])))
-    if p.dist in ("uniform", "normal"):
-        return logit((x - a["low"]) / (a["high"] - a["low"]))
-    if p.dist == "beta":
-        return logit(x)
-    if p.dist == "halfnormal":
-        return np.log(x)
-    raise UserError(f"unknown prior family {p.dist!r}")  # pragma: no cover
+    return FAMILIES[p.dist].unconstrain(p.args, np.asarray(x, float))
