@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from .._errors import UserError
-from ..data._tables import IcTable, StrengthTable
+from ..data import IcTable, StrengthTable
 
 DEFAULT_N_NODES = 32
 CURVE_J0_ROOT_SQ = 5.78
@@ -189,7 +189,7 @@ def resolution_floor(samples, resolution_g: float, T_C: float = 20.0) -> dict:
     sd ``δm/√6``, and replicates whose true values are within ``δm`` round alike, so it does
     not average out in a replicate mean.
     """
-    from ..data._convert import initial_water_g
+    from ..data import initial_water_g
 
     T = np.where(np.isfinite(samples.T_C), samples.T_C, T_C)
     water = np.asarray(initial_water_g(samples.m_grains_g, samples.w_L, T), float)

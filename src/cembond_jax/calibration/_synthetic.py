@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..data._tables import IcTable, StrengthTable
+from ..data import IcTable, StrengthTable
 
 DEFAULT_TIMES = (0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0, 15.0, 18.0)
 STRENGTH_TIMES = (1.0, 3.0, 5.0, 7.0, 9.0, 11.0, 13.0, 15.0, 18.0)

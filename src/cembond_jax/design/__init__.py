@@ -15,9 +15,9 @@ from typing import TYPE_CHECKING
 from .._lazy import lazy_exports
 
 _API = {
-    "DryingMap": "..physics._drying",
-    "check_drying": "..physics._drying",
-    "drive_ratio": "..physics._drying",
+    "DryingMap": "..physics",
+    "check_drying": "..physics",
+    "drive_ratio": "..physics",
     "DEFAULT_BOUNDS": "._conditions",
     "VARIABLES": "._conditions",
     "DesignSpace": "._conditions",
@@ -42,9 +42,9 @@ __getattr__, __dir__, __all__ = lazy_exports(__name__, _API, globals())
 
 
 if TYPE_CHECKING:
-    from ..physics._drying import DryingMap as DryingMap
-    from ..physics._drying import check_drying as check_drying
-    from ..physics._drying import drive_ratio as drive_ratio
+    from ..physics import DryingMap as DryingMap
+    from ..physics import check_drying as check_drying
+    from ..physics import drive_ratio as drive_ratio
     from ._conditions import DEFAULT_BOUNDS as DEFAULT_BOUNDS
     from ._conditions import VARIABLES as VARIABLES
     from ._conditions import DesignSpace as DesignSpace

@@ -17,7 +17,7 @@ import numpy as np
 
 from .._errors import UserError
 from .._jax import jax, jnp
-from ..physics._drying import check_drying, water_activity_nacl
+from ..physics import check_drying, water_activity_nacl
 
 VARIABLES = ("T", "RH", "R", "flow", "time")
 UNITS = {"T": "°C", "RH": "-", "R": "mm", "flow": "-", "time": "h"}

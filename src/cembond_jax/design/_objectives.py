@@ -34,7 +34,7 @@ from .._errors import UserError
 from .._jax import jax, jnp
 from .._params import Params
 from ..kinetics import SOLVERS, exact_field, radial_operator
-from ..physics._drying import DryingMap
+from ..physics import DryingMap
 from ..strength import strength_law, strength_ratio_field
 from ._conditions import VARIABLES, DesignSpace
 from ._posterior import PosteriorDraws

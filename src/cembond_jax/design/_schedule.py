@@ -25,7 +25,7 @@ from ..kinetics import (
     mol_diffrax,
     radial_operator,
 )
-from ..physics._drying import DryingMap, check_drying
+from ..physics import DryingMap, check_drying
 
 
 class Schedule(eqx.Module):
