@@ -49,26 +49,25 @@ def test_laws_differ():
     assert np.max(np.abs(a - b)) > 0.05
 
 
-def test_piecewise_law_exact_equals_diffrax():
-    """The exact kernel takes any SurfaceLaw (eq. SC3); diffrax (eq. M2) is independent."""
+def test_surface_law_protocol():
+    """The exact kernel takes any SurfaceLaw: several pieces (eq. SC3) with equal rates equal
+    one piece (eq. E1), two different formulas; tests/test_kinetics.py checks SC3 against a
+    SciPy BDF solve of a two-rate law."""
     p = cj.Params(I_T, 20.0, 7.0, K, R)
     surf = cj.PiecewiseRateSurface([3.0, 8.0], [p.beta, 3.0 * p.beta, 0.5 * p.beta])
     assert isinstance(surf, SurfaceLaw)
     np.testing.assert_array_equal(surf.jump_times(), [3.0, 8.0])
     assert cj.ExponentialSurface(p.beta).jump_times() is None
     t = np.linspace(0.5, 20.0, 9)
-    ex = cj.solve_exact(p, t, radial_operator(N), surface=surf)
-    dx = cj.solve_diffrax(p, t, radial_operator(N), surface=surf, rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(ex.field, dx.field, atol=1e-7)
-    # one piece of the piecewise law is the paper's law, through the same kernel (eq. E1)
-    one = cj.PiecewiseRateSurface([], [p.beta])
-    np.testing.assert_allclose(
-        cj.solve_exact(p, t, radial_operator(N), surface=one).field,
-        cj.solve_exact(p, t, radial_operator(N)).field, rtol=1e-13, atol=1e-15)
-    # the kernel is dimensionless: the law rescaled by R²/D at s = t D/R²
     op = radial_operator(N)
-    np.testing.assert_allclose(mol_field(surf.rescaled(p.time_scale), p.s(t), op), ex.field,
-                               rtol=1e-13, atol=1e-15)
+    same = cj.PiecewiseRateSurface([3.0, 8.0], [p.beta] * 3)
+    np.testing.assert_allclose(cj.solve_exact(p, t, op, surface=same).field,
+                               cj.solve_exact(p, t, op).field, rtol=1e-12, atol=1e-14)
+    # the kernel is dimensionless: the law rescaled by R²/D, at s = t D/R²
+    np.testing.assert_allclose(mol_field(surf.rescaled(p.time_scale), p.s(t), op),
+                               cj.solve_exact(p, t, op, surface=surf).field, rtol=1e-13,
+                               atol=1e-15)
+    np.testing.assert_allclose(surf.rescaled(p.time_scale)(p.s(t)), surf(t), rtol=1e-14)
 
 
 def test_registries_validate_names():
@@ -128,3 +127,17 @@ def test_one_posterior_reader(tmp_path):
     assert prob.op.n == 12 and prob.smoothing == 0.004
     with pytest.raises(UserError, match="no such file"):
         read_posterior(tmp_path / "missing.nc")
+
+
+def test_adding_a_strength_law_is_one_entry(monkeypatch):
+    """docs/architecture.md §6: one function and one registry entry (here eq. S3)."""
+    from cembond_jax.strength import StrengthLaw, third_regime_ratio
+
+    def _linear_law(field, weights, rho, i_T, k, *, I_T, smoothing):
+        return third_regime_ratio(field @ weights, i_T, k)
+
+    monkeypatch.setitem(STRENGTH_LAWS, "linear", StrengthLaw(_linear_law, False, "S3"))
+    p = cj.Params(I_T, 20.0, 7.0, K, R)
+    sim = cj.simulate(p, T_H, n_nodes=N, law="linear")
+    np.testing.assert_allclose(sim.sigma_ratio, 1 + (K - 1) / (1 - I_T) * (sim.I_c - I_T),
+                               rtol=1e-13)

@@ -292,6 +292,9 @@ def test_piecewise_two_rates_matches_scipy_bdf(params, ops, piecewise_times):
     I_ref = field @ np.asarray(op.weights)
     assert np.max(np.abs(np.asarray(dx.field) - field)) <= 1e-8
     assert np.max(np.abs(np.asarray(dx.I_c) - I_ref)) <= 1e-8
+    # The exact kernel takes the same surface law (eq. SC3): against the same reference.
+    pw = solve_exact(params, piecewise_times, op, surface=surf)
+    assert np.max(np.abs(np.asarray(pw.field) - field)) <= 1e-9
     # And the history matters: the faster second piece is far from the one-rate solution.
     ex = solve_exact(params, piecewise_times, op)
     assert np.max(np.abs(np.asarray(ex.I_c) - I_ref)) > 1e-2
