@@ -47,7 +47,7 @@ def run_calibration(out: Path, extra: list[str]) -> dict:
 
 
 def bands_timing(post_path: Path) -> dict:
-    from cembond_jax.calibration._predict import load_posterior, time_bands
+    from cembond_jax.calibration import load_posterior, time_bands
 
     post = load_posterior(post_path)
     t = np.linspace(0.0, 18.0, 200)
@@ -199,11 +199,10 @@ def run_emcee(log_post, draws: np.ndarray, seconds: float, min_steps: int, seed:
 
 def emcee_run(post_nc: Path, seconds: float, seed: int = 0) -> dict:
 
+    from cembond_jax.calibration import build_priors, prepare_data
     from cembond_jax.calibration._arviz import from_netcdf
     from cembond_jax.calibration._calibrate import sigma_L_center
     from cembond_jax.calibration._cli import _campaign_inputs
-    from cembond_jax.calibration._model import prepare_data
-    from cembond_jax.calibration._priors import build_priors
     from cembond_jax.data import reference_campaign_path
 
     ic, st, meta = _campaign_inputs(reference_campaign_path())
@@ -239,9 +238,7 @@ def emcee_direct(seconds: float, seed: int = 0) -> dict:
     """
     import emcee
 
-    from cembond_jax.calibration._calibrate import calibrate
-    from cembond_jax.calibration._runner import RunConfig
-    from cembond_jax.calibration._synthetic import synthetic_tables
+    from cembond_jax.calibration import RunConfig, calibrate, synthetic_tables
 
     ic, st = synthetic_tables(D=17.0, t_T=9.0, i_T=0.9, k=20.0, sigma_L_kPa=1.0, seed=3)
     t0 = time.perf_counter()
@@ -290,7 +287,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.direct:
         import cembond_jax._jax  # noqa: F401  (float64)
-        from cembond_jax.calibration._runner import configure_devices
+        from cembond_jax.calibration import configure_devices
 
         configure_devices(4)  # parallel chains, as the CLI runs them
 

@@ -42,10 +42,13 @@ def main() -> None:
     args = ap.parse_args()
 
     import cembond_jax._jax  # noqa: F401
-    from cembond_jax.calibration._model import prepare_data
-    from cembond_jax.calibration._priors import build_priors
-    from cembond_jax.calibration._runner import RunConfig, run_nuts
-    from cembond_jax.calibration._synthetic import synthetic_tables
+    from cembond_jax.calibration import (
+        RunConfig,
+        build_priors,
+        prepare_data,
+        run_nuts,
+        synthetic_tables,
+    )
 
     ic, st = synthetic_tables(i_T=TRUTH["i_T"], D=TRUTH["D"], t_T=TRUTH["t_T"], k=TRUTH["k"],
                               sigma_L_kPa=TRUTH["sigma_L_kPa"], seed=5)

@@ -52,12 +52,20 @@ def main() -> None:
     from scipy import stats
 
     import cembond_jax._jax  # noqa: F401  (float64)
+    from cembond_jax.calibration import (
+        RunConfig,
+        build_priors,
+        calibration_model,
+        forward,
+        prepare_data,
+        synthetic_tables,
+    )
+
+    # the sampler's internals this study reuses (one compiled sampler for every data set)
     from cembond_jax.calibration._compiled import compiled_sampler
-    from cembond_jax.calibration._model import calibration_model, forward, prepare_data
     from cembond_jax.calibration._modes import flatten_draws, mode_weights, weighted_resample
-    from cembond_jax.calibration._priors import build_priors, numpy_draws
-    from cembond_jax.calibration._runner import RunConfig, start_candidates
-    from cembond_jax.calibration._synthetic import synthetic_tables
+    from cembond_jax.calibration._priors import numpy_draws
+    from cembond_jax.calibration._runner import start_candidates
 
     priors = build_priors(None, 1.0)
     ic, st = synthetic_tables(ic_times=TIMES, strength_times=TIMES, reps=2)

@@ -62,10 +62,15 @@ def main() -> None:
     import jax
 
     import cembond_jax._jax  # noqa: F401
-    from cembond_jax.calibration._model import forward, prepare_data
-    from cembond_jax.calibration._priors import build_priors, numpy_draws
-    from cembond_jax.calibration._runner import RunConfig, run_nuts
-    from cembond_jax.calibration._synthetic import synthetic_tables
+    from cembond_jax.calibration import (
+        RunConfig,
+        build_priors,
+        forward,
+        prepare_data,
+        run_nuts,
+        synthetic_tables,
+    )
+    from cembond_jax.calibration._priors import numpy_draws
 
     ic, st = synthetic_tables(seed=11)
     data = prepare_data(ic, st, sample_ic="all")  # synthetic: independent samples

@@ -21,6 +21,7 @@ _API = {
     "configure_devices": "._runner",
     "run_nuts": "._runner",
     "calibration_model": "._model",
+    "forward": "._model",
     "prepare_data": "._model",
     "ModelData": "._model",
     "default_priors": "._priors",

@@ -1,0 +1,67 @@
+"""Every study in inference/ and benchmarks/ runs, with tiny settings (numpyro's
+test/test_examples.py does the same for its examples), so that a study the docs record can
+always be rerun. Each script runs in its own process, as a user runs it.
+
+Only scripts that need no NUTS or benchmark compilation run by default; the others compile
+the whole calibration (tens of seconds each on two cores) and are marked ``slow``:
+``pytest -m slow tests/test_scripts.py``. Their outputs are written to a temporary folder;
+the data they calibrate on are the synthetic reference tables.
+"""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+NUTS_TINY = ["--warmup", "5", "--draws", "5", "--chains", "1"]
+
+# (script, arguments; "{out}" is a temporary folder, expected output under it or None)
+CHEAP = [
+    ("inference/sbc_combine.py",
+     ["inference/results/sbc_seed4", "--out", "{out}/sbc_combined"], "sbc_combined"),
+]
+SLOW = [
+    ("inference/identifiability.py", NUTS_TINY + ["--out", "{out}/ident"], "ident"),
+    ("inference/sbc.py", ["--n", "2", "--thin", "3", "--bins", "2", "--out", "{out}/sbc",
+                          *NUTS_TINY], "sbc/sbc.json"),
+    ("inference/solver_tolerance.py", NUTS_TINY + ["--skip-diffrax", "--out", "{out}/tol"],
+     "tol"),
+    ("benchmarks/bench_design.py", ["--draws", "4", "--grid", "3", "--out", "{out}/bd.json"],
+     "bd.json"),
+    ("benchmarks/bench_calibration.py",
+     ["--skip-emcee", "--out", "{out}/bc", "--extra", "--warmup 5 --draws 5 --chains 1"],
+     "bc/summary.csv"),
+    ("benchmarks/bench_forward.py", ["--min-time", "0.001"], None),
+]
+
+
+def _run(script, args, expected, tmp_path):
+    args = [a.replace("{out}", str(tmp_path)) for a in args]
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    proc = subprocess.run([sys.executable, script, *args], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, f"{script} failed:\n{proc.stdout[-2000:]}\n{proc.stderr[-4000:]}"
+    assert "Traceback" not in proc.stderr
+    if expected is not None:
+        assert (tmp_path / expected).exists(), f"{script} did not write {expected}"
+
+
+def test_every_script_is_listed():
+    listed = {s for s, _, _ in CHEAP + SLOW}
+    found = {str(p.relative_to(ROOT)) for d in ("inference", "benchmarks")
+             for p in (ROOT / d).glob("*.py")}
+    assert listed == found
+
+
+@pytest.mark.parametrize(("script", "args", "expected"), CHEAP, ids=[s for s, _, _ in CHEAP])
+def test_cheap_script_runs(script, args, expected, tmp_path):
+    _run(script, args, expected, tmp_path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("script", "args", "expected"), SLOW, ids=[s for s, _, _ in SLOW])
+def test_slow_script_runs(script, args, expected, tmp_path):
+    _run(script, args, expected, tmp_path)
