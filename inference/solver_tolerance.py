@@ -45,8 +45,9 @@ def _compare(a, b):
     for p in PARAMS:
         d = abs(a[p]["mean"] - b[p]["mean"])
         se = float(np.hypot(a[p]["mcse"], b[p]["mcse"]))
+        # a tiny run (the smoke test) can have a zero MCSE: z is then infinite, not a crash
         rows[p] = {"mean_a": a[p]["mean"], "mean_b": b[p]["mean"], "diff": d, "mcse": se,
-                   "z": d / se, "ok": bool(d < 3 * se)}
+                   "z": d / se if se > 0 else float("inf"), "ok": bool(d < 3 * se)}
     return rows
 
 
