@@ -11,7 +11,7 @@ import pytest
 import cembond_jax as cj
 from cembond_jax import UserError
 from cembond_jax.calibration import Posterior, RunSettings, profile_bands, time_bands
-from cembond_jax.kinetics import SOLVERS, SurfaceLaw, mol_field, radial_operator
+from cembond_jax.kinetics import SOLVERS, PaperSurface, SurfaceLaw, mol_field, radial_operator
 from cembond_jax.strength import STRENGTH_LAWS
 
 T_H = np.array([0.5, 2.0, 6.0, 9.0, 14.0, 30.0])
@@ -68,6 +68,11 @@ def test_surface_law_protocol():
                                cj.solve_exact(p, t, op, surface=surf).field, rtol=1e-13,
                                atol=1e-15)
     np.testing.assert_allclose(surf.rescaled(p.time_scale)(p.s(t)), surf(t), rtol=1e-14)
+    # the default law in s reads b = βR²/D from the parameters: the paper's law (K2, K5)
+    paper = PaperSurface(p)
+    np.testing.assert_allclose(paper(p.s(t)), cj.ExponentialSurface(p.beta)(t), rtol=1e-14)
+    np.testing.assert_allclose(mol_field(paper, p.s(t), op),
+                               mol_field(cj.ExponentialSurface(p.b), p.s(t), op), rtol=1e-14)
 
 
 def test_registries_validate_names():

@@ -1,6 +1,7 @@
 """Drying kinetics of the bond crystallization index (docs/model.md §2–§4)."""
 
 from ._boundary import ExponentialSurface as ExponentialSurface
+from ._boundary import PaperSurface as PaperSurface
 from ._boundary import PiecewiseRateSurface as PiecewiseRateSurface
 from ._boundary import SurfaceLaw as SurfaceLaw
 from ._diffrax import mol_diffrax as mol_diffrax

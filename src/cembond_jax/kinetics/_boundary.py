@@ -20,6 +20,7 @@ import abc
 import equinox as eqx
 
 from .._jax import jax, jnp
+from .._params import Params
 
 
 class SurfaceLaw(eqx.Module):
@@ -103,3 +104,29 @@ class PiecewiseRateSurface(SurfaceLaw):
 
     def rescaled(self, time_scale):
         return PiecewiseRateSurface(self.t_breaks / time_scale, self.betas * time_scale)
+
+
+class PaperSurface(SurfaceLaw):
+    """The paper's law (eq. K2) in the clock ``s = Dt/R²``: ``1 − e^{−bs}``, ``b = βR²/D``.
+
+    The exact path's default law. Its rate (eq. K5) is read from the parameters at each use,
+    as the calibration always computed it, so that its gradients (and with them the
+    sampler's draws at a given seed) are unchanged to the last bit; an
+    ``ExponentialSurface(params.b)`` gives the same values with gradients that differ in the
+    last bit.
+
+    Attributes:
+        params: the model parameters (``i_T``, ``t_T``, ``D``, ``R`` are used).
+    """
+
+    params: Params
+
+    def cumulative_rate(self, s):
+        return self.params.b * jnp.asarray(s)
+
+    def pieces(self):
+        b = jnp.asarray(self.params.b)
+        return jnp.zeros(b.shape + (0,)), b[..., None]
+
+    def rescaled(self, time_scale):
+        return ExponentialSurface(self.params.b * time_scale)

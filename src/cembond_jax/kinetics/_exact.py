@@ -22,7 +22,7 @@ import equinox as eqx
 
 from .._jax import jax, jnp
 from .._params import Params
-from ._boundary import ExponentialSurface, SurfaceLaw
+from ._boundary import ExponentialSurface, PaperSurface, SurfaceLaw
 from ._operator import RadialOperator, radial_operator
 from ._solution import KineticsSolution
 
@@ -48,10 +48,12 @@ def duhamel_phi(b, s, mu):
     return _overlap(b, b, jnp.asarray(s)[..., None], mu)
 
 
-def _one_piece_field(b, s, op: RadialOperator) -> jax.Array:
-    """Eq. E1: the nodal field (…, N + 1) for ``g = 1 − e^{−bs}``."""
-    g = ExponentialSurface(b)(s)
-    phi = duhamel_phi(b, s, op.mu)
+def _one_piece_field(surface: SurfaceLaw, s, op: RadialOperator) -> jax.Array:
+    """Eq. E1: the nodal field (…, N + 1) for a one-piece law ``g = 1 − e^{−bs}``."""
+    # The value first, then the rate, each asked of the law: for PaperSurface the gradients
+    # then add up in the order they always did (the calibration's draws are bit-identical).
+    g = surface(s)
+    phi = duhamel_phi(surface.pieces()[1][..., 0], s, op.mu)
     interior = g[..., None] - (phi * op.a) @ op.P.T
     return jnp.concatenate([interior, g[..., None]], axis=-1)
 
@@ -124,16 +126,15 @@ def mol_field(surface: SurfaceLaw, s, op: RadialOperator) -> jax.Array:
     One piece: eq. E1 (broadcast over ``s`` and the rate); several: eq. SC3. ``I_c`` is
     ``mol_field(...) @ op.weights`` (eq. M3).
     """
-    s_breaks, rates = surface.pieces()
-    if s_breaks.shape[-1] == 0:
-        return _one_piece_field(rates[..., 0], s, op)
+    if surface.pieces()[0].shape[-1] == 0:
+        return _one_piece_field(surface, s, op)
     return modal_states(surface, op).field(s, op)
 
 
 def _dimensionless(params: Params, surface: SurfaceLaw | None) -> SurfaceLaw:
-    """The law in ``s = D t/R²`` (default: the paper's law with ``params.beta``)."""
+    """The law in ``s = D t/R²`` (default: the paper's law, :class:`PaperSurface`)."""
     if surface is None:
-        return ExponentialSurface(params.b)
+        return PaperSurface(params)
     return surface.rescaled(params.time_scale)
 
 
