@@ -235,10 +235,13 @@ def forward(i_T, D, t_T, k, t_h, *, R_mm, n_nodes, smoothing, solver, solver_opt
 
 
 def curve_grid(i_T, D, t_T, R_mm):
-    """A time grid per series (S, GRID) spanning the whole I_c rise (to I_c ≈ 1)."""
+    """A time grid per series (S, GRID) spanning the whole I_c rise (to I_c ≈ 1): the slowest
+    diffusion time ``R²/(j₁² D)`` plus the surface time ``1/β`` (β of eq. K2)."""
     import jax.numpy as jnp
 
-    beta = -jnp.log1p(-i_T) / t_T
+    from .._params import Params
+
+    beta = Params(i_T=i_T, D=D, t_T=t_T).beta
     tau = R_mm**2 / (CURVE_J0_ROOT_SQ * D) + 1.0 / beta
     g = jnp.geomspace(1e-3, 40.0, GRID)
     return tau[:, None] * g[None, :]
