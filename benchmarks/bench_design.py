@@ -70,8 +70,10 @@ def main() -> None:
             synthetic_posterior(path)
         draws = load_posterior(path, n_draws=a.draws, seed=0)
 
+    # n_nodes=64: the grid the recorded timings used (the synthetic posterior records none,
+    # so the default would be the calibration's 32)
     problem = DesignProblem(
-        draws, DesignSpace(("T", "RH")), "min-time", target_ratio=10.0, prob=0.9
+        draws, DesignSpace(("T", "RH")), "min-time", target_ratio=10.0, prob=0.9, n_nodes=64
     )
     t0 = time.perf_counter()
     res = optimize_design(problem, progress=False)
@@ -93,6 +95,7 @@ def main() -> None:
         "min-time",
         target_ratio=10.0,
         prob=0.9,
+        n_nodes=64,
     )
     t0 = time.perf_counter()
     res_s = optimize_design(sched, progress=False)
