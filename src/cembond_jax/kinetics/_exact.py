@@ -138,10 +138,10 @@ def _dimensionless(params: Params, surface: SurfaceLaw | None) -> SurfaceLaw:
     return surface.rescaled(params.time_scale)
 
 
-def exact_index(params: Params, t_h, op: RadialOperator, surface=None) -> jax.Array:
+def exact_index(params: Params, t_h, op: RadialOperator) -> jax.Array:
     """Global index ``I_c(t)`` of the MOL system, exactly (eq. E2). Cheapest path.
 
-    Only for the paper's law (``surface=None``); other laws go through :func:`exact_field`.
+    For the paper's law only; other laws: ``exact_field(params, t, op, surface) @ op.weights``.
     """
     s = params.s(t_h)
     g = ExponentialSurface(params.b)(s)
