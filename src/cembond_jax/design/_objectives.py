@@ -35,7 +35,7 @@ from .._jax import jax, jnp
 from .._params import Params
 from ..kinetics import SOLVERS, exact_field, radial_operator
 from ..physics import DryingMap
-from ..strength import strength_law, strength_ratio_field
+from ..strength import strength_law
 from ._conditions import VARIABLES, DesignSpace
 from ._posterior import PosteriorDraws
 from ._schedule import Schedule, piecewise_states, solve_schedule
@@ -124,6 +124,7 @@ class DesignProblem(eqx.Module):
     tau: float = eqx.field(static=True)
     penalty: float = eqx.field(static=True)
     smoothing: float = eqx.field(static=True)
+    law: str = eqx.field(static=True)
     n_grid: int = eqx.field(static=True)
     diffrax_options: tuple = eqx.field(static=True)
     cost: tuple = eqx.field(static=True)
@@ -154,8 +155,8 @@ class DesignProblem(eqx.Module):
         if solver not in SOLVERS:
             raise UserError(f"--solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
         if strength_law(draws.law).needs_onset:
-            raise UserError(f"design evaluates the field law (eq. S1) only; the posterior was "
-                            f"calibrated with law {draws.law!r}")
+            raise UserError(f"design cannot evaluate law {draws.law!r} (it needs I_c(t_T) under "
+                            f"the designed conditions); calibrate with a law such as 'field'")
         if target_ratio is not None and target_kPa is not None:
             raise UserError("give at most one of --target-ratio and --target-kpa")
         if objective == "min-time" and target_ratio is None and target_kPa is None:
@@ -196,6 +197,7 @@ class DesignProblem(eqx.Module):
         self.tau = float(tau)
         self.penalty = float(penalty)
         self.smoothing = float(draws.smoothing if smoothing is None else smoothing)
+        self.law = draws.law
         self.n_grid = int(n_grid)
         self.diffrax_options = tuple(sorted((diffrax_options or {}).items()))
         self.cost = tuple((k, float(cost[k])) for k in VARIABLES if k in cost and cost[k] != 0)
@@ -243,7 +245,9 @@ class DesignProblem(eqx.Module):
         return sol.field
 
     def strength(self, p: Params, field):
-        return strength_ratio_field(field, self.op.weights, p.i_T, p.k, self.smoothing)
+        """σ/σ_L of the posterior's strength law (a registry entry without the onset index)."""
+        return strength_law(self.law).ratio(field, self.op.weights, self.op.rho, p.i_T, p.k,
+                                            I_T=None, smoothing=self.smoothing)
 
     def strength_curves(self, x: dict, t) -> jax.Array:
         """``S_i(t)`` for all draws (n, T)."""
