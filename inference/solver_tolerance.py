@@ -45,8 +45,9 @@ def _compare(a, b):
     for p in PARAMS:
         d = abs(a[p]["mean"] - b[p]["mean"])
         se = float(np.hypot(a[p]["mcse"], b[p]["mcse"]))
+        # a tiny run (the smoke test) can have a zero MCSE: z is then infinite, not a crash
         rows[p] = {"mean_a": a[p]["mean"], "mean_b": b[p]["mean"], "diff": d, "mcse": se,
-                   "z": d / se, "ok": bool(d < 3 * se)}
+                   "z": d / se if se > 0 else float("inf"), "ok": bool(d < 3 * se)}
     return rows
 
 
@@ -62,10 +63,15 @@ def main() -> None:
     import jax
 
     import cembond_jax._jax  # noqa: F401
-    from cembond_jax.calibration._model import forward, prepare_data
-    from cembond_jax.calibration._priors import build_priors, numpy_draws
-    from cembond_jax.calibration._runner import RunConfig, run_nuts
-    from cembond_jax.calibration._synthetic import synthetic_tables
+    from cembond_jax.calibration import (
+        RunConfig,
+        build_priors,
+        forward,
+        prepare_data,
+        run_nuts,
+        synthetic_tables,
+    )
+    from cembond_jax.calibration._priors import numpy_draws
 
     ic, st = synthetic_tables(seed=11)
     data = prepare_data(ic, st, sample_ic="all")  # synthetic: independent samples

@@ -102,10 +102,13 @@ def simulate_cmd(
         check_limit("t_h", t_end, "--t-end")
         check_limit("times", n_times, "--n-times")
         t = [t_end * i / (n_times - 1) for i in range(n_times)]
-    if solver not in ("exact", "diffrax"):
-        raise UserError(f"--solver must be exact or diffrax, got {solver!r}")
-    if law not in ("field", "front"):
-        raise UserError(f"--law must be field or front, got {law!r}")
+    from .kinetics import SOLVERS
+    from .strength import STRENGTH_LAWS
+
+    if solver not in SOLVERS:
+        raise UserError(f"--solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    if law not in STRENGTH_LAWS:
+        raise UserError(f"--law must be one of {', '.join(STRENGTH_LAWS)}, got {law!r}")
     if not math.isfinite(smoothing) or smoothing < 0:
         raise UserError(f"--smoothing must be >= 0, got {smoothing}")
     check_n_nodes(n_nodes)

@@ -5,7 +5,8 @@ TOML config (all sections optional; unknown sections or keys are errors)::
     [sampler]   chains, warmup, draws, seed, target_accept, max_tree_depth, dense_mass,
                 chain_method ("auto" | "parallel" | "vectorized" | "sequential"),
                 init_candidates
-    [model]     n_nodes, smoothing, solver ("exact" | "diffrax"), rtol, atol,
+    [model]     n_nodes, smoothing, solver ("exact" | "diffrax"), law ("field" |
+                "front": the strength law, cembond_jax.STRENGTH_LAWS), rtol, atol,
                 sample_ic_sd (sd of one strength sample's measured I_c),
                 ic_sd_floor (floor of the I_c standard errors; default from the balance
                 resolution of the campaign's samples),
@@ -41,7 +42,7 @@ CONFIG_CHECKS = {
     "sampler": {k: FIELD_CHECKS[k] for k in (
         "chains", "warmup", "draws", "seed", "target_accept", "max_tree_depth", "dense_mass",
         "chain_method", "init_candidates", "init_steps")},
-    "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "rtol",
+    "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law", "rtol",
                                                 "atol")}, **MODEL_CHECKS},
     "campaign": CAMPAIGN_CHECKS,
     "priors": None,
@@ -97,7 +98,7 @@ def check_config(cfg: dict, where: str = "config") -> None:
 
 
 _OPTION = {"chains": "--chains", "warmup": "--warmup", "draws": "--draws", "seed": "--seed",
-           "solver": "--solver", "chain_method": "--chain-method"}
+           "solver": "--solver", "law": "--law", "chain_method": "--chain-method"}
 
 
 def run_config(cfg: dict, **overrides) -> RunConfig:
@@ -221,6 +222,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
         "n_nodes": run.n_nodes,
         "smoothing": float(run.smoothing),
         "solver": run.solver,
+        "law": run.law,
         "seed": run.seed,
         "chains": run.chains,
         "warmup": run.warmup,

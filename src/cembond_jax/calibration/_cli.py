@@ -110,6 +110,8 @@ def calibrate_cmd(
     draws: int = typer.Option(None, "--draws", help="Draws per chain (1000)."),
     seed: int = typer.Option(None, "--seed", help="Random seed (0): same seed, same draws."),
     solver: str = typer.Option(None, "--solver", help="exact (default) | diffrax"),
+    law: str = typer.Option(None, "--law", help="Strength law: field (default, the exact "
+                            "field average) | front (the paper's front law)."),
     chain_method: str = typer.Option(None, "--chain-method",
                                      help="auto | parallel | vectorized | sequential"),
     figures: bool = typer.Option(True, "--figures/--no-figures", help="Write figures."),
@@ -140,7 +142,7 @@ def calibrate_cmd(
     with _recorded_warnings() as data_warnings:
         ic_t, st_t, meta, cfg = load_inputs(campaign, ic, strength, samples, config)
         rc = run_config(cfg, chains=chains, warmup=warmup, draws=draws, seed=seed,
-                        solver=solver, chain_method=chain_method)
+                        solver=solver, law=law, chain_method=chain_method)
         # JAX's CPU device count must be set before the backend starts (first computation).
         from ._runner import configure_devices
 

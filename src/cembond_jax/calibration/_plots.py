@@ -6,8 +6,6 @@ keeps the figures fast and predictable.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 
 
@@ -99,9 +97,7 @@ def _grid_axes(plt, n, w=3.6, h=2.8):
 def subsample(post, n_draws: int, seed: int = 0):
     """``n_draws`` of the posterior draws, drawn without replacement (all when fewer)."""
     sel = np.random.default_rng(seed).choice(post.n, min(n_draws, post.n), replace=False)
-    return dataclasses.replace(
-        post, i_T=post.i_T[sel], D=post.D[sel], t_T=post.t_T[sel], k=post.k[sel],
-        sigma_L=None if post.sigma_L is None else post.sigma_L[sel])
+    return post.take(sel)
 
 
 def fit_figures(cal, n_draws: int = 400):

@@ -8,126 +8,53 @@ the observations is in ``posterior.nc``, group ``posterior_predictive``).
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import os
 
 import numpy as np
 
 from .._errors import UserError
+from ._posterior import Posterior, decode_attr, posterior_from_idata, read_posterior
 
 PROBS = (0.025, 0.05, 0.25, 0.5, 0.75, 0.95, 0.975)
 BAND_COLUMNS = ("median", "lo50", "hi50", "lo90", "hi90", "lo95", "hi95")
 _Q_ORDER = (3, 2, 4, 1, 5, 0, 6)  # indices of PROBS in BAND_COLUMNS order
 
 
-@dataclasses.dataclass(frozen=True)
-class PosteriorDraws:
-    """Flattened posterior draws (chains × draws) and the run's settings."""
-
-    i_T: np.ndarray  # (n,)
-    D: np.ndarray  # (n, S)
-    t_T: np.ndarray  # (n, S)
-    k: np.ndarray  # (n,)
-    sigma_L: np.ndarray | None  # (n,) or None (strength as ratio)
-    series: tuple[str, ...]
-    R_mm: float
-    n_nodes: int
-    smoothing: float
-    solver: str
-    attrs: dict
-
-    @property
-    def n(self) -> int:
-        return self.i_T.size
+PosteriorDraws = Posterior  # the predictions take the one reader's Posterior
 
 
-def draws_from_idata(idata) -> PosteriorDraws:
-    post = idata.posterior
-    for name in ("i_T", "D_mm2_per_h", "t_T_h", "k"):
-        if name not in post.data_vars:
-            raise UserError(f"posterior has no variable {name!r}: not a cembond calibration")
-
-    from ._arviz import resample_index
-
-    idx = resample_index(idata)  # several modes: draws follow the mode weights (eq. W2)
-
-    def flat(name):
-        v = post[name]
-        extra = [d for d in v.dims if d not in ("chain", "draw")]
-        v = v.stack(sample=("chain", "draw")).transpose("sample", *extra)
-        x = np.asarray(v.values, float)
-        return x if idx is None else x[idx]
-
-    attrs = dict(post.attrs)
-    series = tuple(str(s) for s in post["D_mm2_per_h"].coords["series"].values)
-    return PosteriorDraws(
-        i_T=flat("i_T"),
-        D=flat("D_mm2_per_h"),
-        t_T=flat("t_T_h"),
-        k=flat("k"),
-        sigma_L=flat("sigma_L_kPa") if "sigma_L_kPa" in post.data_vars else None,
-        series=series,
-        R_mm=float(attrs.get("R_mm", 12.5)),
-        n_nodes=int(attrs.get("n_nodes", 32)),
-        smoothing=float(attrs.get("smoothing", 0.002)),
-        solver="exact",  # predictions always use the exact path (same model, ~µs per curve)
-        attrs=attrs,
-    )
+def draws_from_idata(idata) -> Posterior:
+    """The posterior's draws, resampled to follow the mode weights (eq. W2)."""
+    return posterior_from_idata(idata).resampled()
 
 
-def load_posterior(path) -> PosteriorDraws:
-    from pathlib import Path
+def load_posterior(path) -> Posterior:
+    """Read ``posterior.nc`` (:func:`read_posterior`) for predictions (resampled draws).
 
-    from ._arviz import from_netcdf
-
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"{p}: no such posterior file")
-    try:
-        idata = from_netcdf(p)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is a user error
-        raise UserError(f"{p}: not a readable posterior.nc ({type(exc).__name__})") from None
-    if "posterior" not in idata.groups():
-        raise UserError(f"{p}: no posterior group")
-    return draws_from_idata(idata)
+    Predictions always use the exact path (same model, ~µs per curve) on the calibration's
+    grid, smoothing and strength law.
+    """
+    return read_posterior(path).resampled()
 
 
-def _curves_fn(n_nodes: int, smoothing: float, R_mm: float, batch: int):
-    """jit-compiled, one series: draws (n,) → I_c, ratio, r_T (n, T), in chunks of ``batch``
-    draws (the fields, n × T × (N + 1), are never all in memory)."""
+def _curves_fn(n_nodes: int, smoothing: float, R_mm: float, law: str, batch: int):
+    """jit-compiled: draws → I_c, ratio, r_T (n, S, T), by the calibration's :func:`forward`
+    (one ``simulate`` per series), ``batch`` draws at a time (the fields, n × S × T × (N + 1),
+    are never all in memory)."""
     import jax
-    import jax.numpy as jnp
 
-    from ..kinetics import radial_operator
-    from ..kinetics._exact import duhamel_phi
-    from ..kinetics._solution import front_position
-    from ..physics._bond import cemented_excess
+    from ._model import forward
 
-    op = radial_operator(n_nodes)
-
-    def chunk(args, t):
-        i_T, D, t_T, k = args  # (m,)
-        b = (-jnp.log1p(-i_T) / t_T * R_mm**2 / D)[:, None]  # (m, 1)
-        s = t[None, :] * (D / R_mm**2)[:, None]  # (m, T)
-        g = -jnp.expm1(-b * s)
-        phi = duhamel_phi(b, s, op.mu)  # (m, T, N)
-        field = jnp.concatenate([g[..., None] - (phi * op.a) @ op.P.T, g[..., None]], axis=-1)
-        I = field @ op.weights
-        exc = cemented_excess(field, i_T[:, None, None], smoothing) @ op.weights
-        ratio = 1.0 + ((k - 1.0) / (1.0 - i_T))[:, None] * exc
-        rT = front_position(field, op.rho, i_T[:, None]) * R_mm
+    def one(args, t):
+        i_T, D, t_T, k = args  # D, t_T: (S,)
+        I, ratio, rT, _ = forward(i_T, D, t_T, k, t, R_mm=R_mm, n_nodes=n_nodes,
+                                  smoothing=smoothing, solver="exact", law=law)
         return I, ratio, rT
 
     @jax.jit
     def run(i_T, D, t_T, k, t):
-        n = i_T.shape[0]
-        m = min(batch, n)
-        n_pad = -(-n // m) * m
-        pad = lambda x: jnp.concatenate([x, jnp.broadcast_to(x[:1], (n_pad - n,))])  # noqa: E731
-        xs = tuple(pad(x).reshape(-1, m) for x in (i_T, D, t_T, k))
-        out = jax.lax.map(lambda a: chunk(a, t), xs)
-        return tuple(o.reshape(n_pad, -1)[:n] for o in out)
+        m = max(1, batch // D.shape[1])
+        return jax.lax.map(lambda a: one(a, t), (i_T, D, t_T, k), batch_size=min(m, i_T.shape[0]))
 
     return run
 
@@ -139,14 +66,14 @@ def curves(post: PosteriorDraws, t_h, *, batch: int = 500):
     """Model curves of every draw and series at ``t_h``: I_c, ratio, r_T as NumPy (n, S, T)."""
     import jax.numpy as jnp
 
-    key = (post.n_nodes, post.smoothing, post.R_mm, batch)
+    key = (post.n_nodes, post.smoothing, post.R_mm, post.law, batch)
     fn = _CACHE.get(key)
     if fn is None:
-        fn = _CACHE[key] = _curves_fn(post.n_nodes, post.smoothing, post.R_mm, batch)
+        fn = _CACHE[key] = _curves_fn(*key)
     t = jnp.asarray(np.atleast_1d(np.asarray(t_h, float)))
-    outs = [fn(jnp.asarray(post.i_T), jnp.asarray(post.D[:, s]), jnp.asarray(post.t_T[:, s]),
-               jnp.asarray(post.k), t) for s in range(len(post.series))]
-    return tuple(np.stack([np.asarray(o[j]) for o in outs], axis=1) for j in range(3))
+    out = fn(jnp.asarray(post.i_T), jnp.asarray(post.D), jnp.asarray(post.t_T),
+             jnp.asarray(post.k), t)
+    return tuple(np.asarray(o) for o in out)
 
 
 def quantiles(x, axis: int = 0):
@@ -204,7 +131,8 @@ def sigma_vs_ic_band(post: PosteriorDraws, ic_grid=None, *, n_draws: int | None 
 
         def per_series(bs, cs, ts):
             I, r, _, _ = forward(a, bs[None], cs[None], d, ts, R_mm=post.R_mm,
-                                 n_nodes=post.n_nodes, smoothing=post.smoothing, solver="exact")
+                                 n_nodes=post.n_nodes, smoothing=post.smoothing, solver="exact",
+                                 law=post.law)
             return jnp.interp(jnp.asarray(ic_grid), I[0], r[0], right=jnp.nan)
 
         return jax.vmap(per_series)(b, c, tt)
@@ -232,7 +160,7 @@ def profile_bands(post: PosteriorDraws, times) -> dict:
         a, b, c, d = args
         return jax.vmap(lambda bs, cs: simulate(
             Params(a, bs, cs, d, post.R_mm), jnp.asarray(t), n_nodes=post.n_nodes,
-            smoothing=post.smoothing).field)(b, c)
+            smoothing=post.smoothing, law=post.law).field)(b, c)
 
     f = jax.jit(lambda *x: jax.lax.map(one, x, batch_size=500))(
         jnp.asarray(post.i_T), jnp.asarray(post.D), jnp.asarray(post.t_T), jnp.asarray(post.k))
@@ -281,13 +209,7 @@ def profile_table(post: PosteriorDraws, prof: dict) -> str:
 
 
 def attrs_json(post: PosteriorDraws, key: str, default=None):
-    v = post.attrs.get(key, default)
-    if isinstance(v, str):
-        try:
-            return json.loads(v)
-        except ValueError:
-            return v
-    return v
+    return decode_attr(post.attrs.get(key, default))
 
 
 def write_predictions(post: PosteriorDraws, times, out, *, profile_times=None,

@@ -16,6 +16,8 @@ import numpy as np
 
 from .._errors import UserError
 from ._compiled import descender, pick_starts
+from ..kinetics import SOLVERS
+from ..strength import STRENGTH_LAWS
 from ._model import DEFAULT_N_NODES, ModelData, calibration_model
 
 CHAIN_METHODS = ("auto", "parallel", "vectorized", "sequential")
@@ -51,7 +53,8 @@ FIELD_CHECKS = {
     "chain_method": _choice(*CHAIN_METHODS),
     "n_nodes": _int(4),
     "smoothing": _real(0.0, 0.1, hi_open=True),
-    "solver": _choice("exact", "diffrax"),
+    "solver": _choice(*SOLVERS),
+    "law": _choice(*STRENGTH_LAWS),
     "rtol": _real(0.0, 1.0, lo_open=True, hi_open=True),
     "atol": _real(0.0, 1.0, lo_open=True, hi_open=True),
     "init_candidates": _int(1),
@@ -81,6 +84,7 @@ class RunConfig:
     n_nodes: int = DEFAULT_N_NODES
     smoothing: float = 0.002
     solver: str = "exact"
+    law: str = "field"  # a name of strength.STRENGTH_LAWS
     rtol: float = 1e-7
     atol: float = 1e-10
     init_candidates: int = 256
@@ -108,7 +112,8 @@ class RunConfig:
         return max(2 * self.chains, 8)
 
     def model_kwargs(self) -> dict:
-        kw = dict(n_nodes=self.n_nodes, smoothing=float(self.smoothing), solver=self.solver)
+        kw = dict(n_nodes=self.n_nodes, smoothing=float(self.smoothing), solver=self.solver,
+                  law=self.law)
         if self.solver == "diffrax":
             kw["solver_opts"] = {"rtol": float(self.rtol), "atol": float(self.atol),
                                  "adjoint": "forward"}

@@ -54,7 +54,8 @@ def design_cmd(
         1.0, "--sensitivity", help="Calibration exponent gamma on the drive ratio (eq. D6)."
     ),
     solver: str = typer.Option("exact", "--solver", help="exact | diffrax (schedules)"),
-    n_nodes: int = typer.Option(64, "--n-nodes", help="Radial cells of the MOL grid."),
+    n_nodes: int = typer.Option(None, "--n-nodes", help="Radial cells of the MOL grid "
+                                "(default: the calibration's grid)."),
     out: str = typer.Option("design.json", "--out", help="Output JSON."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files that "
                                    "cembond did not write."),
@@ -89,7 +90,8 @@ def design_cmd(
                     ("--sensitivity", sensitivity)):
         if v is not None and not math.isfinite(v):
             raise UserError(f"{name} must be a finite number, got {v}")
-    check_n_nodes(n_nodes)
+    if n_nodes is not None:
+        check_n_nodes(n_nodes)
     plan = OutputPlan("design", overwrite=overwrite, inputs=[posterior])
     out_p = plan.file(out, "--out", suffixes=(".json",))
     fig_arg = figure if figure is not None else os.path.splitext(out)[0] + ".png"
@@ -152,7 +154,7 @@ def design_cmd(
         "bounds": {k: list(v) for k, v in space.bounds.items()},
         "schedule_steps": space.steps,
         "solver": solver,
-        "n_nodes": n_nodes,
+        "n_nodes": int(problem.op.n),
         "cost": dict(problem.cost),
         "posterior_synthetic": bool(d.synthetic),
         "mapping": {

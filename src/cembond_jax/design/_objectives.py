@@ -33,16 +33,14 @@ import numpy as np
 from .._errors import UserError
 from .._jax import jax, jnp
 from .._params import Params
-from ..kinetics import radial_operator
-from ..kinetics._exact import exact_field
-from ..physics._drying import DryingMap
-from ..strength import DEFAULT_SMOOTHING, strength_ratio_field
+from ..kinetics import SOLVERS, exact_field, radial_operator
+from ..physics import DryingMap
+from ..strength import strength_law
 from ._conditions import VARIABLES, DesignSpace
 from ._posterior import PosteriorDraws
 from ._schedule import Schedule, piecewise_states, solve_schedule
 
 OBJECTIVES = ("min-time", "max-strength", "uniform")
-SOLVERS = ("exact", "diffrax")
 T_MIN_H = 1e-3  # lower end of the crossing-time bracket (h)
 
 
@@ -104,8 +102,9 @@ class DesignProblem(eqx.Module):
         solver: ``"exact"`` (piecewise eigen propagator, default) or ``"diffrax"``.
         tau: soft-quantile width, in log units (0.02 = 2 % in time or strength).
         penalty: weight of the strength constraint of ``uniform`` (eq. O6).
-        n_nodes: MOL cells.
-        smoothing: Heaviside width of the strength law (model.md eq. B2).
+        n_nodes: MOL cells (default: the calibration's, ``draws.n_nodes``).
+        smoothing: Heaviside width of the strength law (model.md eq. B2; default the
+            calibration's).
         n_grid: output times of the diffrax path for crossing times (log-spaced).
         cost: ``{name: weight}``: a linear conditioning cost ``Σ_v w_v · x_v`` added to the
             loss, in the loss's units (eq. O8; ``x_v`` averaged over schedule steps). A
@@ -125,6 +124,7 @@ class DesignProblem(eqx.Module):
     tau: float = eqx.field(static=True)
     penalty: float = eqx.field(static=True)
     smoothing: float = eqx.field(static=True)
+    law: str = eqx.field(static=True)
     n_grid: int = eqx.field(static=True)
     diffrax_options: tuple = eqx.field(static=True)
     cost: tuple = eqx.field(static=True)
@@ -142,8 +142,8 @@ class DesignProblem(eqx.Module):
         solver: str = "exact",
         tau: float = 0.02,
         penalty: float = 1e3,
-        n_nodes: int = 64,
-        smoothing: float = DEFAULT_SMOOTHING,
+        n_nodes: int | None = None,
+        smoothing: float | None = None,
         n_grid: int = 128,
         diffrax_options: dict | None = None,
         cost: dict | None = None,
@@ -154,6 +154,9 @@ class DesignProblem(eqx.Module):
             )
         if solver not in SOLVERS:
             raise UserError(f"--solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+        if strength_law(draws.law).needs_onset:
+            raise UserError(f"design cannot evaluate law {draws.law!r} (it needs I_c(t_T) under "
+                            f"the designed conditions); calibrate with a law such as 'field'")
         if target_ratio is not None and target_kPa is not None:
             raise UserError("give at most one of --target-ratio and --target-kpa")
         if objective == "min-time" and target_ratio is None and target_kPa is None:
@@ -185,7 +188,7 @@ class DesignProblem(eqx.Module):
         self.draws = draws
         self.space = space
         self.dmap = DryingMap(draws.T_ref, draws.RH_ref) if dmap is None else dmap
-        self.op = radial_operator(n_nodes)
+        self.op = radial_operator(draws.n_nodes if n_nodes is None else n_nodes)
         self.objective = objective
         self.target_ratio = None if target_ratio is None else float(target_ratio)
         self.target_kPa = None if target_kPa is None else float(target_kPa)
@@ -193,7 +196,8 @@ class DesignProblem(eqx.Module):
         self.solver = solver
         self.tau = float(tau)
         self.penalty = float(penalty)
-        self.smoothing = float(smoothing)
+        self.smoothing = float(draws.smoothing if smoothing is None else smoothing)
+        self.law = draws.law
         self.n_grid = int(n_grid)
         self.diffrax_options = tuple(sorted((diffrax_options or {}).items()))
         self.cost = tuple((k, float(cost[k])) for k in VARIABLES if k in cost and cost[k] != 0)
@@ -241,7 +245,9 @@ class DesignProblem(eqx.Module):
         return sol.field
 
     def strength(self, p: Params, field):
-        return strength_ratio_field(field, self.op.weights, p.i_T, p.k, self.smoothing)
+        """σ/σ_L of the posterior's strength law (a registry entry without the onset index)."""
+        return strength_law(self.law).ratio(field, self.op.weights, self.op.rho, p.i_T, p.k,
+                                            I_T=None, smoothing=self.smoothing)
 
     def strength_curves(self, x: dict, t) -> jax.Array:
         """``S_i(t)`` for all draws (n, T)."""

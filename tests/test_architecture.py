@@ -1,0 +1,148 @@
+"""One source per equation (issue 9): predict, simulate and the exact/diffrax paths agree.
+
+The predictive band of a one-draw posterior is that draw's curve, so every band column must
+equal ``simulate`` for the same parameters, for each strength law of the registry. Synthetic
+parameters (no data).
+"""
+
+import numpy as np
+import pytest
+
+import cembond_jax as cj
+from cembond_jax import UserError
+from cembond_jax.calibration import Posterior, RunSettings, profile_bands, time_bands
+from cembond_jax.kinetics import SOLVERS, PaperSurface, SurfaceLaw, mol_field, radial_operator
+from cembond_jax.strength import STRENGTH_LAWS
+
+T_H = np.array([0.5, 2.0, 6.0, 9.0, 14.0, 30.0])
+I_T, K, R, N = 0.82, 9.0, 11.0, 12
+D_S, TT_S = np.array([14.0, 30.0]), np.array([6.0, 11.0])  # two series (synthetic)
+
+
+def _one_draw(law: str) -> Posterior:
+    params = cj.Params(np.array([I_T]), D_S[None], TT_S[None], np.array([K]), R)
+    settings = RunSettings(series=("a", "b"), R_mm=R, n_nodes=N, law=law)
+    return Posterior(params, np.array([1.7]), None, settings, {})
+
+
+@pytest.mark.parametrize("law", sorted(STRENGTH_LAWS))
+def test_one_draw_band_is_simulate(law):
+    bands = time_bands(_one_draw(law), T_H)
+    for s in range(2):
+        sim = cj.simulate(cj.Params(I_T, D_S[s], TT_S[s], K, R), T_H, n_nodes=N, law=law)
+        want = {"I_c": sim.I_c, "sigma_ratio": sim.sigma_ratio, "r_T_mm": sim.r_T,
+                "sigma_kPa": 1.7 * sim.sigma_ratio}
+        for q, v in want.items():
+            # all seven band columns of one draw are that draw's curve
+            np.testing.assert_allclose(bands[q][:, s], np.broadcast_to(v, (7, T_H.size)),
+                                       rtol=1e-12, atol=1e-14, err_msg=f"{law} {q}")
+    prof = profile_bands(_one_draw(law), [6.0])
+    sim = cj.simulate(cj.Params(I_T, D_S[0], TT_S[0], K, R), [6.0], n_nodes=N)
+    np.testing.assert_allclose(prof["i_c"][3, 0], sim.field, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(prof["r_mm"], sim.r, rtol=1e-14)
+
+
+def test_laws_differ():
+    """The law name is threaded: field (S1) and front (S2) give different curves."""
+    a = time_bands(_one_draw("field"), T_H)["sigma_ratio"]
+    b = time_bands(_one_draw("front"), T_H)["sigma_ratio"]
+    assert np.max(np.abs(a - b)) > 0.05
+
+
+def test_surface_law_protocol():
+    """The exact kernel takes any SurfaceLaw: several pieces (eq. SC3) with equal rates equal
+    one piece (eq. E1), two different formulas; tests/test_kinetics.py checks SC3 against a
+    SciPy BDF solve of a two-rate law."""
+    p = cj.Params(I_T, 20.0, 7.0, K, R)
+    surf = cj.PiecewiseRateSurface([3.0, 8.0], [p.beta, 3.0 * p.beta, 0.5 * p.beta])
+    assert isinstance(surf, SurfaceLaw)
+    np.testing.assert_array_equal(surf.jump_times(), [3.0, 8.0])
+    assert cj.ExponentialSurface(p.beta).jump_times() is None
+    t = np.linspace(0.5, 20.0, 9)
+    op = radial_operator(N)
+    same = cj.PiecewiseRateSurface([3.0, 8.0], [p.beta] * 3)
+    np.testing.assert_allclose(cj.solve_exact(p, t, op, surface=same).field,
+                               cj.solve_exact(p, t, op).field, rtol=1e-12, atol=1e-14)
+    # the kernel is dimensionless: the law rescaled by R²/D, at s = t D/R²
+    np.testing.assert_allclose(mol_field(surf.rescaled(p.time_scale), p.s(t), op),
+                               cj.solve_exact(p, t, op, surface=surf).field, rtol=1e-13,
+                               atol=1e-15)
+    np.testing.assert_allclose(surf.rescaled(p.time_scale)(p.s(t)), surf(t), rtol=1e-14)
+    # the default law in s reads b = βR²/D from the parameters: the paper's law (K2, K5)
+    paper = PaperSurface(p)
+    np.testing.assert_allclose(paper(p.s(t)), cj.ExponentialSurface(p.beta)(t), rtol=1e-14)
+    np.testing.assert_allclose(mol_field(paper, p.s(t), op),
+                               mol_field(cj.ExponentialSurface(p.b), p.s(t), op), rtol=1e-14)
+
+
+def test_registries_validate_names():
+    assert set(SOLVERS) == {"exact", "diffrax"} and set(STRENGTH_LAWS) == {"field", "front"}
+    p = cj.Params(I_T, 20.0, 7.0, K, R)
+    with pytest.raises(UserError, match="law must be one of field, front"):
+        cj.simulate(p, [1.0], law="nope")
+    with pytest.raises(UserError, match="solver must be one of exact, diffrax"):
+        cj.simulate(p, [1.0], solver="nope")
+    with pytest.raises(UserError, match="need solver='diffrax'"):
+        cj.simulate(p, [1.0], rtol=1e-6)
+
+
+def test_one_posterior_reader(tmp_path):
+    """predict and design read posterior.nc through one reader: same draws, same settings,
+    and design evaluates on the calibration's grid. Synthetic draws (no calibration run)."""
+    import json
+    import warnings
+
+    from cembond_jax.calibration import load_posterior as predict_posterior
+    from cembond_jax.calibration import read_posterior
+    from cembond_jax.design import DesignProblem, DesignSpace
+    from cembond_jax.design import load_posterior as design_posterior
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        import arviz as az
+    rng = np.random.default_rng(3)
+    sh = (2, 5)
+    post = {"i_T": rng.uniform(0.85, 0.9, sh), "k": rng.uniform(20, 30, sh),
+            "D_mm2_per_h": rng.uniform(10, 20, sh + (2,)), "t_T_h": rng.uniform(5, 9, sh + (2,))}
+    w = np.where(np.arange(2)[:, None] == 0, 3.0, 1.0) * np.ones(sh)  # chain 0 weighs 3x
+    attrs = {"R_mm": 11.0, "T_C": 25.0, "RH": 0.3, "n_nodes": 12, "smoothing": 0.004,
+             "synthetic": 1, "run_config": json.dumps({"law": "field", "n_nodes": 12})}
+    idata = az.from_dict(posterior=post, sample_stats={"mode_weight": w},
+                         coords={"series": ["a", "b"]},
+                         dims={"D_mm2_per_h": ["series"], "t_T_h": ["series"]}, attrs=attrs)
+    path = tmp_path / "posterior.nc"
+    idata.to_netcdf(str(path))
+
+    full = read_posterior(path)
+    st = full.settings
+    assert (st.series, st.R_mm, st.T_C, st.RH, st.n_nodes, st.smoothing, st.law, st.synthetic) \
+        == (("a", "b"), 11.0, 25.0, 0.3, 12, 0.004, "field", True)
+    assert full.params.D.shape == (10, 2) and full.params.i_T.shape == (10,)
+    np.testing.assert_allclose(full.weights, w.ravel() / w.sum())
+    np.testing.assert_array_equal(full.params.D[:, 1], post["D_mm2_per_h"][..., 1].ravel())
+    # predict: draws resampled by the mode weights (chain 0 three times as often)
+    pred = predict_posterior(path)
+    from_chain0 = np.isin(pred.params.i_T, post["i_T"][0])
+    assert pred.weights is None and abs(from_chain0.sum() - 0.75 * pred.n) <= 1  # systematic
+    # design: one series, seeded draws, the calibration's grid and smoothing by default
+    d = design_posterior(path, series="b", n_draws=4, seed=0)
+    assert (d.R_ref, d.T_ref, d.RH_ref, d.series, d.n_nodes) == (11.0, 25.0, 0.3, "b", 12)
+    assert np.all(np.isin(np.asarray(d.params.D), post["D_mm2_per_h"][..., 1]))
+    prob = DesignProblem(d, DesignSpace(("RH",)), "min-time", target_ratio=5.0)
+    assert prob.op.n == 12 and prob.smoothing == 0.004
+    with pytest.raises(UserError, match="no such file"):
+        read_posterior(tmp_path / "missing.nc")
+
+
+def test_adding_a_strength_law_is_one_entry(monkeypatch):
+    """docs/architecture.md §6: one function and one registry entry (here eq. S3)."""
+    from cembond_jax.strength import StrengthLaw, third_regime_ratio
+
+    def _linear_law(field, weights, rho, i_T, k, *, I_T, smoothing):
+        return third_regime_ratio(field @ weights, i_T, k)
+
+    monkeypatch.setitem(STRENGTH_LAWS, "linear", StrengthLaw(_linear_law, False, "S3"))
+    p = cj.Params(I_T, 20.0, 7.0, K, R)
+    sim = cj.simulate(p, T_H, n_nodes=N, law="linear")
+    np.testing.assert_allclose(sim.sigma_ratio, 1 + (K - 1) / (1 - I_T) * (sim.I_c - I_T),
+                               rtol=1e-13)
