@@ -15,9 +15,9 @@ import time
 import numpy as np
 
 from .._errors import UserError
-from ._compiled import descender, pick_starts
 from ..kinetics import SOLVERS
 from ..strength import STRENGTH_LAWS
+from ._compiled import descender, pick_starts
 from ._model import DEFAULT_N_NODES, ModelData, calibration_model
 
 CHAIN_METHODS = ("auto", "parallel", "vectorized", "sequential")
