@@ -17,6 +17,7 @@ nav:
   - Data formats: data.md
   - Calibration: calibration.md
   - Design of drying conditions: design.md
+  - Architecture: architecture.md
   - API reference: api.md
 hooks:
   - mkdocs_hooks.py

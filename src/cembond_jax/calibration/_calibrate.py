@@ -290,7 +290,7 @@ def write_outputs(cal: Calibration, out_dir, *, figures: bool = True, plan=None)
     """
     from .._io import strict_json
     from .._outputs import OutputPlan
-    from ..report._render import provenance, write_report_or_warn
+    from ..report import provenance, write_report_or_warn
     from ._arviz import to_netcdf
 
     if plan is None:

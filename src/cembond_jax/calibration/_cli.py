@@ -47,7 +47,7 @@ def load_inputs(campaign, ic, strength, samples, config_path):
     else:
         import numpy as np
 
-        from ..data._tables import IcTable
+        from ..data import IcTable
 
         e = np.zeros(0)
         ict = IcTable(e, e, e, e, np.zeros(0, dtype=str))
@@ -55,10 +55,10 @@ def load_inputs(campaign, ic, strength, samples, config_path):
 
 
 def _campaign_inputs(path):
-    from ..data._campaign import read_campaign_full
+    from ..data import read_campaign
     from ._model import resolution_floor
 
-    camp, _ = read_campaign_full(path)
+    camp = read_campaign(path)
     meta = dict(camp.metadata)
     if camp.samples is not None:
         meta["ic_sd_floor"] = resolution_floor(

@@ -117,7 +117,7 @@ def design_cmd(
     import warnings
 
     from .._io import strict_json
-    from ..physics._drying import DryingMap
+    from ..physics import DryingMap
     from ._conditions import DesignSpace
     from ._objectives import DesignProblem
     from ._optimize import optimize_design
@@ -174,13 +174,13 @@ def design_cmd(
             warnings.simplefilter("ignore")
             fig = _figure(problem, res)
             if d.synthetic:
-                from ..calibration._plots import label_synthetic
+                from ..calibration.internal import label_synthetic
 
                 label_synthetic(fig, True)
             buf = io.BytesIO()
             fig.savefig(buf, format="png", dpi=120)
         files[fig_p] = png = buf.getvalue()
-    from ..report._design import render_design
+    from ..report import render_design
 
     files[html_p] = render_design(json.loads(files[out_p]), json_name=out_p.name,
                                   figure_png=png)

@@ -5,6 +5,8 @@
 ``report.html`` beside them: data summary, priors against posteriors, the parameter table,
 sampler diagnostics with verdicts, fit figures, misfit checks, prediction bands and
 provenance. Figures are embedded, so the file opens from disk with no network access.
+``render_design`` makes the same kind of page (``design.html``) of a ``cembond design``
+output.
 """
 
 from __future__ import annotations
@@ -16,6 +18,9 @@ _API = {
     "render_report": "._render",
     "report_context": "._render",
     "provenance": "._render",
+    "write_report_or_warn": "._render",
+    "render_design": "._design",
+    "read_design": "._design",
     "read_run": "._run",
     "RunFolder": "._run",
     "data_checksum": "._run",

@@ -14,7 +14,7 @@ def png_data_uri(src) -> str:
     if isinstance(src, (str, Path)):
         raw = Path(src).read_bytes()
     else:
-        from ..calibration._plots import _plt
+        from ..calibration.internal import plt as _plt
 
         buf = io.BytesIO()
         src.savefig(buf, format="png", dpi=90)
@@ -25,7 +25,7 @@ def png_data_uri(src) -> str:
 
 def prior_table(priors: dict | None) -> dict:
     """Prior objects of run.json's ``priors`` entry ({} when not recorded)."""
-    from ..calibration._priors import Prior
+    from ..calibration.internal import Prior
 
     out = {}
     for name, spec in (priors or {}).items():
@@ -39,9 +39,9 @@ def prior_posterior_figure(idata, priors: dict, synthetic: bool, n_prior: int = 
     series (colours, mode-weighted like summary.csv); log axis for the positive ones."""
     from matplotlib.ticker import NullFormatter
 
-    from ..calibration._arviz import PARAM_ORDER, resample_index
-    from ..calibration._plots import _grid_axes, _plt, label_synthetic
-    from ..calibration._priors import numpy_draws
+    from ..calibration.internal import PARAM_ORDER, label_synthetic, numpy_draws, resample_index
+    from ..calibration.internal import grid_axes as _grid_axes
+    from ..calibration.internal import plt as _plt
 
     plt = _plt()
     post = idata.posterior
@@ -90,8 +90,13 @@ def prior_posterior_figure(idata, priors: dict, synthetic: bool, n_prior: int = 
 def prediction_bands_figure(idata, n_draws: int = 400, n_times: int = 120):
     """The bands of ``cembond predict`` (I_c, σ, r_T against t) on ``n_draws`` draws (the
     draws and time grid of the fit figures, so that the compiled curves are reused)."""
-    from ..calibration._plots import prediction_figure, subsample
-    from ..calibration._predict import draws_from_idata, sigma_vs_ic_band, time_bands
+    from ..calibration.internal import (
+        draws_from_idata,
+        prediction_figure,
+        sigma_vs_ic_band,
+        subsample,
+        time_bands,
+    )
 
     post = subsample(draws_from_idata(idata), n_draws)
     t_obs = []

@@ -60,7 +60,7 @@ def read_run(path) -> RunFolder:
     """Read a calibration output folder; :class:`UserError` when it is not one."""
     import pandas as pd
 
-    from ..calibration._arviz import from_netcdf
+    from ..calibration.internal import from_netcdf
 
     p = Path(path)
     if not p.is_dir():

@@ -1,0 +1,25 @@
+"""What the other subpackages (``report``, ``design``) use of the calibration's insides.
+
+Not public API: names here may change with the calibration. It exists so that no private
+module or function is imported across subpackages (docs/architecture.md §1): the report and
+the design CLI take these from here, and this module is the one place that knows where they
+live.
+"""
+
+from ._arviz import PARAM_ORDER as PARAM_ORDER
+from ._arviz import from_netcdf as from_netcdf
+from ._arviz import resample_index as resample_index
+from ._plots import _grid_axes as grid_axes
+from ._plots import _plt as plt
+from ._plots import label_synthetic as label_synthetic
+from ._plots import prediction_figure as prediction_figure
+from ._plots import subsample as subsample
+from ._predict import draws_from_idata as draws_from_idata
+from ._predict import sigma_vs_ic_band as sigma_vs_ic_band
+from ._predict import time_bands as time_bands
+from ._priors import Prior as Prior
+from ._priors import numpy_draws as numpy_draws
+
+__all__ = ["PARAM_ORDER", "Prior", "draws_from_idata", "from_netcdf", "grid_axes",
+           "label_synthetic", "numpy_draws", "plt", "prediction_figure", "resample_index",
+           "sigma_vs_ic_band", "subsample", "time_bands"]
