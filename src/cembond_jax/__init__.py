@@ -23,6 +23,8 @@ _API = {
     "Packing": "._params",
     "Grains": "._params",
     "UserError": "._errors",
+    # persistent compilation cache (the CLI enables it; library users call this)
+    "enable_compilation_cache": "._cache",
     # kinetics
     "RadialOperator": ".kinetics",
     "radial_operator": ".kinetics",
@@ -60,6 +62,7 @@ __getattr__, __dir__, __all__ = lazy_exports(__name__, _API, globals())
 
 
 if TYPE_CHECKING:  # static tools see the explicit re-exports
+    from ._cache import enable_compilation_cache as enable_compilation_cache
     from ._errors import UserError as UserError
     from ._params import Grains as Grains
     from ._params import Packing as Packing

@@ -25,18 +25,25 @@ app = typer.Typer(
 
 
 @app.callback()
-def _root() -> None:
+def _root(
+    no_cache: bool = typer.Option(False, "--no-cache", help="Do not use the persistent "
+                                  "compilation cache (also: CEMBOND_NO_CACHE=1)."),
+) -> None:
     """Liquid-to-solid bonding in drying granular media (units: h, mm, mm^2/h, kPa)."""
+    from ._cache import configure_for_cli
+
+    configure_for_cli(no_cache)
 
 
 def _register() -> None:
     # Each command module imports only typer at top level; the numerics load in the bodies.
+    from ._cli_cache import register as reg_cache
     from ._cli_simulate import register as reg_simulate
     from .calibration._cli import register as reg_calibration
     from .data._cli import register as reg_data
     from .design._cli import register as reg_design
 
-    for reg in (reg_simulate, reg_data, reg_calibration, reg_design):
+    for reg in (reg_simulate, reg_data, reg_calibration, reg_design, reg_cache):
         reg(app)
 
 

@@ -1,0 +1,104 @@
+"""The main job's whole-process wall time with the compilation cache off, cold and warm (issue 13).
+
+The main job is ``cembond calibrate --out DIR`` on the bundled (SYNTHETIC) reference
+campaign, figures included, each run in a fresh process. In one run of this script:
+
+* ``off``:  ``CEMBOND_NO_CACHE=1`` (the baseline, as before issue 13);
+* ``cold``: cache on, an empty cache folder (a private ``XDG_CACHE_HOME``);
+* ``warm``: cache on, the same folder again.
+
+``--rounds N`` repeats the three (off, cold, warm) N times, interleaved, each cold round on a
+fresh folder. It prints each run's wall time, peak RSS (``os.wait4`` of the child), the load
+average when it started, the posterior.nc size and the diagnostics (R-hat, ESS,
+divergences), then the ratios against ``off`` of the same round. The user's own cache is
+never touched.
+
+Usage::
+
+    python benchmarks/bench_mainjob.py [--rounds 1] [--json FILE] [-- EXTRA CALIBRATE ARGS]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def run_once(label: str, out: Path, xdg: Path, extra: list[str], no_cache: bool) -> dict:
+    exe = Path(sys.executable).with_name("cembond")
+    env = {k: v for k, v in os.environ.items()
+           if k != "CEMBOND_NO_CACHE" and not k.startswith("JAX_")}
+    env["XDG_CACHE_HOME"] = str(xdg)
+    if no_cache:
+        env["CEMBOND_NO_CACHE"] = "1"
+    load = os.getloadavg()
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([str(exe), "calibrate", "--out", str(out), *extra], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    stdout, stderr = proc.stdout.read(), proc.stderr.read()
+    rc = os.waitstatus_to_exitcode(status)
+    if rc != 0:
+        raise SystemExit(f"{label}: exit {rc}\n{stdout}\n{stderr}")
+    diag = json.loads((out / "run.json").read_text())["diagnostics"]
+    return {
+        "run": label,
+        "wall_s": wall,
+        "peak_rss_MB": usage.ru_maxrss / 1024,  # kB on Linux
+        "load_1min": load[0],
+        "posterior_nc_MB": (out / "posterior.nc").stat().st_size / 1e6,
+        "sampler_wall_s": diag["wall_s"],
+        "max_r_hat": diag["max_r_hat"],
+        "min_ess_bulk": diag["min_ess_bulk"],
+        "divergences": diag["divergences"],
+        "summary": (out / "summary.csv").read_text(),
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=1)
+    ap.add_argument("--json", default=None, help="also write the results here")
+    ap.add_argument("extra", nargs="*", help="extra arguments for cembond calibrate")
+    args = ap.parse_args(argv)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for r in range(args.rounds):
+            xdg = tmp / f"xdg{r}"
+            for label, no_cache in (("off", True), ("cold", False), ("warm", False)):
+                res = run_once(label, tmp / f"{label}{r}", xdg, args.extra, no_cache)
+                res["round"] = r
+                rows.append(res)
+                print(f"round {r} {label:4s}: {res['wall_s']:6.1f} s wall, "
+                      f"peak RSS {res['peak_rss_MB']:6.0f} MB, load {res['load_1min']:.2f}, "
+                      f"posterior.nc {res['posterior_nc_MB']:.2f} MB, max R-hat "
+                      f"{res['max_r_hat']:.4f}, min ESS bulk {res['min_ess_bulk']:.0f}, "
+                      f"divergences {res['divergences']}", flush=True)
+            cache = xdg / "cembond_jax" / "compilation"
+            n = sum(1 for p in cache.rglob("*-cache"))
+            size = sum(p.stat().st_size for p in cache.rglob("*") if p.is_file())
+            print(f"round {r} cache: {n} entries, {size / 1e6:.1f} MB")
+    print("\nratios against the cache off, same round:")
+    for r in range(args.rounds):
+        by = {x["run"]: x for x in rows if x["round"] == r}
+        same = by["off"]["summary"] == by["cold"]["summary"] == by["warm"]["summary"]
+        print(f"round {r}: cold/off {by['cold']['wall_s'] / by['off']['wall_s']:.2f}, "
+              f"warm/off {by['warm']['wall_s'] / by['off']['wall_s']:.2f}, "
+              f"warm/cold {by['warm']['wall_s'] / by['cold']['wall_s']:.2f}; "
+              f"summary.csv identical in the three runs: {same}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(
+            [{k: v for k, v in x.items() if k != "summary"} for x in rows], indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""The persistent compilation cache: folder, opt-outs, info/clear, and what clear refuses.
+
+Everything runs with a temporary XDG_CACHE_HOME; programs are compiled only in subprocesses
+(the test process keeps the cache off, tests/conftest.py), so the user's cache is untouched.
+"""
+
+import os
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+
+import pytest
+
+from cembond_jax import UserError, _cache
+from cembond_jax.cli import main
+
+SIM = [str(Path(sys.executable).with_name("cembond")), "simulate", "--iT", "0.9", "--D", "17",
+       "--tT", "9", "--times", "1,2,4", "--n-nodes", "8"]
+
+
+@pytest.fixture
+def xdg(tmp_path, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    return tmp_path / "xdg"
+
+
+def _env(xdg, **extra):
+    env = {k: v for k, v in os.environ.items()
+           if k != "CEMBOND_NO_CACHE" and not k.startswith("JAX_")}
+    return {**env, "XDG_CACHE_HOME": str(xdg), **extra}
+
+
+def _entries(root: Path) -> list[Path]:
+    return sorted(root.rglob("*-cache")) if root.exists() else []
+
+
+def test_folder_follows_xdg_and_versions(xdg):
+    d = _cache.cache_dir()
+    assert d.parent == xdg / "cembond_jax" / "compilation"
+    for dist in _cache.VERSIONED:
+        assert f"{dist}-{metadata.version(dist)}" in d.name
+
+
+@pytest.mark.parametrize("value, off", [("1", True), ("yes", True), ("0", False), ("", False)])
+def test_env_opt_out(monkeypatch, value, off):
+    monkeypatch.setenv(_cache.ENV_OFF, value)
+    assert _cache.disabled_by_env() is off
+
+
+@pytest.fixture(scope="module")
+def cli_runs(tmp_path_factory):
+    """The same small simulation three times in fresh processes: cache on (cold), on again
+    (warm), and with --no-cache in a second, empty cache home."""
+    tmp = tmp_path_factory.mktemp("cli")
+    on, off = tmp / "on", tmp / "off"
+    root = on / "cembond_jax" / "compilation"
+    runs = [subprocess.run(SIM, env=_env(on), capture_output=True, text=True)]
+    first = _entries(root)
+    runs.append(subprocess.run(SIM, env=_env(on), capture_output=True, text=True))
+    runs.append(subprocess.run([SIM[0], "--no-cache", *SIM[1:]], env=_env(off),
+                               capture_output=True, text=True))
+    return runs, first, _entries(root), off
+
+
+def test_cli_writes_then_reuses_entries(cli_runs):
+    runs, first, second, _ = cli_runs
+    assert all(r.returncode == 0 for r in runs), [r.stderr for r in runs]
+    assert first, "the first run wrote no cache entry"
+    assert all(p.parent.name == _cache.versions_key() for p in first)
+    assert second == first, "the warm run compiled programs the cold run had cached"
+    assert runs[0].stdout == runs[1].stdout == runs[2].stdout
+
+
+def test_cli_no_cache_writes_nothing(cli_runs):
+    _, _, _, off = cli_runs
+    assert _entries(off) == []
+
+
+def test_library_enable(xdg):
+    code = ("import jax, cembond_jax; p = cembond_jax.enable_compilation_cache(); "
+            "jax.jit(lambda x: x * 2.0)(1.0).block_until_ready(); print(p)")
+    r = subprocess.run([sys.executable, "-c", code], env=_env(xdg), capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr
+    assert Path(r.stdout.strip()) == _cache.cache_dir()
+    assert _entries(_cache.cache_dir())
+
+
+def _fill(xdg) -> Path:
+    d = _cache._prepare(_cache.cache_dir())
+    (d / "abc-cache").write_bytes(b"x" * 100)
+    old = d.parent / "cembond_jax-0.0.1_jax-0.4.30_jaxlib-0.4.30_numpyro-none_diffrax-none"
+    old.mkdir()
+    (old / "def-cache").write_bytes(b"y" * 50)
+    (d.parent / "notes.txt").write_text("not ours")
+    return d
+
+
+def test_info_and_clear(xdg, capsys):
+    d = _fill(xdg)
+    info = _cache.cache_info()
+    assert (info["entries"], info["bytes"]) == (2, 150)
+    assert [s["current"] for s in info["subfolders"]].count(True) == 1
+    assert main(["--no-cache", "cache", "info"]) == 0
+    assert str(d) in capsys.readouterr().out
+    assert main(["--no-cache", "cache", "clear"]) == 0
+    assert "removed 2 subfolders" in capsys.readouterr().out
+    left = sorted(p.name for p in d.parent.iterdir())
+    assert left == [_cache.TAG_NAME, "notes.txt"]
+
+
+def test_clear_refuses_untagged_folder(xdg):
+    d = _fill(xdg)
+    (d.parent / _cache.TAG_NAME).unlink()
+    with pytest.raises(UserError, match="CACHEDIR.TAG"):
+        _cache.clear_cache()
+    assert (d / "abc-cache").exists()
+
+
+def test_clear_refuses_other_folders_and_links(tmp_path, xdg):
+    elsewhere = tmp_path / "home"
+    (elsewhere / "cembond_jax-1_jax-1").mkdir(parents=True)
+    (elsewhere / _cache.TAG_NAME).write_text(_cache.TAG_TEXT)
+    with pytest.raises(UserError, match="not a cembond_jax cache folder"):
+        _cache.clear_cache(elsewhere)
+    link = xdg / "cembond_jax" / "compilation"
+    link.parent.mkdir(parents=True)
+    link.symlink_to(elsewhere)
+    with pytest.raises(UserError, match="symbolic link"):
+        _cache.clear_cache()
+    assert (elsewhere / "cembond_jax-1_jax-1").exists()
+
+
+def test_clear_of_missing_cache_is_a_no_op(xdg):
+    assert _cache.clear_cache()["removed"] == []
