@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from cembond_jax import UserError
+from cembond_jax.calibration._arviz import from_netcdf
 from cembond_jax.calibration._model import prepare_data
 from cembond_jax.calibration._priors import (
     build_priors,
@@ -275,6 +276,8 @@ def test_cli_round_trip(tmp_path, tables, capsys):
     head = (out / "summary.csv").read_text().splitlines()[0]
     assert head == "parameter,mean,sd,hdi_5%,hdi_95%,r_hat,ess_bulk,ess_tail"
     assert "divergences:" in (out / "diagnostics.txt").read_text()
+    groups = from_netcdf(out / "posterior.nc").groups()  # no --save-predictive: lighter file
+    assert "posterior" in groups and "log_likelihood" not in groups
     pred = tmp_path / "pred.csv"
     rc = main(["predict", "--posterior", str(out / "posterior.nc"), "--times", "0:18:25",
                "--profile-times", "5,10", "--out", str(pred)])

@@ -79,7 +79,9 @@ def build_idata(result, *, log_lik: dict, post_pred: dict, attrs: dict):
     observed = {"Ic_obs": data.ic_obs, "sigma_obs": data.st_sigma}
     if data.st_ic_rows.size:
         observed["Ic_sample_obs"] = data.st_ic_obs[data.st_ic_rows]
-    observed = {k: v for k, v in observed.items() if k in log_lik or k == "sigma_obs"}
+    # without the log-likelihood (predictive=False) every non-empty data site is observed
+    observed = {k: v for k, v in observed.items()
+                if k in log_lik or k == "sigma_obs" or (not log_lik and np.size(v))}
     constant = {
         "ic_t_h": (data.ic_t, "ic_obs"),
         "ic_series": (np.asarray(data.series)[data.ic_series], "ic_obs"),
@@ -123,10 +125,16 @@ def _clean_attrs(attrs: dict) -> dict:
     return out
 
 
-def to_netcdf(idata, path) -> None:
+PREDICTIVE_GROUPS = ("log_likelihood", "posterior_predictive")
+
+
+def to_netcdf(idata, path, *, predictive: bool = True) -> None:
+    """Write ``idata`` (zlib-compressed); ``predictive=False`` leaves out
+    :data:`PREDICTIVE_GROUPS` (4 chains × 1000 draws × every observation each)."""
+    groups = [g for g in idata.groups() if predictive or g not in PREDICTIVE_GROUPS]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        idata.to_netcdf(str(path), engine="h5netcdf")
+        idata.to_netcdf(str(path), engine="h5netcdf", compress=True, groups=groups)
 
 
 def from_netcdf(path):

@@ -145,8 +145,12 @@ def _versions() -> dict:
 
 
 def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None = None,
-              run: RunConfig | None = None) -> Calibration:
-    """Calibrate the model on I_c(t) and strength tables; returns posterior + diagnostics."""
+              run: RunConfig | None = None, predictive: bool = True) -> Calibration:
+    """Calibrate the model on I_c(t) and strength tables; returns posterior + diagnostics.
+
+    ``predictive=False`` skips the pointwise log-likelihood and posterior-predictive groups
+    (one compiled program less; the CLI's default, ``--save-predictive`` keeps them).
+    """
     import jax
 
     from ._arviz import build_idata, diagnostics_text, summary_frame
@@ -168,7 +172,8 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     flat = {k: v.reshape((-1,) + v.shape[2:]) for k, v in res.samples.items()}
     kw = run.model_kwargs()
     t_post = time.perf_counter()
-    ll, pp = _loglik_and_predictive(data, priors, kw, flat, jax.random.PRNGKey(run.seed + 1))
+    ll, pp = (_loglik_and_predictive(data, priors, kw, flat, jax.random.PRNGKey(run.seed + 1))
+              if predictive else ({}, {}))
     C, Dn = run.chains, run.draws
     ll = {k: np.asarray(v).reshape((C, Dn) + np.shape(v)[1:]) for k, v in ll.items()}
     pp = {k: np.asarray(v).reshape((C, Dn) + np.shape(v)[1:]) for k, v in pp.items()}
@@ -242,14 +247,18 @@ def _loglik_and_predictive(data, priors, kw, flat, key):
     return both(flat, key)
 
 
-def write_outputs(cal: Calibration, out_dir, *, figures: bool = True) -> Path:
-    """Write posterior.nc, summary.csv, diagnostics.txt, run.json and figures atomically."""
+def write_outputs(cal: Calibration, out_dir, *, figures: bool = True,
+                  save_predictive: bool = False) -> Path:
+    """Write posterior.nc, summary.csv, diagnostics.txt, run.json and figures atomically.
+
+    posterior.nc holds the log-likelihood and posterior-predictive groups only with
+    ``save_predictive`` (they are ~85 % of the file: docs/calibration.md §6)."""
     from .._io import atomic_dir
     from ._arviz import to_netcdf
 
     out_dir = Path(out_dir)
     with atomic_dir(out_dir) as tmp:
-        to_netcdf(cal.idata, tmp / "posterior.nc")
+        to_netcdf(cal.idata, tmp / "posterior.nc", predictive=save_predictive)
         cal.summary.to_csv(tmp / "summary.csv", float_format="%.6g")
         (tmp / "diagnostics.txt").write_text(cal.diagnostics)
         (tmp / "run.json").write_text(json.dumps(

@@ -80,6 +80,9 @@ def calibrate_cmd(
     chain_method: str = typer.Option(None, "--chain-method",
                                      help="auto | parallel | vectorized | sequential"),
     figures: bool = typer.Option(True, "--figures/--no-figures", help="Write figures."),
+    save_predictive: bool = typer.Option(
+        False, "--save-predictive", help="Also store the pointwise log-likelihood (for "
+        "az.loo) and posterior-predictive draws in posterior.nc (about 27 MB instead of 1)."),
     out: str = typer.Option(..., "--out", help="Output folder (written atomically)."),
 ) -> None:
     """Bayesian calibration (NUTS) of i_T, D, t_T, k (and sigma_L) on drying + strength data.
@@ -101,8 +104,8 @@ def calibrate_cmd(
     configure_devices(rc.chains, rc.solver)
     from ._calibrate import calibrate, write_outputs
 
-    cal = calibrate(ic_t, st_t, metadata=meta, config=cfg, run=rc)
-    write_outputs(cal, out, figures=figures)
+    cal = calibrate(ic_t, st_t, metadata=meta, config=cfg, run=rc, predictive=save_predictive)
+    write_outputs(cal, out, figures=figures, save_predictive=save_predictive)
     n = cal.numbers
     print(
         f"wrote {out}: {len(cal.summary)} parameters, {n['divergences']} divergences, "
