@@ -3,15 +3,16 @@
 The main job is ``cembond calibrate --out DIR`` on the bundled (SYNTHETIC) reference
 campaign, figures included, each run in a fresh process. In one run of this script:
 
-* ``off``:  ``CEMBOND_NO_CACHE=1`` (the baseline, as before issue 13);
+* ``before``: ``CEMBOND_NO_CACHE=1 --save-predictive`` (what the main job did before
+  issue 13: no cache, log-likelihood and posterior predictive computed and stored);
+* ``off``:  ``CEMBOND_NO_CACHE=1`` (today's default file, cache off);
 * ``cold``: cache on, an empty cache folder (a private ``XDG_CACHE_HOME``);
 * ``warm``: cache on, the same folder again.
 
-``--rounds N`` repeats the three (off, cold, warm) N times, interleaved, each cold round on a
-fresh folder. It prints each run's wall time, peak RSS (``os.wait4`` of the child), the load
-average when it started, the posterior.nc size and the diagnostics (R-hat, ESS,
-divergences), then the ratios against ``off`` of the same round. The user's own cache is
-never touched.
+``--rounds N`` repeats the four N times, interleaved, each round on a fresh cache folder.
+It prints each run's wall and CPU time, peak RSS (``os.wait4`` of the child), the load average when
+it started, the posterior.nc size and the diagnostics (R-hat, ESS, divergences), then the
+wall-time ratios of the same round. The user's own cache is never touched.
 
 Usage::
 
@@ -31,6 +32,8 @@ from pathlib import Path
 
 
 def run_once(label: str, out: Path, xdg: Path, extra: list[str], no_cache: bool) -> dict:
+    if label == "before":
+        extra = [*extra, "--save-predictive"]
     exe = Path(sys.executable).with_name("cembond")
     env = {k: v for k, v in os.environ.items()
            if k != "CEMBOND_NO_CACHE" and not k.startswith("JAX_")}
@@ -51,6 +54,7 @@ def run_once(label: str, out: Path, xdg: Path, extra: list[str], no_cache: bool)
     return {
         "run": label,
         "wall_s": wall,
+        "cpu_s": usage.ru_utime + usage.ru_stime,  # less sensitive to the others' load
         "peak_rss_MB": usage.ru_maxrss / 1024,  # kB on Linux
         "load_1min": load[0],
         "posterior_nc_MB": (out / "posterior.nc").stat().st_size / 1e6,
@@ -60,6 +64,9 @@ def run_once(label: str, out: Path, xdg: Path, extra: list[str], no_cache: bool)
         "divergences": diag["divergences"],
         "summary": (out / "summary.csv").read_text(),
     }
+
+
+RUNS = (("before", True), ("off", True), ("cold", False), ("warm", False))
 
 
 def main(argv=None) -> int:
@@ -73,11 +80,12 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         for r in range(args.rounds):
             xdg = tmp / f"xdg{r}"
-            for label, no_cache in (("off", True), ("cold", False), ("warm", False)):
+            for label, no_cache in RUNS:
                 res = run_once(label, tmp / f"{label}{r}", xdg, args.extra, no_cache)
                 res["round"] = r
                 rows.append(res)
-                print(f"round {r} {label:4s}: {res['wall_s']:6.1f} s wall, "
+                print(f"round {r} {label:6s}: {res['wall_s']:6.1f} s wall, "
+                      f"{res['cpu_s']:6.1f} s CPU, sampler {res['sampler_wall_s']:5.1f} s, "
                       f"peak RSS {res['peak_rss_MB']:6.0f} MB, load {res['load_1min']:.2f}, "
                       f"posterior.nc {res['posterior_nc_MB']:.2f} MB, max R-hat "
                       f"{res['max_r_hat']:.4f}, min ESS bulk {res['min_ess_bulk']:.0f}, "
@@ -86,14 +94,19 @@ def main(argv=None) -> int:
             n = sum(1 for p in cache.rglob("*-cache"))
             size = sum(p.stat().st_size for p in cache.rglob("*") if p.is_file())
             print(f"round {r} cache: {n} entries, {size / 1e6:.1f} MB")
-    print("\nratios against the cache off, same round:")
+    print("\nwall-time ratios, same round:")
     for r in range(args.rounds):
         by = {x["run"]: x for x in rows if x["round"] == r}
-        same = by["off"]["summary"] == by["cold"]["summary"] == by["warm"]["summary"]
-        print(f"round {r}: cold/off {by['cold']['wall_s'] / by['off']['wall_s']:.2f}, "
-              f"warm/off {by['warm']['wall_s'] / by['off']['wall_s']:.2f}, "
-              f"warm/cold {by['warm']['wall_s'] / by['cold']['wall_s']:.2f}; "
-              f"summary.csv identical in the three runs: {same}")
+        w = {k: v["wall_s"] for k, v in by.items()}
+        c = {k: v["cpu_s"] for k, v in by.items()}
+        same = len({v["summary"] for v in by.values()}) == 1
+        print(f"round {r}: off/before {w['off'] / w['before']:.2f}, cold/before "
+              f"{w['cold'] / w['before']:.2f}, warm/before {w['warm'] / w['before']:.2f}, "
+              f"cold/off {w['cold'] / w['off']:.2f}, warm/off {w['warm'] / w['off']:.2f}; "
+              f"summary.csv identical in all runs: {same}")
+        print(f"         CPU time: off/before {c['off'] / c['before']:.2f}, cold/before "
+              f"{c['cold'] / c['before']:.2f}, warm/before {c['warm'] / c['before']:.2f}, "
+              f"cold/off {c['cold'] / c['off']:.2f}, warm/off {c['warm'] / c['off']:.2f}")
     if args.json:
         Path(args.json).write_text(json.dumps(
             [{k: v for k, v in x.items() if k != "summary"} for x in rows], indent=2))

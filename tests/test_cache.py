@@ -48,28 +48,38 @@ def test_env_opt_out(monkeypatch, value, off):
     assert _cache.disabled_by_env() is off
 
 
+def _run_together(cmds_envs):
+    procs = [subprocess.Popen(c, env=e, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for c, e in cmds_envs]
+    outs = [p.communicate() for p in procs]
+    return [(p.returncode, *o) for p, o in zip(procs, outs, strict=True)]
+
+
 @pytest.fixture(scope="module")
 def cli_runs(tmp_path_factory):
-    """The same small simulation three times in fresh processes: cache on (cold), on again
-    (warm), and with --no-cache in a second, empty cache home."""
+    """The same small simulation in fresh processes: two at once on an empty cache (cold),
+    one more on it (warm), and one with --no-cache in a second, empty cache home."""
     tmp = tmp_path_factory.mktemp("cli")
     on, off = tmp / "on", tmp / "off"
     root = on / "cembond_jax" / "compilation"
-    runs = [subprocess.run(SIM, env=_env(on), capture_output=True, text=True)]
+    runs = _run_together([(SIM, _env(on)), (SIM, _env(on))])
     first = _entries(root)
-    runs.append(subprocess.run(SIM, env=_env(on), capture_output=True, text=True))
-    runs.append(subprocess.run([SIM[0], "--no-cache", *SIM[1:]], env=_env(off),
-                               capture_output=True, text=True))
+    runs += _run_together([(SIM, _env(on)), ([SIM[0], "--no-cache", *SIM[1:]], _env(off))])
     return runs, first, _entries(root), off
 
 
 def test_cli_writes_then_reuses_entries(cli_runs):
     runs, first, second, _ = cli_runs
-    assert all(r.returncode == 0 for r in runs), [r.stderr for r in runs]
-    assert first, "the first run wrote no cache entry"
+    assert all(rc == 0 for rc, _, _ in runs), [err for _, _, err in runs]
+    assert first, "the first runs wrote no cache entry"
     assert all(p.parent.name == _cache.versions_key() for p in first)
-    assert second == first, "the warm run compiled programs the cold run had cached"
-    assert runs[0].stdout == runs[1].stdout == runs[2].stdout
+    assert second == first, "the warm run compiled programs the cold runs had cached"
+    assert len({out for _, out, _ in runs}) == 1
+
+
+def test_two_runs_at_once_share_the_cache_cleanly(cli_runs):
+    runs = cli_runs[0]
+    assert not any("compilation cache" in err for _, _, err in runs[:2]), runs[0][2]
 
 
 def test_cli_no_cache_writes_nothing(cli_runs):
