@@ -120,8 +120,11 @@ def configure_for_cli(no_cache: bool) -> Path | None:
     """The CLI's start: enable the cache unless opted out, without importing JAX.
 
     When JAX is not imported yet the settings go into ``JAX_*`` environment variables, which
-    JAX reads at import (and child processes, such as batch workers, inherit).
+    JAX reads at import (and child processes, such as batch workers, inherit); ``no_cache``
+    sets ``CEMBOND_NO_CACHE=1`` for the same reason.
     """
+    if no_cache:
+        os.environ[ENV_OFF] = "1"  # processes this command starts (batch jobs) inherit it
     if no_cache or disabled_by_env():
         return None
     if "jax" in sys.modules:

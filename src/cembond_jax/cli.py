@@ -37,13 +37,15 @@ def _root(
 
 def _register() -> None:
     # Each command module imports only typer at top level; the numerics load in the bodies.
+    from ._cli_batch import register as reg_batch
     from ._cli_cache import register as reg_cache
     from ._cli_simulate import register as reg_simulate
     from .calibration._cli import register as reg_calibration
     from .data._cli import register as reg_data
     from .design._cli import register as reg_design
 
-    for reg in (reg_simulate, reg_data, reg_calibration, reg_design, reg_cache):
+    for reg in (reg_simulate, reg_data, reg_calibration, reg_design, reg_cache,
+                reg_batch):
         reg(app)
 
 

@@ -1,0 +1,205 @@
+"""``cembond batch``: many calibrations on Dask distributed (issue 13).
+
+Jobs come from a folder of campaigns (each subfolder holding a ``campaign.toml``) or from a
+CSV with columns ``name,campaign[,config]`` (paths relative to the CSV). Each job is one
+``cembond calibrate --campaign C [--config F] --out OUT/<name>`` in a fresh process, started
+by a Dask task:
+
+* A LocalCluster of ``workers`` spawned processes with one thread each (default), or an
+  existing cluster (``scheduler`` address: e.g. dask-jobqueue on Slurm/PBS).
+* The job processes run XLA single-threaded (``XLA_FLAGS``, unless set) so that the workers
+  do not fight over the cores, and share the per-user compilation cache (``_cache.py``):
+  after the first job the others load the compiled programs.
+* ``cembond calibrate`` writes its folder atomically, so a folder with ``run.json`` is a
+  finished job: a rerun skips it (resume after a kill). A failed job is reported with its
+  ``error:`` line and does not stop the others.
+* ``OUT/batch.csv`` (written atomically) and the printed table list every job.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from ._errors import UserError
+
+SUMMARY = "batch.csv"
+COLUMNS = ("name", "status", "wall_s", "divergences", "max_r_hat", "min_ess_bulk", "error")
+_NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+
+@dataclasses.dataclass(frozen=True)
+class Job:
+    name: str
+    campaign: str
+    config: str | None = None
+
+
+def _check_names(jobs: list[Job], where: str) -> list[Job]:
+    seen = set()
+    for j in jobs:
+        if not _NAME_RE.match(j.name) or j.name == SUMMARY:
+            raise UserError(f"{where}: job name {j.name!r} is not a plain folder name")
+        if j.name in seen:
+            raise UserError(f"{where}: job name {j.name!r} appears twice")
+        seen.add(j.name)
+    if not jobs:
+        raise UserError(f"{where}: no jobs found")
+    return jobs
+
+
+def jobs_from(source: str | os.PathLike, config: str | None = None) -> list[Job]:
+    """The jobs of a campaigns folder or of a ``name,campaign[,config]`` CSV."""
+    src = Path(source)
+    if not src.exists():
+        raise UserError(f"{src}: no such file or folder")
+    if src.is_dir():
+        found = sorted(p for p in src.iterdir() if (p / "campaign.toml").is_file())
+        return _check_names([Job(p.name, str(p), config) for p in found],
+                            f"{src} (no subfolder with a campaign.toml)" if not found else
+                            str(src))
+    if src.suffix.lower() != ".csv":
+        raise UserError(f"{src}: give a folder of campaigns or a .csv of jobs")
+    with open(src, newline="") as f:
+        rows = list(csv.DictReader(line for line in f if not line.startswith("#")))
+    jobs = []
+    for i, row in enumerate(rows, start=2):
+        if not row.get("name") or not row.get("campaign"):
+            raise UserError(f"{src}: row {i}: needs columns name and campaign")
+        camp = src.parent / row["campaign"]
+        if not (camp / "campaign.toml").is_file():
+            raise UserError(f"{src}: row {i}: {camp}: no campaign.toml")
+        cfg = row.get("config") or config
+        if cfg and row.get("config"):
+            cfg = str(src.parent / cfg)
+        if cfg and not Path(cfg).is_file():
+            raise UserError(f"{src}: row {i}: {cfg}: no such file")
+        jobs.append(Job(row["name"], str(camp), cfg))
+    return _check_names(jobs, str(src))
+
+
+def job_command(job: Job, out: Path, extra: tuple[str, ...] = ()) -> list[str]:
+    cmd = [sys.executable, "-m", "cembond_jax.cli", "calibrate", "--campaign", job.campaign]
+    if job.config:
+        cmd += ["--config", job.config]
+    return [*cmd, *extra, "--out", str(out / job.name)]
+
+
+def finished(out: Path, name: str) -> bool:
+    return (out / name / "run.json").is_file()
+
+
+def job_env(no_cache: bool) -> dict:
+    """Environment additions of every job process (sent with the task to any cluster)."""
+    env = {"XLA_FLAGS": os.environ.get("XLA_FLAGS", SINGLE_THREAD_XLA),
+           "OMP_NUM_THREADS": "1"}
+    for k in ("XDG_CACHE_HOME", "CEMBOND_NO_CACHE"):
+        if k in os.environ:
+            env[k] = os.environ[k]
+    if no_cache:
+        env["CEMBOND_NO_CACHE"] = "1"
+    return env
+
+
+def run_job(cmd: list[str], env: dict, out_dir: str) -> dict:
+    """One job in a fresh process (runs on a Dask worker); never raises."""
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
+    except OSError as exc:
+        return {"status": "failed", "wall_s": 0.0, "error": f"{type(exc).__name__}: {exc}"}
+    res = {"status": "ok" if proc.returncode == 0 else "failed",
+           "wall_s": time.perf_counter() - t0}
+    if proc.returncode != 0:
+        lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+        err = [ln for ln in lines if ln.startswith("error:")]
+        res["error"] = (err or lines or [f"exit {proc.returncode}"])[-1]
+        return res
+    diag = json.loads((Path(out_dir) / "run.json").read_text())["diagnostics"]
+    res.update({k: diag[k] for k in ("divergences", "max_r_hat", "min_ess_bulk")})
+    return res
+
+
+def _client(workers: int, scheduler: str | None):
+    import dask
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler), None
+    with dask.config.set({"distributed.worker.daemon": False}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def run_batch(jobs: list[Job], out: str | os.PathLike, *, workers: int = 2,
+              scheduler: str | None = None, extra: tuple[str, ...] = (),
+              no_cache: bool = False,
+              progress: Callable[[str], None] = lambda s: print(s, file=sys.stderr)
+              ) -> list[dict]:
+    """Run the unfinished ``jobs`` on Dask; returns one row per job (:data:`COLUMNS`)."""
+    from dask.distributed import as_completed
+
+    from ._io import atomic_write_text
+
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise UserError(f"workers must be a positive integer, got {workers!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = {j.name: {"name": j.name, "status": "done earlier"} for j in jobs
+            if finished(out, j.name)}
+    todo = [j for j in jobs if j.name not in rows]
+    progress(f"batch: {len(jobs)} jobs, {len(rows)} done earlier, {len(todo)} to run")
+    if todo:
+        env = job_env(no_cache)
+        client, cluster = _client(workers, scheduler)
+        try:
+            futures = {client.submit(run_job, job_command(j, out, extra), env,
+                                     str(out / j.name), key=f"cembond-batch-{j.name}",
+                                     pure=False): j for j in todo}
+            for k, fut in enumerate(as_completed(futures), start=1):
+                j = futures[fut]
+                try:
+                    res = fut.result()
+                except Exception as exc:  # the worker died: report, go on
+                    res = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
+                rows[j.name] = {"name": j.name, **res}
+                progress(f"[{k}/{len(todo)}] {j.name}: {res['status']}"
+                         + (f" ({res['wall_s']:.1f} s)" if "wall_s" in res else "")
+                         + (f": {res['error']}" if "error" in res else ""))
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    table = [rows[j.name] for j in jobs]
+    atomic_write_text(out / SUMMARY, summary_csv(table))
+    return table
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return ""
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def summary_csv(table: list[dict]) -> str:
+    lines = [",".join(COLUMNS)]
+    for r in table:
+        lines.append(",".join(_fmt(r.get(c)).replace(",", ";") for c in COLUMNS))
+    return "\n".join(lines) + "\n"
+
+
+def summary_text(table: list[dict]) -> str:
+    cells = [list(COLUMNS)] + [[_fmt(r.get(c)) for c in COLUMNS] for r in table]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(COLUMNS))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip()
+                     for row in cells) + "\n"

@@ -1,0 +1,97 @@
+"""``cembond batch``: jobs from a folder or a CSV, a LocalCluster of 2 workers, a failed job
+that does not stop the others, resume without redoing finished jobs, the summary.
+
+The jobs calibrate copies of the bundled SYNTHETIC reference campaign with tiny settings
+(1 chain, 20 + 20 iterations): the test checks the batch machinery, not the posterior.
+"""
+
+import csv
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cembond_jax import UserError
+from cembond_jax._batch import jobs_from
+from cembond_jax.data import reference_campaign_path
+
+CEMBOND = str(Path(sys.executable).with_name("cembond"))
+TINY = ["--chains", "1", "--warmup", "20", "--draws", "20", "--no-figures"]
+
+
+@pytest.fixture(scope="module")
+def campaigns(tmp_path_factory):
+    root = tmp_path_factory.mktemp("campaigns")
+    for name in ("a", "b"):
+        shutil.copytree(reference_campaign_path(), root / name)
+    (root / "bad").mkdir()
+    (root / "bad" / "campaign.toml").write_text("this is not toml = = \n")
+    (root / "notes").mkdir()  # no campaign.toml: not a job
+    return root
+
+
+def test_jobs_from_folder_and_csv(campaigns, tmp_path):
+    assert [j.name for j in jobs_from(campaigns)] == ["a", "b", "bad"]
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("")
+    rows = tmp_path / "jobs.csv"
+    rel = os.path.relpath(campaigns / "a", tmp_path)
+    rows.write_text(f"# two jobs\nname,campaign,config\nx,{rel},c.toml\ny,{rel},\n")
+    jobs = jobs_from(rows)
+    assert [(j.name, Path(j.campaign).resolve()) for j in jobs] == [
+        ("x", (campaigns / "a").resolve()), ("y", (campaigns / "a").resolve())]
+    assert jobs[0].config == str(tmp_path / "c.toml") and jobs[1].config is None
+
+
+@pytest.mark.parametrize("text, msg", [
+    ("name,campaign\nx,nowhere\n", "no campaign.toml"),
+    ("name,campaign\n../x,{a}\n", "not a plain folder name"),
+    ("name,campaign\nx,{a}\nx,{a}\n", "appears twice"),
+    ("name\nx\n", "needs columns"),
+])
+def test_jobs_from_rejects(campaigns, tmp_path, text, msg):
+    p = tmp_path / "jobs.csv"
+    p.write_text(text.format(a=campaigns / "a"))
+    with pytest.raises(UserError, match=msg):
+        jobs_from(p)
+
+
+@pytest.fixture(scope="module")
+def batch(campaigns, tmp_path_factory):
+    """Two batch runs of the same folder on a LocalCluster of 2 workers."""
+    tmp = tmp_path_factory.mktemp("batch")
+    env = {k: v for k, v in os.environ.items() if k != "CEMBOND_NO_CACHE"}
+    env["XDG_CACHE_HOME"] = str(tmp / "xdg")
+    out = tmp / "out"
+    cmd = [CEMBOND, "batch", str(campaigns), "--out", str(out), "--workers", "2", *TINY]
+    first = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    mtimes = {n: (out / n / "run.json").stat().st_mtime_ns for n in ("a", "b")
+              if (out / n / "run.json").exists()}
+    second = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    return first, second, out, mtimes
+
+
+def _summary(out):
+    with open(out / "batch.csv", newline="") as f:
+        return {r["name"]: r for r in csv.DictReader(f)}
+
+
+def test_failed_job_reported_others_finish(batch):
+    first, _, out, mtimes = batch
+    assert first.returncode == 1, first.stderr
+    assert "1 of 3 jobs failed: bad" in first.stderr
+    assert set(mtimes) == {"a", "b"}
+    assert (out / "a" / "posterior.nc").is_file() and not (out / "bad").exists()
+
+
+def test_rerun_skips_finished_jobs(batch):
+    _, second, out, mtimes = batch
+    assert "3 jobs, 2 done earlier, 1 to run" in second.stderr
+    assert {n: (out / n / "run.json").stat().st_mtime_ns for n in mtimes} == mtimes
+    rows = _summary(out)
+    assert [rows[n]["status"] for n in ("a", "b", "bad")] == [
+        "done earlier", "done earlier", "failed"]
+    assert rows["bad"]["error"].startswith("error:")
