@@ -95,3 +95,15 @@ def test_rerun_skips_finished_jobs(batch):
     assert [rows[n]["status"] for n in ("a", "b", "bad")] == [
         "done earlier", "done earlier", "failed"]
     assert rows["bad"]["error"].startswith("error:")
+
+
+@pytest.mark.parametrize("args", [["nowhere"], ["{c}", "--workers", "0"],
+                                  ["{c}", "--config", "missing.toml"]])
+def test_bad_input_is_one_line_and_writes_nothing(campaigns, tmp_path, capsys, args):
+    from cembond_jax.cli import main
+
+    out = tmp_path / "out"
+    rc = main(["batch", *[a.format(c=campaigns) for a in args], "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("error: ") and err.count("\n") == 1
+    assert not out.exists()

@@ -64,9 +64,9 @@ def jobs_from(source: str | os.PathLike, config: str | None = None) -> list[Job]
         raise UserError(f"{src}: no such file or folder")
     if src.is_dir():
         found = sorted(p for p in src.iterdir() if (p / "campaign.toml").is_file())
-        return _check_names([Job(p.name, str(p), config) for p in found],
-                            f"{src} (no subfolder with a campaign.toml)" if not found else
-                            str(src))
+        if not found:
+            raise UserError(f"{src}: no subfolder with a campaign.toml")
+        return _check_names([Job(p.name, str(p.resolve()), config) for p in found], str(src))
     if src.suffix.lower() != ".csv":
         raise UserError(f"{src}: give a folder of campaigns or a .csv of jobs")
     with open(src, newline="") as f:
@@ -75,12 +75,12 @@ def jobs_from(source: str | os.PathLike, config: str | None = None) -> list[Job]
     for i, row in enumerate(rows, start=2):
         if not row.get("name") or not row.get("campaign"):
             raise UserError(f"{src}: row {i}: needs columns name and campaign")
-        camp = src.parent / row["campaign"]
+        camp = (src.parent / row["campaign"]).resolve()
         if not (camp / "campaign.toml").is_file():
             raise UserError(f"{src}: row {i}: {camp}: no campaign.toml")
         cfg = row.get("config") or config
         if cfg and row.get("config"):
-            cfg = str(src.parent / cfg)
+            cfg = str((src.parent / cfg).resolve())
         if cfg and not Path(cfg).is_file():
             raise UserError(f"{src}: row {i}: {cfg}: no such file")
         jobs.append(Job(row["name"], str(camp), cfg))
@@ -88,6 +88,7 @@ def jobs_from(source: str | os.PathLike, config: str | None = None) -> list[Job]
 
 
 def job_command(job: Job, out: Path, extra: tuple[str, ...] = ()) -> list[str]:
+    """The job's command line, built where it runs (the worker's Python)."""
     cmd = [sys.executable, "-m", "cembond_jax.cli", "calibrate", "--campaign", job.campaign]
     if job.config:
         cmd += ["--config", job.config]
@@ -99,19 +100,20 @@ def finished(out: Path, name: str) -> bool:
 
 
 def job_env(no_cache: bool) -> dict:
-    """Environment additions of every job process (sent with the task to any cluster)."""
+    """Environment additions of every job process, sent with the task (a LocalCluster's
+    workers inherit the rest of this process's environment; a remote worker keeps its own,
+    so its jobs share that machine's per-user cache)."""
     env = {"XLA_FLAGS": os.environ.get("XLA_FLAGS", SINGLE_THREAD_XLA),
            "OMP_NUM_THREADS": "1"}
-    for k in ("XDG_CACHE_HOME", "CEMBOND_NO_CACHE"):
-        if k in os.environ:
-            env[k] = os.environ[k]
     if no_cache:
         env["CEMBOND_NO_CACHE"] = "1"
     return env
 
 
-def run_job(cmd: list[str], env: dict, out_dir: str) -> dict:
+def run_job(job: Job, out: str, extra: tuple[str, ...], env: dict) -> dict:
     """One job in a fresh process (runs on a Dask worker); never raises."""
+    cmd = job_command(job, Path(out), extra)
+    out_dir = Path(out) / job.name
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
@@ -124,7 +126,7 @@ def run_job(cmd: list[str], env: dict, out_dir: str) -> dict:
         err = [ln for ln in lines if ln.startswith("error:")]
         res["error"] = (err or lines or [f"exit {proc.returncode}"])[-1]
         return res
-    diag = json.loads((Path(out_dir) / "run.json").read_text())["diagnostics"]
+    diag = json.loads((out_dir / "run.json").read_text())["diagnostics"]
     res.update({k: diag[k] for k in ("divergences", "max_r_hat", "min_ess_bulk")})
     return res
 
@@ -153,7 +155,7 @@ def run_batch(jobs: list[Job], out: str | os.PathLike, *, workers: int = 2,
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise UserError(f"workers must be a positive integer, got {workers!r}")
-    out = Path(out)
+    out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     rows = {j.name: {"name": j.name, "status": "done earlier"} for j in jobs
             if finished(out, j.name)}
@@ -163,9 +165,9 @@ def run_batch(jobs: list[Job], out: str | os.PathLike, *, workers: int = 2,
         env = job_env(no_cache)
         client, cluster = _client(workers, scheduler)
         try:
-            futures = {client.submit(run_job, job_command(j, out, extra), env,
-                                     str(out / j.name), key=f"cembond-batch-{j.name}",
-                                     pure=False): j for j in todo}
+            futures = {client.submit(run_job, j, str(out), extra, env,
+                                     key=f"cembond-batch-{j.name}", pure=False): j
+                       for j in todo}
             for k, fut in enumerate(as_completed(futures), start=1):
                 j = futures[fut]
                 try:
