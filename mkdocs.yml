@@ -18,6 +18,7 @@ nav:
   - Calibration: calibration.md
   - Design of drying conditions: design.md
   - Architecture: architecture.md
+  - Performance: performance.md
   - API reference: api.md
 hooks:
   - mkdocs_hooks.py

@@ -39,23 +39,33 @@ def _root(
             "times, t_h, draws, iters, rows, samples, chains; docs/data.md §8).",
         ),
     ] = None,
+    no_cache: Annotated[
+        bool,
+        typer.Option("--no-cache", help="Do not use the persistent compilation cache "
+                     "(also: CEMBOND_NO_CACHE=1)."),
+    ] = False,
 ) -> None:
     """Liquid-to-solid bonding in drying granular media (units: h, mm, mm^2/h, kPa)."""
+    from ._cache import configure_for_cli
     from ._limits import lift, reset
 
     reset()
     lift(limit)
+    configure_for_cli(no_cache)
 
 
 def _register() -> None:
     # Each command module imports only typer at top level; the numerics load in the bodies.
+    from ._cli_batch import register as reg_batch
+    from ._cli_cache import register as reg_cache
     from ._cli_simulate import register as reg_simulate
     from .calibration._cli import register as reg_calibration
     from .data._cli import register as reg_data
     from .design._cli import register as reg_design
     from .report._cli import register as reg_report
 
-    for reg in (reg_simulate, reg_data, reg_calibration, reg_design, reg_report):
+    for reg in (reg_simulate, reg_data, reg_calibration, reg_design, reg_report, reg_cache,
+                reg_batch):
         reg(app)
 
 

@@ -86,7 +86,9 @@ def build_idata(result, *, log_lik: dict, post_pred: dict, attrs: dict):
     observed = {"Ic_obs": data.ic_obs, "sigma_obs": data.st_sigma}
     if data.st_ic_rows.size:
         observed["Ic_sample_obs"] = data.st_ic_obs[data.st_ic_rows]
-    observed = {k: v for k, v in observed.items() if k in log_lik or k == "sigma_obs"}
+    # without the log-likelihood (predictive=False) every non-empty data site is observed
+    observed = {k: v for k, v in observed.items()
+                if k in log_lik or k == "sigma_obs" or (not log_lik and np.size(v))}
     constant = {
         "ic_t_h": (data.ic_t, "ic_obs"),
         "ic_series": (np.asarray(data.series)[data.ic_series], "ic_obs"),
@@ -130,10 +132,41 @@ def _clean_attrs(attrs: dict) -> dict:
     return out
 
 
-def to_netcdf(idata, path) -> None:
+PREDICTIVE_GROUPS = ("log_likelihood", "posterior_predictive")
+
+
+def add_predictive_ranks(idata) -> None:
+    """Store, per observation, its rank among its posterior-predictive draws (the number of
+    draws below it) as ``constant_data.rank_<site>`` (attr ``n_draws``): a few bytes per
+    observation that keep the misfit checks (the report, docs/calibration.md §5) when the
+    predictive draws themselves are not written."""
+    import xarray as xr
+
+    pp = getattr(idata, "posterior_predictive", None)
+    od = getattr(idata, "observed_data", None)
+    cd = getattr(idata, "constant_data", None)
+    if pp is None or od is None or cd is None:
+        return
+    for site in pp.data_vars:
+        if site not in od.data_vars:
+            continue
+        v = pp[site]
+        dims = [d for d in v.dims if d not in ("chain", "draw")]
+        pred = np.asarray(v.stack(_s=("chain", "draw")).transpose("_s", *dims).values)
+        obs = np.asarray(od[site].transpose(*dims).values)
+        rank = np.sum(pred < obs[None], axis=0).astype(np.int32)
+        cd[f"rank_{site}"] = xr.DataArray(rank, dims=dims, coords={d: od[site][d] for d in dims
+                                                                   if d in od[site].coords},
+                                          attrs={"n_draws": int(pred.shape[0])})
+
+
+def to_netcdf(idata, path, *, predictive: bool = True) -> None:
+    """Write ``idata`` (zlib-compressed); ``predictive=False`` leaves out
+    :data:`PREDICTIVE_GROUPS` (4 chains × 1000 draws × every observation each)."""
+    groups = [g for g in idata.groups() if predictive or g not in PREDICTIVE_GROUPS]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        idata.to_netcdf(str(path), engine="h5netcdf")
+        idata.to_netcdf(str(path), engine="h5netcdf", compress=True, groups=groups)
 
 
 def from_netcdf(path):

@@ -182,11 +182,18 @@ def _versions() -> dict:
 
 
 def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None = None,
-              run: RunConfig | None = None) -> Calibration:
-    """Calibrate the model on I_c(t) and strength tables; returns posterior + diagnostics."""
+              run: RunConfig | None = None, predictive: bool = True) -> Calibration:
+    """Calibrate the model on I_c(t) and strength tables; returns posterior + diagnostics.
+
+    ``predictive=False`` skips the pointwise log-likelihood and posterior-predictive groups
+    (one compiled program less). With them, each observation's rank among its predictive
+    draws is kept in ``constant_data`` (:func:`~._arviz.add_predictive_ranks`), so the
+    misfit checks survive a ``posterior.nc`` written without the groups (the CLI's default;
+    ``--save-predictive`` writes them).
+    """
     import jax
 
-    from ._arviz import build_idata, diagnostics_text, summary_frame
+    from ._arviz import add_predictive_ranks, build_idata, diagnostics_text, summary_frame
     from ._runner import run_nuts
 
     config = dict(config or {})
@@ -206,7 +213,8 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     flat = {k: v.reshape((-1,) + v.shape[2:]) for k, v in res.samples.items()}
     kw = run.model_kwargs()
     t_post = time.perf_counter()
-    ll, pp = _loglik_and_predictive(data, priors, kw, flat, jax.random.PRNGKey(run.seed + 1))
+    ll, pp = (_loglik_and_predictive(data, priors, kw, flat, jax.random.PRNGKey(run.seed + 1))
+              if predictive else ({}, {}))
     C, Dn = run.chains, run.draws
     ll = {k: np.asarray(v).reshape((C, Dn) + np.shape(v)[1:]) for k, v in ll.items()}
     pp = {k: np.asarray(v).reshape((C, Dn) + np.shape(v)[1:]) for k, v in pp.items()}
@@ -241,6 +249,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
         "init_s": res.init_s,
     }
     idata = build_idata(res, log_lik=ll, post_pred=pp, attrs=attrs)
+    add_predictive_ranks(idata)
     summary = summary_frame(idata)
     attrs["postprocess_s"] = time.perf_counter() - t_post
     text, nums = diagnostics_text(idata, summary, wall_s=res.wall_s,
@@ -281,12 +290,15 @@ def _loglik_and_predictive(data, priors, kw, flat, key):
     return both(flat, key)
 
 
-def write_outputs(cal: Calibration, out_dir, *, figures: bool = True, plan=None) -> Path:
+def write_outputs(cal: Calibration, out_dir, *, figures: bool = True, plan=None,
+                  save_predictive: bool = False) -> Path:
     """Write posterior.nc, summary.csv, diagnostics.txt, run.json and figures atomically.
 
     ``out_dir`` follows the output policy (:mod:`cembond_jax._outputs`): it may be new, an
     empty folder or an earlier, unchanged output of ``cembond calibrate``; ``plan`` is the
     :class:`~cembond_jax._outputs.OutputPlan` that checked it (made here when None).
+    posterior.nc holds the log-likelihood and posterior-predictive groups only with
+    ``save_predictive`` (they are ~85 % of the file: docs/calibration.md §6).
     """
     from .._io import strict_json
     from .._outputs import OutputPlan
@@ -298,7 +310,7 @@ def write_outputs(cal: Calibration, out_dir, *, figures: bool = True, plan=None)
         out_dir = plan.folder(out_dir)
     out_dir = Path(out_dir)
     with plan.write_folder(out_dir) as tmp:
-        to_netcdf(cal.idata, tmp / "posterior.nc")
+        to_netcdf(cal.idata, tmp / "posterior.nc", predictive=save_predictive)
         cal.summary.to_csv(tmp / "summary.csv", float_format="%.6g")
         (tmp / "diagnostics.txt").write_text(cal.diagnostics)
         (tmp / "run.json").write_text(strict_json(

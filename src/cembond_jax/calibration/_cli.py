@@ -115,6 +115,9 @@ def calibrate_cmd(
     chain_method: str = typer.Option(None, "--chain-method",
                                      help="auto | parallel | vectorized | sequential"),
     figures: bool = typer.Option(True, "--figures/--no-figures", help="Write figures."),
+    save_predictive: bool = typer.Option(
+        False, "--save-predictive", help="Also store the pointwise log-likelihood (for "
+        "az.loo) and posterior-predictive draws in posterior.nc (about 27 MB instead of 1)."),
     out: str = typer.Option(..., "--out", help="Output folder (new, empty, or an earlier "
                             "calibrate output; written atomically)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier output "
@@ -149,11 +152,13 @@ def calibrate_cmd(
         configure_devices(rc.chains, rc.solver)
         from ._calibrate import calibrate, write_outputs
 
+        # the predictive draws are always made (the misfit checks keep their ranks); they
+        # are written to posterior.nc only with --save-predictive
         cal = calibrate(ic_t, st_t, metadata=meta, config=cfg, run=rc)
     cal.attrs["data_warnings"] = data_warnings
     cal.attrs["input_checksums"] = input_checksums(
         [p for p in inputs if p is not None] + list(meta.get("files", {}).values()))
-    write_outputs(cal, out_dir, figures=figures, plan=plan)
+    write_outputs(cal, out_dir, figures=figures, plan=plan, save_predictive=save_predictive)
     n = cal.numbers
     print(
         f"wrote {out}: {len(cal.summary)} parameters, {n['divergences']} divergences, "
