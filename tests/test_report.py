@@ -136,14 +136,17 @@ def test_misfit_rows_of_the_run_flag_a_shifted_observation(calibration_run):
     assert {r["site"] for r in rows} >= {"I_c(t) table", "strength samples"}
     alls = [r for r in rows if r["series"] == "all"]
     assert all(0.0 <= r["out90"] <= 1.0 and r["out99"] <= r["out90"] for r in alls)
-    # move every I_c observation far above its predictive draws: all outside, flagged
-    idata.observed_data["Ic_obs"] = idata.observed_data["Ic_obs"] + 10.0
+    # the CLI's posterior.nc keeps ranks, not draws: every I_c observation above all of its
+    # predictive draws is outside every interval, and flagged
+    assert "posterior_predictive" not in idata.groups()
+    cd = idata.constant_data
+    n = int(cd["rank_Ic_obs"].attrs["n_draws"])
+    cd["rank_Ic_obs"][:] = n
     shifted = next(r for r in misfit_rows(idata)
                    if r["site"] == "I_c(t) table" and r["series"] == "all")
     assert shifted["out90"] == 1.0 and shifted["out99"] == 1.0 and shifted["status"] == "warn"
     # every strength sample at the median of its predictive draws: none outside, noted
-    pp = idata.posterior_predictive["sigma_obs"]
-    idata.observed_data["sigma_obs"] = pp.median(("chain", "draw"))
+    cd["rank_sigma_obs"][:] = int(cd["rank_sigma_obs"].attrs["n_draws"]) // 2
     central = next(r for r in misfit_rows(idata)
                    if r["site"] == "strength samples" and r["series"] == "all")
     assert central["out90"] == 0.0 and central["status"] == "unknown"

@@ -35,6 +35,11 @@ SLOW = [
      ["--skip-emcee", "--out", "{out}/bc", "--extra", "--warmup 5 --draws 5 --chains 1"],
      "bc/summary.csv"),
     ("benchmarks/bench_forward.py", ["--min-time", "0.001"], None),
+    ("benchmarks/bench_mainjob.py", ["--json", "{out}/mj.json", "--", "--chains", "1",
+                                     "--warmup", "5", "--draws", "5", "--no-figures"],
+     "mj.json"),
+    ("benchmarks/bench_batch.py", ["--jobs", "2", "--", "--chains", "1", "--warmup", "5",
+                                   "--draws", "5"], None),
     ("inference/lab_process.py", ["--n", "1", "--warmup", "5", "--draws", "5", "--chains", "2",
                                   "--out", "{out}/lab"], "lab/lab_coverage.json"),
 ]

@@ -42,6 +42,19 @@ def _remove(p: Path) -> None:
             p.unlink()
 
 
+def _drop(tmp: Path) -> None:
+    """Remove the temporary ``tmp`` unless it was renamed into place."""
+    if tmp in _LIVE:
+        _remove(tmp)
+        _LIVE.discard(tmp)
+
+
+def _place(tmp: Path, target: Path) -> None:
+    """Rename ``tmp`` onto ``target`` (caller holds :data:`COMMIT_LOCK`)."""
+    os.replace(tmp, target)
+    _LIVE.discard(tmp)
+
+
 def cleanup_uncommitted() -> None:
     """Remove every registered temporary and the parents created for them (interrupts)."""
     with COMMIT_LOCK:
@@ -85,13 +98,10 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
         # mkstemp creates 0600; give the result the permissions of a normally created file.
         os.chmod(tmp, 0o666 & ~_umask())
         with COMMIT_LOCK:
-            os.replace(tmp, target)
-            _LIVE.discard(tmp)
+            _place(tmp, target)
             _committed(target)
     finally:
-        if tmp in _LIVE:
-            _remove(tmp)
-            _LIVE.discard(tmp)
+        _drop(tmp)
 
 
 def atomic_write_text(target: str | os.PathLike, text: str) -> None:
@@ -119,14 +129,11 @@ def atomic_files(targets) -> Iterator[dict]:
         with COMMIT_LOCK:
             for t, tmp in tmps.items():
                 os.chmod(tmp, 0o666 & ~_umask())
-                os.replace(tmp, t)
-                _LIVE.discard(tmp)
+                _place(tmp, t)
             _committed(targets[-1] if targets else Path("."))
     finally:
         for tmp in tmps.values():
-            if tmp in _LIVE:
-                _remove(tmp)
-                _LIVE.discard(tmp)
+            _drop(tmp)
 
 
 @contextlib.contextmanager
@@ -149,17 +156,13 @@ def atomic_dir(target: str | os.PathLike) -> Iterator[Path]:
                 old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old",
                                             dir=target.parent))
                 os.replace(target, old)  # rename onto the fresh empty folder
-                os.replace(tmp, target)
-                _LIVE.discard(tmp)
+                _place(tmp, target)
                 shutil.rmtree(old, ignore_errors=True)
             else:
-                os.replace(tmp, target)  # a missing or empty target
-                _LIVE.discard(tmp)
+                _place(tmp, target)  # a missing or empty target
             _committed(target)
     finally:
-        if tmp in _LIVE:
-            _remove(tmp)
-            _LIVE.discard(tmp)
+        _drop(tmp)
 
 
 def strict_json(obj, **kw) -> str:
