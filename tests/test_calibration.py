@@ -234,6 +234,22 @@ def test_prediction_bands(recovery):
     assert s["sigma_ratio"][0, 0, 2] > 2.0
 
 
+def test_bands_in_time_chunks_equal_one_pass(recovery, monkeypatch):
+    """Memory stays bounded (issue 14): many times are banded in equal chunks, same bands."""
+    from cembond_jax.calibration import _predict
+
+    post = _predict.draws_from_idata(recovery.idata)
+    t = np.linspace(0, 18, 7)
+    whole, prof = _predict.time_bands(post, t), _predict.profile_bands(post, t[1:4])
+    monkeypatch.setattr(_predict, "MAX_ELEMENTS", post.n * 4 * 3)  # chunks of 3 times
+    parts = _predict.time_bands(post, t)
+    for q in ("I_c", "sigma_ratio", "sigma_kPa", "r_T_mm"):
+        np.testing.assert_allclose(parts[q], whole[q], rtol=1e-12, atol=1e-12)
+    monkeypatch.setattr(_predict, "MAX_ELEMENTS", post.n * (post.n_nodes + 1) * 2)
+    np.testing.assert_allclose(_predict.profile_bands(post, t[1:4])["i_c"], prof["i_c"],
+                               rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.slow
 def test_same_seed_same_draws(tables):
     from cembond_jax.calibration._model import prepare_data

@@ -100,14 +100,36 @@ def check_times(times) -> np.ndarray:
     return np.unique(t)
 
 
+MAX_ELEMENTS = 20_000_000
+"""Most draw × series × time (× node) values held at once: bands are computed over chunks of
+the times, each of equal length (one compiled program), so that memory stays bounded (about
+0.5 GB) however many times are asked for."""
+
+
+def _time_chunks(t: np.ndarray, per_time: int):
+    """``t`` in equal chunks (the last one padded with its final time) of at most
+    :data:`MAX_ELEMENTS` / ``per_time`` times; yields (chunk, number of real times)."""
+    m = max(1, MAX_ELEMENTS // max(per_time, 1))
+    if t.size <= m:
+        yield t, t.size
+        return
+    for a in range(0, t.size, m):
+        c = t[a:a + m]
+        yield np.concatenate([c, np.full(m - c.size, c[-1])]), c.size
+
+
 def time_bands(post: PosteriorDraws, times) -> dict:
     """Bands over draws: {quantity: (7, S, T)} for I_c, sigma_ratio, r_T_mm, sigma_kPa."""
     t = check_times(times)
-    I, r, rT = curves(post, t)
-    out = {"I_c": quantiles(I), "sigma_ratio": quantiles(r), "r_T_mm": quantiles(rT)}
-    if post.sigma_L is not None:
-        out["sigma_kPa"] = quantiles(r * post.sigma_L[:, None, None])
-    return {"t_h": t, **out}
+    parts: dict[str, list] = {}
+    for chunk, n in _time_chunks(t, post.n * len(post.series) * 4):
+        I, r, rT = (x[..., :n] for x in curves(post, chunk))
+        q = {"I_c": quantiles(I), "sigma_ratio": quantiles(r), "r_T_mm": quantiles(rT)}
+        if post.sigma_L is not None:
+            q["sigma_kPa"] = quantiles(r * post.sigma_L[:, None, None])
+        for k, v in q.items():
+            parts.setdefault(k, []).append(v)
+    return {"t_h": t, **{k: np.concatenate(v, axis=-1) for k, v in parts.items()}}
 
 
 def sigma_vs_ic_band(post: PosteriorDraws, ic_grid=None, *, n_draws: int | None = None) -> dict:
@@ -156,16 +178,19 @@ def profile_bands(post: PosteriorDraws, times) -> dict:
 
     t = check_times(times)
 
-    def one(args):
+    def one(args, tt):
         a, b, c, d = args
         return jax.vmap(lambda bs, cs: simulate(
-            Params(a, bs, cs, d, post.R_mm), jnp.asarray(t), n_nodes=post.n_nodes,
+            Params(a, bs, cs, d, post.R_mm), tt, n_nodes=post.n_nodes,
             smoothing=post.smoothing, law=post.law).field)(b, c)
 
-    f = jax.jit(lambda *x: jax.lax.map(one, x, batch_size=500))(
-        jnp.asarray(post.i_T), jnp.asarray(post.D), jnp.asarray(post.t_T), jnp.asarray(post.k))
+    fields = jax.jit(lambda tt, *x: jax.lax.map(lambda a: one(a, tt), x, batch_size=500))
+    args = tuple(jnp.asarray(x) for x in (post.i_T, post.D, post.t_T, post.k))
+    per_time = post.n * len(post.series) * (post.n_nodes + 1)
+    q = [quantiles(np.asarray(fields(jnp.asarray(c), *args))[:, :, :n])
+         for c, n in _time_chunks(t, per_time)]
     r = np.arange(post.n_nodes + 1) / post.n_nodes * post.R_mm
-    return {"t_h": t, "r_mm": r, "i_c": quantiles(f)}
+    return {"t_h": t, "r_mm": r, "i_c": np.concatenate(q, axis=2)}
 
 
 # --------------------------------------------------------------------------- tables
