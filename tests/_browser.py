@@ -67,7 +67,9 @@ def open_page(browser: str, path, screenshot=None, size=(1200, 1000), timeout=60
     from websockets.sync.client import connect
 
     url = Path(path).resolve().as_uri()
-    with tempfile.TemporaryDirectory() as profile:
+    # Chromium's helper processes may still write into the profile after the browser has
+    # exited: a leftover file there is no test failure.
+    with tempfile.TemporaryDirectory(ignore_cleanup_errors=True) as profile:
         proc = subprocess.Popen(
             [browser, "--headless", "--disable-gpu", "--no-sandbox", "--no-first-run",
              "--remote-debugging-port=0", f"--user-data-dir={profile}",

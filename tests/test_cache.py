@@ -51,7 +51,7 @@ def test_env_opt_out(monkeypatch, value, off):
 def _run_together(cmds_envs):
     procs = [subprocess.Popen(c, env=e, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                               text=True) for c, e in cmds_envs]
-    outs = [p.communicate() for p in procs]
+    outs = [p.communicate(timeout=600) for p in procs]
     return [(p.returncode, *o) for p, o in zip(procs, outs, strict=True)]
 
 

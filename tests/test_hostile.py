@@ -388,3 +388,75 @@ def test_file_outputs_of_other_suffixes_are_replaced_again(tmp_path):
         plan.write_files({j: "{}\n", h: "<html></html>\n"})
         release_all()
     assert (tmp_path / "d.json").read_text() == "{}\n"
+
+
+def test_files_added_while_a_run_works_are_kept(tmp_path):
+    out = tmp_path / "run"
+    plan = OutputPlan("calibrate")
+    plan.folder(out)
+    with plan.write_folder(out) as tmp:
+        (tmp / "summary.csv").write_text("a\n")
+    release_all()
+    from cembond_jax import UserError
+
+    plan = OutputPlan("calibrate")
+    plan.folder(out)
+    with pytest.raises(UserError, match="changed while this run was working"):
+        with plan.write_folder(out) as tmp:
+            (tmp / "summary.csv").write_text("b\n")
+            (out / "notes.txt").write_text("saved meanwhile")  # during the work
+    assert (out / "notes.txt").read_text() == "saved meanwhile"
+    assert (out / "summary.csv").read_text() == "a\n"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+    release_all()
+
+
+def test_links_neither_hide_inputs_nor_break_outputs(capsys, tmp_path, campaign):
+    real = tmp_path / "real"
+    real.mkdir()
+    shutil.copy(campaign / "samples.csv", real / "strength.csv")  # an input named like an output
+    (tmp_path / "s.csv").symlink_to(real / "strength.csv")
+    refused(capsys, "data", "convert", tmp_path / "s.csv", "--out", real, "--overwrite",
+            needle="is the input")
+    (tmp_path / "via").symlink_to(real, target_is_directory=True)
+    (real / "strength.csv").unlink()
+    rc, _, err = run(capsys, "data", "convert", campaign / "samples.csv", "--out",
+                     tmp_path / "via")
+    assert rc == 0, err
+    assert (real / "ic_time.csv").is_file() and (real / "strength.csv").is_file()
+
+
+def test_library_writers_release_their_locks(tmp_path, campaign):
+    from cembond_jax import _outputs
+    from cembond_jax.data import convert_samples, write_conversion
+
+    release_all()
+    write_conversion(convert_samples(campaign / "samples.csv"), tmp_path / "t")
+    assert _outputs._HELD == {}
+
+
+def test_batch_folder_is_claimed_before_any_job(tmp_path):
+    from cembond_jax import UserError
+    from cembond_jax._outputs import claim_container
+
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "x.txt").write_text("x")
+    with pytest.raises(UserError, match="did not make"):
+        claim_container(mine, "batch")
+    out = claim_container(tmp_path / "b", "batch")
+    release_all()
+    assert claim_container(out, "batch") == out  # made by batch: used again
+    release_all()
+
+
+def test_a_strength_law_registered_later_is_accepted(monkeypatch):
+    from cembond_jax import STRENGTH_LAWS
+    from cembond_jax.calibration import RunConfig
+
+    monkeypatch.setitem(STRENGTH_LAWS, "later", STRENGTH_LAWS["field"])
+    assert RunConfig(law="later").law == "later"
+    from cembond_jax import UserError
+
+    with pytest.raises(UserError, match="one of field, front, later"):
+        RunConfig(law="nope")

@@ -182,7 +182,6 @@ def test_report_in_a_browser(calibration_run, tmp_path):
     assert sorted(i["figure"] for i in res["images"]) == sorted(FIGURES)
     assert all(i["loaded"] and i["width"] > 300 for i in res["images"])
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    shutil.copy(shot, tmp_path.parent / "report_screenshot.png")  # kept for a look
 
 
 def test_a_report_failure_inside_calibrate_only_warns(tmp_path):

@@ -62,6 +62,8 @@ def jobs_from(source: str | os.PathLike, config: str | None = None) -> list[Job]
     src = Path(source)
     if not src.exists():
         raise UserError(f"{src}: no such file or folder")
+    if config is not None:  # absolute: the jobs may run elsewhere
+        config = str(Path(config).resolve())
     if src.is_dir():
         found = sorted(p for p in src.iterdir() if (p / "campaign.toml").is_file())
         if not found:
@@ -107,6 +109,10 @@ def job_env(no_cache: bool) -> dict:
            "OMP_NUM_THREADS": "1"}
     if no_cache:
         env["CEMBOND_NO_CACHE"] = "1"
+    from ._limits import as_env
+
+    if as_env():  # limits lifted with `cembond --limit …` hold for every job
+        env["CEMBOND_LIMITS"] = as_env()
     return env
 
 
@@ -145,18 +151,19 @@ def _client(workers: int, scheduler: str | None):
 
 def run_batch(jobs: list[Job], out: str | os.PathLike, *, workers: int = 2,
               scheduler: str | None = None, extra: tuple[str, ...] = (),
-              no_cache: bool = False,
+              no_cache: bool = False, overwrite: bool = False,
               progress: Callable[[str], None] = lambda s: print(s, file=sys.stderr)
               ) -> list[dict]:
     """Run the unfinished ``jobs`` on Dask; returns one row per job (:data:`COLUMNS`)."""
     from dask.distributed import as_completed
 
-    from ._io import atomic_write_text
+    from ._outputs import check_output_file, claim_container, update_output_file
 
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise UserError(f"workers must be a positive integer, got {workers!r}")
-    out = Path(out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    inputs = [j.campaign for j in jobs] + [j.config for j in jobs if j.config]
+    out = claim_container(out, "batch", inputs=inputs)
+    check_output_file(out, SUMMARY, overwrite=overwrite)  # before any job runs
     rows = {j.name: {"name": j.name, "status": "done earlier"} for j in jobs
             if finished(out, j.name)}
     todo = [j for j in jobs if j.name not in rows]
@@ -183,7 +190,8 @@ def run_batch(jobs: list[Job], out: str | os.PathLike, *, workers: int = 2,
             if cluster is not None:
                 cluster.close()
     table = [rows[j.name] for j in jobs]
-    atomic_write_text(out / SUMMARY, summary_csv(table))
+    text = summary_csv(table)
+    update_output_file(out, SUMMARY, lambda tmp: tmp.write_text(text), overwrite=overwrite)
     return table
 
 

@@ -55,9 +55,14 @@ def _place(tmp: Path, target: Path) -> None:
     _LIVE.discard(tmp)
 
 
-def cleanup_uncommitted() -> None:
-    """Remove every registered temporary and the parents created for them (interrupts)."""
-    with COMMIT_LOCK:
+def cleanup_uncommitted(*, hold: bool = False) -> None:
+    """Remove every registered temporary and the parents created for them (interrupts).
+
+    Waits for a commit in progress. With ``hold`` it keeps :data:`COMMIT_LOCK`: the signal
+    handler exits the process next, and no worker may start a commit in between.
+    """
+    COMMIT_LOCK.acquire()
+    try:
         for p in list(_LIVE):
             _remove(p)
         _LIVE.clear()
@@ -65,6 +70,9 @@ def cleanup_uncommitted() -> None:
             with contextlib.suppress(OSError):
                 d.rmdir()  # only if still empty
         _MADE_DIRS.clear()
+    finally:
+        if not hold:
+            COMMIT_LOCK.release()
 
 
 def _make_parents(target: Path) -> None:
@@ -81,7 +89,8 @@ def _make_parents(target: Path) -> None:
 
 def _committed(target: Path) -> None:
     """``target`` is in place: its new parents are no longer ours to remove."""
-    del _MADE_DIRS[:]
+    target = Path(target)
+    _MADE_DIRS[:] = [d for d in _MADE_DIRS if d not in target.parents]
 
 
 @contextlib.contextmanager
@@ -137,12 +146,13 @@ def atomic_files(targets) -> Iterator[dict]:
 
 
 @contextlib.contextmanager
-def atomic_dir(target: str | os.PathLike) -> Iterator[Path]:
+def atomic_dir(target: str | os.PathLike, *, before_swap=None) -> Iterator[Path]:
     """Yield a temporary directory that replaces ``target`` only if the block succeeds.
 
     An existing ``target`` is replaced as a whole (its old content is removed after the new
     one is in place), so a failed run never leaves a half-written output folder. Whether
-    ``target`` may be replaced is decided before, by :mod:`cembond_jax._outputs`.
+    ``target`` may be replaced is decided by :mod:`cembond_jax._outputs`: before the work,
+    and again by ``before_swap()``, called under the commit lock just before the swap.
     """
     target = Path(target)
     _make_parents(target)
@@ -152,6 +162,8 @@ def atomic_dir(target: str | os.PathLike) -> Iterator[Path]:
         yield tmp
         os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp creates 0700
         with COMMIT_LOCK:
+            if before_swap is not None:
+                before_swap()  # a last check, no other commit in between
             if target.exists() and any(target.iterdir()):
                 old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old",
                                             dir=target.parent))

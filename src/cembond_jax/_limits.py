@@ -75,3 +75,9 @@ def check_limit(name: str, value: float, option: str) -> None:
             f"{option}: {shown} is over the limit of {lim:g} {DEFAULTS[name][1]}; lift it "
             f"knowingly with `cembond --limit {name}={shown} …` (or CEMBOND_LIMITS)"
         )
+
+
+def as_env() -> str:
+    """The limits in force (lifted ones only) as a ``CEMBOND_LIMITS`` value, for processes
+    started on this run's behalf (``cembond batch`` jobs)."""
+    return ",".join(f"{n}={limit(n):g}" for n in DEFAULTS if limit(n) != DEFAULTS[n][0])

@@ -49,6 +49,12 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+def resolved(path) -> Path:
+    """A path as the output policy sees it: absolute, with the links of its existing part
+    resolved (an output's own final link is kept, to be refused)."""
+    return _absolute(Path(path))
+
+
 def _absolute(path: Path) -> Path:
     """``path`` made absolute with its existing part's symbolic links resolved."""
     p = Path(os.path.abspath(path))
@@ -61,13 +67,17 @@ def _absolute(path: Path) -> Path:
     return head.resolve().joinpath(*reversed(tail))
 
 
-def _inside(a: Path, b: Path) -> bool:
+def inside(a: Path, b: Path) -> bool:
     """``a`` is ``b`` or lies below it."""
     return a == b or b in a.parents
 
 
-def _lock(target: Path, display: str, option: str) -> None:
-    """Take this process's exclusive lock on ``target``; a second run fails at once."""
+def _lock(target: Path, display: str, option: str, *, wait: bool = False) -> None:
+    """Take this process's exclusive lock on ``target``; a second run fails at once (or,
+    with ``wait``, waits for it: the registry beside file outputs, held for milliseconds).
+
+    The locks are files in the temporary folder: they exclude runs on one host that share
+    ``TMPDIR`` (docs/data.md §8), not jobs on different cluster nodes."""
     key = _key(target)
     if key in _HELD:
         return
@@ -79,7 +89,7 @@ def _lock(target: Path, display: str, option: str) -> None:
         raise UserError(f"{option} {display}: cannot create its lock in {d} "
                         f"({exc.strerror})") from None
     try:
-        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        fcntl.flock(f, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         f.close()
         raise UserError(f"{option} {display}: another cembond run is writing there now; "
@@ -141,7 +151,9 @@ class OutputPlan:
     def __init__(self, command: str, *, overwrite: bool = False, inputs=()):
         self.command = command
         self.overwrite = overwrite
-        self.inputs = [(os.fspath(i), _absolute(Path(i))) for i in inputs if i is not None]
+        # inputs resolved fully: an input reached through a link is still protected
+        self.inputs = [(os.fspath(i), Path(os.path.abspath(i)).resolve())
+                       for i in inputs if i is not None]
         self._paths: dict[Path, tuple[str, tuple]] = {}  # target -> (option, suffixes)
 
     # ---------------------------------------------------------------- checks
@@ -153,7 +165,7 @@ class OutputPlan:
             raise UserError(f"{option}: the path contains a NUL character")
         target = _absolute(Path(display))
         cwd = Path.cwd().resolve()
-        if _inside(cwd, target):
+        if inside(cwd, target):
             raise UserError(f"{option} {display} is the current folder or one above it: "
                             "name a new file or folder")
         if suffixes and target.suffix.lower() not in suffixes:
@@ -166,13 +178,13 @@ class OutputPlan:
         if not os.access(head, os.W_OK | os.X_OK):
             raise UserError(f"{option} {display}: cannot write in {head} (permission denied)")
         for shown, inp in self.inputs:
-            if _inside(target, inp) or _inside(inp, target):
-                rel = "is" if target == inp else ("contains" if _inside(inp, target)
+            if inside(target, inp) or inside(inp, target):
+                rel = "is" if target == inp else ("contains" if inside(inp, target)
                                                   else "lies inside")
                 raise UserError(f"{option} {display} {rel} the input {shown}: "
                                 "choose an output outside the inputs")
         for other, (opt, _) in self._paths.items():
-            if _inside(target, other) or _inside(other, target):
+            if inside(target, other) or inside(other, target):
                 raise UserError(f"{option} {display} collides with {opt} {other}: "
                                 "give the outputs different paths")
         return target, display
@@ -220,12 +232,25 @@ class OutputPlan:
         self._paths[target] = (option, tuple(suffixes))
         return target
 
+    def release(self) -> None:
+        """Give up this plan's locks (a library writer that made its own plan)."""
+        for t in self._paths:
+            _release(t)
+
     # ---------------------------------------------------------------- writing
     @contextlib.contextmanager
     def write_folder(self, target: Path):
         """Yield a temporary folder; on success it replaces ``target`` with a marker."""
         self._recheck(target, folder=True)
-        with atomic_dir(target) as tmp:
+
+        def still_ours():  # under the commit lock, just before the swap
+            why = _folder_owner(target, self.command) if target.is_dir() else None
+            if why is not None and (why == "never" or why.startswith("extra:")
+                                    or not self.overwrite):
+                raise UserError(f"{target} changed while this run was working "
+                                f"({why.removeprefix('extra:')}): nothing replaced")
+
+        with atomic_dir(target, before_swap=still_ours) as tmp:
             yield tmp
             files = {p.name: sha256_file(p) for p in sorted(tmp.iterdir()) if p.is_file()}
             marker = {"command": self.command, "files": files, "written":
@@ -263,7 +288,7 @@ class OutputPlan:
             by_dir.setdefault(t.parent, {})[t.name] = {"command": self.command, "sha256": d}
         for parent, entries in by_dir.items():
             reg_path = parent / REGISTRY
-            _lock(reg_path, str(reg_path), "registry")  # one writer of the registry at once
+            _lock(reg_path, str(reg_path), "registry", wait=True)  # one writer at a time
             reg = _read_json(reg_path) if reg_path.is_file() else None
             reg = reg if isinstance(reg, dict) else {}
             reg = {k: v for k, v in reg.items() if (parent / k).is_file()}
@@ -290,6 +315,22 @@ def release_all() -> None:
     _HELD.clear()
 
 
+def check_output_file(folder: Path, name: str, *, overwrite: bool = False):
+    """Whether ``folder/name`` may be (re)written by :func:`update_output_file`; raises a
+    UserError when not. Returns (target, marker path, marker or None, files it lists)."""
+    target = folder / name
+    marker_path = folder / MARKER
+    marker = _read_json(marker_path) if marker_path.is_file() else None
+    listed = (marker or {}).get("files", {}) if isinstance(marker, dict) else {}
+    if target.is_symlink() or (target.exists() and not target.is_file()):
+        raise UserError(f"{target}: not a regular file: never replaced")
+    if target.exists() and not overwrite:
+        if name not in listed or listed[name] != sha256_file(target):
+            raise UserError(f"{target} exists and was not written (or was changed since) by "
+                            "cembond: give --overwrite to replace it")
+    return target, marker_path, marker, listed
+
+
 def update_output_file(folder, name: str, write, *, overwrite: bool = False,
                        option: str = "RUN_DIR") -> Path:
     """Write (or rewrite) the file ``name`` inside an output folder, keeping its marker true.
@@ -303,19 +344,35 @@ def update_output_file(folder, name: str, write, *, overwrite: bool = False,
     """
     folder = _absolute(Path(folder))
     _lock(folder, os.fspath(folder), option)
-    target = folder / name
-    marker_path = folder / MARKER
-    marker = _read_json(marker_path) if marker_path.is_file() else None
-    listed = (marker or {}).get("files", {}) if isinstance(marker, dict) else {}
-    if target.is_symlink() or (target.exists() and not target.is_file()):
-        raise UserError(f"{target}: not a regular file: never replaced")
-    if target.exists() and not overwrite:
-        if name not in listed or listed[name] != sha256_file(target):
-            raise UserError(f"{target} exists and was not written (or was changed since) by "
-                            "cembond: give --overwrite to replace it")
+    target, marker_path, marker, listed = check_output_file(folder, name, overwrite=overwrite)
     with atomic_files([target] + ([marker_path] if isinstance(marker, dict) else [])) as tmps:
         write(tmps[target])
         if isinstance(marker, dict):
             marker = {**marker, "files": {**listed, name: sha256_file(tmps[target])}}
             tmps[marker_path].write_text(json.dumps(marker, indent=1) + "\n")
+    return target
+
+
+def claim_container(folder, command: str, *, inputs=(), option: str = "--out") -> Path:
+    """Check, lock and (when new) create a folder that a command fills over time (``cembond
+    batch``: one output folder per job, written by those jobs, plus a summary).
+
+    It may be new, empty, or made earlier by the same command (its marker says so); files
+    in it are never removed. Returns its absolute path.
+    """
+    plan = OutputPlan(command, inputs=inputs)
+    target, display = plan._common(folder, option, ())
+    if target.is_symlink() or (target.exists() and not target.is_dir()):
+        raise UserError(f"{option} {display} is not a folder: `cembond {command}` fills one")
+    marker = _read_json(target / MARKER) if (target / MARKER).is_file() else None
+    if target.is_dir() and any(target.iterdir()) and not (
+            isinstance(marker, dict) and marker.get("command") == command):
+        raise UserError(f"{option} {display} is a folder that `cembond {command}` did not make: "
+                        "choose a new folder (nothing in it is touched)")
+    _lock(target, display, option)
+    target.mkdir(parents=True, exist_ok=True)
+    if marker is None:
+        with atomic_files([target / MARKER]) as tmps:
+            tmps[target / MARKER].write_text(json.dumps(
+                {"command": command, "files": {}}, indent=1) + "\n")
     return target

@@ -119,7 +119,7 @@ def _interrupted(signum, frame) -> None:  # noqa: ARG001
     """
     from ._io import cleanup_uncommitted
 
-    cleanup_uncommitted()  # waits for a rename in progress, then removes temporaries
+    cleanup_uncommitted(hold=True)  # waits for a rename in progress; no new one starts
     with contextlib.suppress(Exception):
         sys.stdout.flush()
     os.write(2, b"error: interrupted\n")

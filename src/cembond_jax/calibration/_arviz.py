@@ -150,14 +150,20 @@ def add_predictive_ranks(idata) -> None:
     for site in pp.data_vars:
         if site not in od.data_vars:
             continue
-        v = pp[site]
-        dims = [d for d in v.dims if d not in ("chain", "draw")]
-        pred = np.asarray(v.stack(_s=("chain", "draw")).transpose("_s", *dims).values)
-        obs = np.asarray(od[site].transpose(*dims).values)
-        rank = np.sum(pred < obs[None], axis=0).astype(np.int32)
+        rank, n, dims = predictive_ranks(pp[site], od[site])
         cd[f"rank_{site}"] = xr.DataArray(rank, dims=dims, coords={d: od[site][d] for d in dims
                                                                    if d in od[site].coords},
-                                          attrs={"n_draws": int(pred.shape[0])})
+                                          attrs={"n_draws": n})
+
+
+def predictive_ranks(pred, obs) -> tuple[np.ndarray, int, list]:
+    """Each observation's rank among its predictive draws (the number of draws below it):
+    ``pred`` a (chain, draw, …) DataArray, ``obs`` the observed DataArray. Returns (ranks,
+    number of draws, the observation dims)."""
+    dims = [d for d in pred.dims if d not in ("chain", "draw")]
+    p = np.asarray(pred.stack(_s=("chain", "draw")).transpose("_s", *dims).values)
+    o = np.asarray(obs.transpose(*dims).values)
+    return np.sum(p < o[None], axis=0).astype(np.int32), int(p.shape[0]), dims
 
 
 def to_netcdf(idata, path, *, predictive: bool = True) -> None:

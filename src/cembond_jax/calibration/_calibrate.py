@@ -19,6 +19,7 @@ TOML config (all sections optional; unknown sections or keys are errors)::
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import math
@@ -31,11 +32,11 @@ from .._errors import UserError
 from ..data import CAMPAIGN_CHECKS
 from ._model import ModelData, prepare_data
 from ._priors import build_priors
-from ._runner import FIELD_CHECKS, RunConfig, _real
+from ._runner import FIELD_CHECKS, RunConfig, real_in
 
 MODEL_CHECKS = {
-    "sample_ic_sd": _real(0.0, 1.0, lo_open=True, hi_open=True),
-    "ic_sd_floor": _real(0.0, 1.0, hi_open=True),
+    "sample_ic_sd": real_in(0.0, 1.0, lo_open=True, hi_open=True),
+    "ic_sd_floor": real_in(0.0, 1.0, hi_open=True),
     "sample_ic": ((lambda v: v in ("auto", "all", "none")), "one of auto, all, none"),
 }
 CONFIG_CHECKS = {
@@ -305,11 +306,15 @@ def write_outputs(cal: Calibration, out_dir, *, figures: bool = True, plan=None,
     from ..report import provenance, write_report_or_warn
     from ._arviz import to_netcdf
 
-    if plan is None:
+    own = plan is None
+    if own:
         plan = OutputPlan("calibrate")
         out_dir = plan.folder(out_dir)
     out_dir = Path(out_dir)
-    with plan.write_folder(out_dir) as tmp:
+    with contextlib.ExitStack() as stack:
+        if own:
+            stack.callback(plan.release)
+        tmp = stack.enter_context(plan.write_folder(out_dir))
         to_netcdf(cal.idata, tmp / "posterior.nc", predictive=save_predictive)
         cal.summary.to_csv(tmp / "summary.csv", float_format="%.6g")
         (tmp / "diagnostics.txt").write_text(cal.diagnostics)

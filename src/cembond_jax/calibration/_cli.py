@@ -193,13 +193,14 @@ def predict_cmd(
 
     plan = OutputPlan("predict", overwrite=overwrite, inputs=[posterior])
     out_p = plan.file(out, "--out")
-    stem = out_p.with_name(out_p.stem)
-    extra = {"sigma": plan.file(f"{stem}_sigma_vs_Ic.csv", "--out (sigma table)")}
+    from ._predict import load_posterior, prediction_names, write_predictions
+
+    names = prediction_names(out_p)
+    plan.file(names["sigma"], "--out (sigma table)")
     if pt is not None:
-        extra["profiles"] = plan.file(f"{stem}_profiles.csv", "--out (profiles)")
+        plan.file(names["profiles"], "--out (profiles)")
     if figures:
-        extra["figure"] = plan.file(f"{stem}_bands.png", "--out (figure)", suffixes=(".png",))
-    from ._predict import load_posterior, write_predictions
+        plan.file(names["figure"], "--out (figure)", suffixes=(".png",))
 
     post = load_posterior(posterior)
     paths = write_predictions(post, t, out_p, profile_times=pt, figures=figures, plan=plan)

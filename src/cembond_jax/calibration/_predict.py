@@ -8,8 +8,6 @@ the observations is in ``posterior.nc``, group ``posterior_predictive``).
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
 from .._errors import UserError
@@ -237,27 +235,44 @@ def attrs_json(post: PosteriorDraws, key: str, default=None):
     return decode_attr(post.attrs.get(key, default))
 
 
+def prediction_names(out) -> dict:
+    """The files ``cembond predict --out OUT.csv`` writes beside OUT: {kind: path}."""
+    from pathlib import Path
+
+    out = Path(out)
+    return {"sigma": out.with_name(out.stem + "_sigma_vs_Ic.csv"),
+            "profiles": out.with_name(out.stem + "_profiles.csv"),
+            "figure": out.with_name(out.stem + "_bands.png")}
+
+
 def write_predictions(post: PosteriorDraws, times, out, *, profile_times=None,
                       figures: bool = True, plan=None) -> list:
     """Compute every band first, then write OUT, OUT_sigma_vs_Ic.csv, OUT_profiles.csv and
     OUT_bands.png (all or none, under the output policy of ``plan``). Returns the paths."""
     from pathlib import Path
 
-    from .._outputs import OutputPlan
+    from .._outputs import OutputPlan, resolved
 
     out = Path(out)
-    names = {"sigma": out.with_name(out.stem + "_sigma_vs_Ic.csv"),
-             "profiles": out.with_name(out.stem + "_profiles.csv"),
-             "figure": out.with_name(out.stem + "_bands.png")}
-    if plan is None:
+    names = prediction_names(out)
+    own = plan is None
+    if own:
         plan = OutputPlan("predict")
         out = plan.file(out)
         names = {k: plan.file(v, suffixes=(".png",) if k == "figure" else (".csv",))
                  for k, v in names.items()
                  if (k != "profiles" or profile_times is not None) and (k != "figure" or figures)}
-    else:
-        names = {k: Path(os.path.abspath(v)) for k, v in names.items()}
-        out = Path(os.path.abspath(out))
+    else:  # planned by the caller, the same way
+        names = {k: resolved(v) for k, v in names.items()}
+        out = resolved(out)
+    try:
+        return _write_predictions(plan, post, times, out, names, profile_times, figures)
+    finally:
+        if own:
+            plan.release()
+
+
+def _write_predictions(plan, post, times, out, names, profile_times, figures) -> list:
     bands = time_bands(post, times)
     sig = sigma_vs_ic_band(post, n_draws=min(post.n, 1000))
     prof = profile_bands(post, profile_times) if profile_times is not None else None

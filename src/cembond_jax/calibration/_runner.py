@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from .._errors import UserError
+from ..data import in_range
 from ..kinetics import SOLVERS
 from ..strength import STRENGTH_LAWS
 from ._compiled import descender, pick_starts
@@ -30,11 +31,9 @@ def _int(lo, hi=None):
     return ok, (f"an integer >= {lo}" if hi is None else f"an integer in {lo}..{hi}")
 
 
-def _real(lo, hi, lo_open=False, hi_open=False):
-    def ok(v):
-        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
-            return False
-        return (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+def real_in(lo, hi, lo_open=False, hi_open=False):
+    """``(check, what)`` for a finite number in the interval (ends closed by default)."""
+    ok = in_range(lo, hi, lo_open=lo_open, hi_open=hi_open)
     return ok, f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
 
 
@@ -42,21 +41,35 @@ def _choice(*names):
     return (lambda v: v in names), f"one of {', '.join(names)}"
 
 
+class _OneOf:
+    """The names of a registry, read when a value is checked (a law or solver registered
+    after this module was imported counts too)."""
+
+    def __init__(self, registry):
+        self.registry = registry
+
+    def __call__(self, v) -> bool:
+        return isinstance(v, str) and v in self.registry
+
+    def __str__(self) -> str:
+        return f"one of {', '.join(self.registry)}"
+
+
 FIELD_CHECKS = {
     "chains": _int(1),
     "warmup": _int(0),
     "draws": _int(1),
     "seed": _int(0, 2**31 - 1),
-    "target_accept": _real(0.5, 1.0, hi_open=True),
+    "target_accept": real_in(0.5, 1.0, hi_open=True),
     "max_tree_depth": _int(1, 15),
     "dense_mass": ((lambda v: isinstance(v, bool)), "true or false"),
     "chain_method": _choice(*CHAIN_METHODS),
     "n_nodes": _int(4),
-    "smoothing": _real(0.0, 0.1, hi_open=True),
-    "solver": _choice(*SOLVERS),
-    "law": _choice(*STRENGTH_LAWS),
-    "rtol": _real(0.0, 1.0, lo_open=True, hi_open=True),
-    "atol": _real(0.0, 1.0, lo_open=True, hi_open=True),
+    "smoothing": real_in(0.0, 0.1, hi_open=True),
+    "solver": (_OneOf(SOLVERS), _OneOf(SOLVERS)),
+    "law": (_OneOf(STRENGTH_LAWS), _OneOf(STRENGTH_LAWS)),
+    "rtol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
+    "atol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
     "init_candidates": _int(1),
     "init_steps": _int(0),
     "progress_bar": ((lambda v: v is None or isinstance(v, bool)), "true, false or unset"),

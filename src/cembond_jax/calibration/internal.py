@@ -8,6 +8,7 @@ live.
 
 from ._arviz import PARAM_ORDER as PARAM_ORDER
 from ._arviz import from_netcdf as from_netcdf
+from ._arviz import predictive_ranks as predictive_ranks
 from ._arviz import resample_index as resample_index
 from ._plots import _grid_axes as grid_axes
 from ._plots import _plt as plt
@@ -21,5 +22,5 @@ from ._priors import Prior as Prior
 from ._priors import numpy_draws as numpy_draws
 
 __all__ = ["PARAM_ORDER", "Prior", "draws_from_idata", "from_netcdf", "grid_axes",
-           "label_synthetic", "numpy_draws", "plt", "prediction_figure", "resample_index",
-           "sigma_vs_ic_band", "subsample", "time_bands"]
+           "label_synthetic", "numpy_draws", "plt", "prediction_figure", "predictive_ranks",
+           "resample_index", "sigma_vs_ic_band", "subsample", "time_bands"]

@@ -28,6 +28,7 @@ _API = {
     "StrengthTable": "._tables",
     "DataError": "._validate",
     "CAMPAIGN_CHECKS": "._validate",
+    "in_range": "._validate",
     "DataWarning": ".._errors",
     "read_ic": "._read",
     "read_strength": "._read",
@@ -78,3 +79,4 @@ if TYPE_CHECKING:  # static tools see the explicit re-exports
     from ._tables import StrengthTable as StrengthTable
     from ._validate import CAMPAIGN_CHECKS as CAMPAIGN_CHECKS
     from ._validate import DataError as DataError
+    from ._validate import in_range as in_range

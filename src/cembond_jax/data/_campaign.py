@@ -15,6 +15,7 @@ else:  # pragma: no cover - Python 3.10
 
 import numpy as np
 
+from .._outputs import inside
 from ._convert import Conversion, convert_samples
 from ._read import check_regular, read_csv_rows, read_ic, read_samples, read_strength
 from ._tables import Campaign
@@ -87,10 +88,6 @@ def _check_keys(name: str, table: dict, spec: dict, where: str) -> None:
             _tfail(name, f"{where}key {key} must be {what}, got {value!r}", column=key, value=value)
 
 
-def _inside(p: Path, root: Path) -> bool:
-    return p == root or root in p.parents
-
-
 def _find_toml(path: Path) -> Path:
     if path.is_dir():
         toml = path / CAMPAIGN_FILE
@@ -138,7 +135,7 @@ def read_metadata(path: str | os.PathLike) -> tuple[dict, dict[str, Path]]:
             _tfail(name, f"[files] {kind} must be a file name, got {rel!r}", column=kind)
         p = toml.parent / rel
         root = toml.parent.resolve()
-        if not _inside(p.resolve(), root):
+        if not inside(p.resolve(), root):
             _tfail(name, f"[files] {kind} = {rel!r} points outside the campaign folder "
                    f"{toml.parent} (symbolic links resolved): campaign files must lie in it",
                    column=kind, value=rel)

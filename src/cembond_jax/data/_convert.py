@@ -317,15 +317,19 @@ def write_conversion(
     other files in ``out_dir`` are left alone. Existing tables are replaced only under the
     output policy (:mod:`cembond_jax._outputs`: earlier, unchanged outputs of
     ``cembond data convert``, or ``overwrite``). Returns the two paths."""
-    from .._outputs import OutputPlan
+    from .._outputs import OutputPlan, resolved
 
-    if plan is None:
+    own = plan is None
+    if own:
         plan = OutputPlan("data convert", overwrite=overwrite,
                           inputs=[conversion.samples.source] if conversion.samples else [])
         paths = conversion_paths(out_dir, plan)
     else:  # checked by the caller's conversion_paths
-        out = Path(os.path.abspath(out_dir))
-        paths = (out / "ic_time.csv", out / "strength.csv")
+        paths = (resolved(Path(out_dir) / "ic_time.csv"), resolved(Path(out_dir) / "strength.csv"))
     ic_text, st_text = render_conversion(conversion, header=header)
-    plan.write_files({paths[0]: ic_text, paths[1]: st_text})
+    try:
+        plan.write_files({paths[0]: ic_text, paths[1]: st_text})
+    finally:
+        if own:
+            plan.release()
     return paths

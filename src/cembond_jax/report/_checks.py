@@ -120,11 +120,9 @@ def misfit_rows(idata, probs=(0.9, 0.99)) -> list[dict]:
             continue
         obs = np.asarray(od[site].values, float)
         if pp is not None and site in pp.data_vars:
-            v = pp[site]
-            dim = [d for d in v.dims if d not in ("chain", "draw")]
-            pred = np.asarray(v.stack(_s=("chain", "draw")).transpose("_s", *dim).values,
-                              float)
-            n_pred, rank = pred.shape[0], np.sum(pred < obs[None], axis=0)
+            from ..calibration.internal import predictive_ranks
+
+            rank, n_pred, _ = predictive_ranks(pp[site], od[site])
         elif cd is not None and f"rank_{site}" in cd.data_vars:
             rank = np.asarray(cd[f"rank_{site}"].values)
             n_pred = int(cd[f"rank_{site}"].attrs["n_draws"])
