@@ -42,23 +42,17 @@ def main() -> None:
     args = ap.parse_args()
 
     import cembond_jax._jax  # noqa: F401
-    from cembond_jax.calibration import (
-        RunConfig,
-        build_priors,
-        prepare_data,
-        run_nuts,
-        synthetic_tables,
-    )
+    from cembond_jax import calibration as cal
 
-    ic, st = synthetic_tables(i_T=TRUTH["i_T"], D=TRUTH["D"], t_T=TRUTH["t_T"], k=TRUTH["k"],
+    ic, st = cal.synthetic_tables(i_T=TRUTH["i_T"], D=TRUTH["D"], t_T=TRUTH["t_T"], k=TRUTH["k"],
                               sigma_L_kPa=TRUTH["sigma_L_kPa"], seed=5)
-    priors = build_priors(None, 1.0)
-    joint = prepare_data(ic, st, sample_ic="all")  # synthetic: independent samples
-    cfg = RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws, seed=args.seed,
+    priors = cal.build_priors(None, 1.0)
+    joint = cal.prepare_data(ic, st, sample_ic="all")  # synthetic: independent samples
+    cfg = cal.RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws, seed=args.seed,
                     init_candidates=128)
     post = {}
     for name, data in (("I_c only", _ic_only(joint)), ("I_c + strength", joint)):
-        s = run_nuts(data, priors, cfg).samples
+        s = cal.run_nuts(data, priors, cfg).samples
         i_T, D, t_T, k = (np.asarray(s[p]).reshape(-1) for p in ("i_T", "D_mm2_per_h",
                                                                     "t_T_h", "k"))
         post[name] = {"i_T": i_T, "D_mm2_per_h": D, "t_T_h": t_T, "k": k,

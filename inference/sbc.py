@@ -52,14 +52,7 @@ def main() -> None:
     from scipy import stats
 
     import cembond_jax._jax  # noqa: F401  (float64)
-    from cembond_jax.calibration import (
-        RunConfig,
-        build_priors,
-        calibration_model,
-        forward,
-        prepare_data,
-        synthetic_tables,
-    )
+    from cembond_jax import calibration as cal
 
     # the sampler's internals this study reuses (one compiled sampler for every data set)
     from cembond_jax.calibration._compiled import compiled_sampler
@@ -67,21 +60,21 @@ def main() -> None:
     from cembond_jax.calibration._priors import numpy_draws
     from cembond_jax.calibration._runner import start_candidates
 
-    priors = build_priors(None, 1.0)
-    ic, st = synthetic_tables(ic_times=TIMES, strength_times=TIMES, reps=2)
-    data = prepare_data(ic, st, sample_ic_sd=0.01, sample_ic="all")  # independent samples
+    priors = cal.build_priors(None, 1.0)
+    ic, st = cal.synthetic_tables(ic_times=TIMES, strength_times=TIMES, reps=2)
+    data = cal.prepare_data(ic, st, sample_ic_sd=0.01, sample_ic="all")  # independent samples
     ic_se = data.ic_sd  # known standard errors (0.01/√3)
     rng = np.random.default_rng(args.seed)
 
     # the CLI's settings (RunConfig defaults: N = 32, exact path, 256 start candidates,
     # the best max(2·chains, 8) descended for 300 steps) with this study's chain lengths
-    cfg = RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws,
+    cfg = cal.RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws,
                     dense_mass=args.dense_mass)
     kw = cfg.model_kwargs()
-    fwd = jax.jit(lambda i_T, D, t_T, k: forward(
+    fwd = jax.jit(lambda i_T, D, t_T, k: cal.forward(
         i_T, D[None], t_T[None], k, jnp.asarray(data.times), R_mm=data.R_mm, **kw)[:2])
 
-    model = functools.partial(calibration_model, data, priors, **kw)
+    model = functools.partial(cal.calibration_model, data, priors, **kw)
 
     def wrapped(obs):
         return model(obs=obs)

@@ -63,19 +63,12 @@ def main() -> None:
     import jax
 
     import cembond_jax._jax  # noqa: F401
-    from cembond_jax.calibration import (
-        RunConfig,
-        build_priors,
-        forward,
-        prepare_data,
-        run_nuts,
-        synthetic_tables,
-    )
+    from cembond_jax import calibration as cal
     from cembond_jax.calibration._priors import numpy_draws
 
-    ic, st = synthetic_tables(seed=11)
-    data = prepare_data(ic, st, sample_ic="all")  # synthetic: independent samples
-    priors = build_priors(None, 1.0)
+    ic, st = cal.synthetic_tables(seed=11)
+    data = cal.prepare_data(ic, st, sample_ic="all")  # synthetic: independent samples
+    priors = cal.build_priors(None, 1.0)
     result = {"args": vars(args)}
 
     # N = 32 vs 64 on the forward model, over prior draws
@@ -85,7 +78,7 @@ def main() -> None:
     t = np.linspace(0.0, 18.0, 73)
 
     def f(N):
-        g = jax.jit(jax.vmap(lambda a, b, c, d: forward(a, b[None], c[None], d, t, R_mm=12.5,
+        g = jax.jit(jax.vmap(lambda a, b, c, d: cal.forward(a, b[None], c[None], d, t, R_mm=12.5,
                                                        n_nodes=N, smoothing=0.002,
                                                        solver="exact")[:2]))
         I, r = g(th["i_T"], th["D_mm2_per_h"], th["t_T_h"], th["k"])
@@ -106,7 +99,7 @@ def main() -> None:
     sel = {p: v[:m] for p, v in th.items()}
 
     def fd(**opts):
-        g = jax.jit(jax.vmap(lambda a, b, c, d: forward(
+        g = jax.jit(jax.vmap(lambda a, b, c, d: cal.forward(
             a, b[None], c[None], d, t, R_mm=12.5, n_nodes=32, smoothing=0.002,
             solver="diffrax", solver_opts=opts)[:2]))
         I, r = g(sel["i_T"], sel["D_mm2_per_h"], sel["t_T_h"], sel["k"])
@@ -125,16 +118,16 @@ def main() -> None:
 
     base = dict(chains=args.chains, warmup=args.warmup, draws=args.draws, seed=3,
                 init_candidates=64)
-    a = _stats(run_nuts(data, priors, RunConfig(**base, n_nodes=32)).samples)
-    b = _stats(run_nuts(data, priors, RunConfig(**{**base, "seed": 4}, n_nodes=64)).samples)
+    a = _stats(cal.run_nuts(data, priors, cal.RunConfig(**base, n_nodes=32)).samples)
+    b = _stats(cal.run_nuts(data, priors, cal.RunConfig(**{**base, "seed": 4}, n_nodes=64)).samples)
     result["exact_N32_vs_N64"] = _compare(a, b)
     print(json.dumps(result["exact_N32_vs_N64"], indent=2), flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "solver_tolerance.json").write_text(json.dumps(result, indent=2))
     if not args.skip_diffrax:
-        c = _stats(run_nuts(data, priors, RunConfig(**base, solver="diffrax")).samples)
-        d = _stats(run_nuts(data, priors, RunConfig(**{**base, "seed": 4}, solver="diffrax",
+        c = _stats(cal.run_nuts(data, priors, cal.RunConfig(**base, solver="diffrax")).samples)
+        d = _stats(cal.run_nuts(data, priors, cal.RunConfig(**{**base, "seed": 4}, solver="diffrax",
                                                      rtol=1e-8, atol=1e-11)).samples)
         result["diffrax_default_vs_10x_tighter"] = _compare(c, d)
         result["exact_vs_diffrax"] = _compare(a, c)

@@ -173,19 +173,21 @@ def test_a_second_run_into_the_same_place_fails_at_once(capsys, tmp_path, campai
     assert not out.exists()
 
 
-def test_folder_policy_of_the_library_writer(tmp_path):
-    out = tmp_path / "run"
+def _calibrate_output(out, text="a\n"):
+    """A calibrate output folder written through the policy (a summary.csv holding ``text``)."""
     plan = OutputPlan("calibrate")
     plan.folder(out)
     with plan.write_folder(out) as tmp:
-        (tmp / "summary.csv").write_text("a\n")
+        (tmp / "summary.csv").write_text(text)
+    release_all()
+
+
+def test_folder_policy_of_the_library_writer(tmp_path):
+    out = tmp_path / "run"
+    _calibrate_output(out)
     marker = json.loads((out / MARKER).read_text())
     assert marker["command"] == "calibrate" and "summary.csv" in marker["files"]
-    release_all()
-    plan = OutputPlan("calibrate")  # an earlier output of the same command: replaced
-    plan.folder(out)
-    with plan.write_folder(out) as tmp:
-        (tmp / "summary.csv").write_text("b\n")
+    _calibrate_output(out, "b\n")  # an earlier output of the same command: replaced
     assert (out / "summary.csv").read_text() == "b\n"
     (out / "bands.csv").write_text("user's")
     from cembond_jax import UserError
@@ -392,11 +394,7 @@ def test_file_outputs_of_other_suffixes_are_replaced_again(tmp_path):
 
 def test_files_added_while_a_run_works_are_kept(tmp_path):
     out = tmp_path / "run"
-    plan = OutputPlan("calibrate")
-    plan.folder(out)
-    with plan.write_folder(out) as tmp:
-        (tmp / "summary.csv").write_text("a\n")
-    release_all()
+    _calibrate_output(out)
     from cembond_jax import UserError
 
     plan = OutputPlan("calibrate")

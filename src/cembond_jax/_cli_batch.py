@@ -6,7 +6,10 @@ from pathlib import Path
 
 import typer
 
+from ._cli_options import sampler_option
 from ._errors import UserError
+
+_EVERY = " Passed to every calibrate."
 
 
 def batch_cmd(
@@ -19,10 +22,10 @@ def batch_cmd(
     workers: int = typer.Option(2, "--workers", help="LocalCluster worker processes."),
     scheduler: str = typer.Option(None, "--scheduler", help="Address of an existing Dask "
                                   "scheduler (then --workers is ignored)."),
-    chains: int = typer.Option(None, "--chains", help="Passed to every calibrate."),
-    warmup: int = typer.Option(None, "--warmup", help="Passed to every calibrate."),
-    draws: int = typer.Option(None, "--draws", help="Passed to every calibrate."),
-    seed: int = typer.Option(None, "--seed", help="Passed to every calibrate."),
+    chains: int = sampler_option("chains", _EVERY),
+    warmup: int = sampler_option("warmup", _EVERY),
+    draws: int = sampler_option("draws", _EVERY),
+    seed: int = sampler_option("seed", _EVERY),
     figures: bool = typer.Option(True, "--figures/--no-figures", help="Figures per job."),
 ) -> None:
     """Run many calibrations on Dask: each job writes OUT/<name> atomically; a rerun skips

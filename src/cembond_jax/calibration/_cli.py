@@ -9,6 +9,7 @@ from pathlib import Path
 
 import typer
 
+from .._cli_options import sampler_option
 from .._cli_simulate import parse_times
 from .._errors import UserError
 
@@ -105,10 +106,10 @@ def calibrate_cmd(
     samples: str = typer.Option(None, "--samples", help="Raw samples CSV (converted first)."),
     config: str = typer.Option(None, "--config", help="TOML config: [sampler] [model] "
                                "[campaign] [priors.<name>]."),
-    chains: int = typer.Option(None, "--chains", help="NUTS chains (default 4)."),
-    warmup: int = typer.Option(None, "--warmup", help="Warmup iterations per chain (1000)."),
-    draws: int = typer.Option(None, "--draws", help="Draws per chain (1000)."),
-    seed: int = typer.Option(None, "--seed", help="Random seed (0): same seed, same draws."),
+    chains: int = sampler_option("chains"),
+    warmup: int = sampler_option("warmup"),
+    draws: int = sampler_option("draws"),
+    seed: int = sampler_option("seed"),
     solver: str = typer.Option(None, "--solver", help="exact (default) | diffrax"),
     law: str = typer.Option(None, "--law", help="Strength law: field (default, the exact "
                             "field average) | front (the paper's front law)."),
