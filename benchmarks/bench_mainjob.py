@@ -51,6 +51,8 @@ def run_once(label: str, out: Path, xdg: Path, extra: list[str], no_cache: bool)
     if rc != 0:
         raise SystemExit(f"{label}: exit {rc}\n{stdout}\n{stderr}")
     diag = json.loads((out / "run.json").read_text())["diagnostics"]
+    # run.json is strict JSON: a number that is not finite (R-hat of one chain) is null
+    diag = {k: float("nan") if v is None else v for k, v in diag.items()}
     return {
         "run": label,
         "wall_s": wall,
