@@ -139,7 +139,7 @@ def atomic_files(targets) -> Iterator[dict]:
             for t, tmp in tmps.items():
                 os.chmod(tmp, 0o666 & ~_umask())
                 _place(tmp, t)
-            _committed(targets[-1] if targets else Path("."))
+                _committed(t)
     finally:
         for tmp in tmps.values():
             _drop(tmp)
