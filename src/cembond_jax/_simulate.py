@@ -7,7 +7,14 @@ import equinox as eqx
 from ._errors import UserError
 from ._jax import jax, jnp
 from ._params import Params
-from .kinetics import SurfaceLaw, front_position, kinetics_solver, radial_operator
+from .kinetics import (
+    ConstantDiffusion,
+    DiffusionLaw,
+    SurfaceLaw,
+    front_position,
+    kinetics_solver,
+    radial_operator,
+)
 from .strength import DEFAULT_SMOOTHING, strength_law
 
 
@@ -42,6 +49,7 @@ def simulate(
     law: str = "field",
     smoothing: float = DEFAULT_SMOOTHING,
     surface: SurfaceLaw | None = None,
+    diffusion: DiffusionLaw | None = None,
     **solver_options,
 ) -> Simulation:
     """Simulate drying and strength gain at times ``t_h`` (hours).
@@ -57,6 +65,9 @@ def simulate(
         smoothing: Heaviside width ε (eq. B2); 0 is sharp. Used by ``law="field"``.
         surface: a :class:`~cembond_jax.kinetics.SurfaceLaw` in hours (default: the paper's
             law, eq. K2).
+        diffusion: a :class:`~cembond_jax.kinetics.DiffusionLaw` (default constant ``D``,
+            eq. K1); :class:`~cembond_jax.kinetics.CloggingDiffusion` (eq. K8, with
+            ``D₀ = params.D``) needs ``solver="diffrax"``.
         **solver_options: passed to :func:`solve_diffrax` (``rtol``, ``atol``, ``adjoint``…).
 
     Examples:
@@ -69,6 +80,13 @@ def simulate(
     strength = strength_law(law)
     if solver == "exact" and solver_options:
         raise UserError(f"solver options {', '.join(solver_options)} need solver='diffrax'")
+    if isinstance(diffusion, ConstantDiffusion):
+        diffusion = None
+    if diffusion is not None:
+        if solver == "exact":
+            raise UserError(f"diffusion law {type(diffusion).__name__} has no exact solution: "
+                            "pass solver='diffrax'")
+        solver_options["diffusion"] = diffusion
     op = radial_operator() if n_nodes is None else radial_operator(n_nodes)
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
     if strength.needs_onset:

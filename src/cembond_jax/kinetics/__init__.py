@@ -4,6 +4,14 @@ from ._boundary import ExponentialSurface as ExponentialSurface
 from ._boundary import PaperSurface as PaperSurface
 from ._boundary import PiecewiseRateSurface as PiecewiseRateSurface
 from ._boundary import SurfaceLaw as SurfaceLaw
+from ._clogging import DIFFUSION_LAWS as DIFFUSION_LAWS
+from ._clogging import CloggingDiffusion as CloggingDiffusion
+from ._clogging import ConstantDiffusion as ConstantDiffusion
+from ._clogging import DiffusionLaw as DiffusionLaw
+from ._clogging import DirichletClosure as DirichletClosure
+from ._clogging import SurfaceClosure as SurfaceClosure
+from ._clogging import diffusion_law as diffusion_law
+from ._clogging import mol_clogging as mol_clogging
 from ._diffrax import mol_diffrax as mol_diffrax
 from ._diffrax import solve_diffrax as solve_diffrax
 from ._exact import ModalStates as ModalStates

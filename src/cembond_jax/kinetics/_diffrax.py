@@ -25,6 +25,7 @@ from .._errors import UserError
 from .._jax import jnp
 from .._params import Params
 from ._boundary import ExponentialSurface, SurfaceLaw
+from ._clogging import ConstantDiffusion, DiffusionLaw, mol_clogging
 from ._operator import RadialOperator, radial_operator
 from ._solution import KineticsSolution
 
@@ -68,16 +69,23 @@ def solve_diffrax(
     op: RadialOperator | None = None,
     *,
     surface: SurfaceLaw | None = None,
+    diffusion: DiffusionLaw | None = None,
     **options,
 ) -> KineticsSolution:
     """Integrate the MOL kinetics with an implicit adaptive solver (Kvaerno5 + PID).
 
-    ``params`` give the time scale ``R²/D`` and the default surface law (the paper's,
-    :class:`ExponentialSurface` with ``params.beta``); ``options`` are those of
-    :func:`mol_diffrax`, which does the work.
+    ``params`` give the time scale ``R²/D`` (``R²/D₀`` for a diffusion law) and the default
+    surface law (the paper's, :class:`ExponentialSurface` with ``params.beta``).
+    ``diffusion``: ``None`` or :class:`ConstantDiffusion` solve eq. M2 with
+    :func:`mol_diffrax`; any other :class:`DiffusionLaw` (pore clogging, eq. K8) the
+    nonlinear system M6 with :func:`mol_clogging`. ``options`` are those of the function
+    that does the work.
     """
     surface = ExponentialSurface(params.beta) if surface is None else surface
-    sol = mol_diffrax(surface, t_h, params.time_scale, op, **options)
+    if diffusion is None or isinstance(diffusion, ConstantDiffusion):
+        sol = mol_diffrax(surface, t_h, params.time_scale, op, **options)
+    else:
+        sol = mol_clogging(surface, t_h, params.time_scale, diffusion, op, **options)
     return KineticsSolution(t=sol.t, I_c=sol.I_c, field=sol.field, r=sol.r * params.R, ok=sol.ok)
 
 

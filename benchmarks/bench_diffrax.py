@@ -1,0 +1,254 @@
+"""diffrax forward + gradient options on the pore-clogging system, against scipy BDF.
+
+What is timed, at N = 32 cells (``--n`` adds grids), on the bundled campaign's generator
+parameters (i_T = 0.92, D₀ = 25 mm²/h, t_T = 8 h, R = 12.5 mm) with the clogging law of
+eq. K8 (i_max = 1.5, m = 2): I_c at 13 times in 0.25–24 h, and the gradient of
+``L = Σ_t I_c(t)²`` with respect to (D₀, t_T, i_max, m), returned together ("fwd+grad").
+
+* scipy: ``solve_ivp(method="BDF")`` on the same system (eq. M6, its analytic tridiagonal
+  Jacobian as a dense matrix), gradient by central finite differences (2·4 + 1 = 9 solves):
+  the baseline of the ratios;
+* diffrax on eq. M6 (``kinetics.mol_clogging``): the gradient by forward sensitivities
+  integrated with the state (eq. M7, the default), by ForwardMode or by
+  RecursiveCheckpointAdjoint through the solver; Kvaerno5/4/3 with a chord root finder;
+  tridiagonal or dense (LU) stage solves; rtol 1e-7 (default) or 1e-6; an explicit solver
+  (Tsit5) for the record;
+* the constant-D system (m = 0) for comparison: ``solve_diffrax`` (modal basis, eq. M5) in
+  forward and reverse mode, and eq. M6 with ``ConstantDiffusion``-equivalent m = 0.
+
+Every JAX function is jitted and compiled first. Each time is the minimum and the median of
+repeats (``block_until_ready`` included); the ratio ``×scipy`` is the scipy median over the
+option's median, measured in the same process (the machine is shared, so absolute numbers
+move with the load, printed at the start and the end). The gradient error is against the
+default option's gradient; ``max|ΔI|`` against a tight (rtol 1e-10) solve.
+
+Run: ``python benchmarks/bench_diffrax.py`` (a few minutes on 2 cores, mostly compiling);
+``--quick`` times only the default option, ForwardMode and scipy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+from scipy.integrate import solve_ivp
+
+import cembond_jax as cj
+from cembond_jax.kinetics import CloggingDiffusion, ExponentialSurface, mol_clogging
+
+jax.config.update("jax_enable_x64", True)
+
+I_T, R = 0.92, 12.5
+X0 = np.array([25.0, 8.0, 1.5, 2.0])  # D₀ (mm²/h), t_T (h), i_max, m
+TIMES = np.linspace(0.25, 24.0, 13)
+RTOL, ATOL = 1e-7, 1e-10
+
+
+def timings(fn, min_time, min_reps=5):
+    """(best, median) wall time of ``fn()`` in ms."""
+    fn()
+    times = []
+    start = time.perf_counter()
+    while len(times) < min_reps or time.perf_counter() - start < min_time:
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * min(times), 1e3 * statistics.median(times)
+
+
+def scipy_value_and_grad(op):
+    """Eq. M6 in hours with scipy's BDF, its gradient by central differences."""
+    rho, w = np.asarray(op.rho), np.asarray(op.weights)
+    c = 0.5 * (rho[:-1] + rho[1:]) * op.n
+    V = 0.5 * w[:-1]
+    n = op.n
+
+    def index(x):
+        D, t_T, i_max, m = x
+        beta, ts = -np.log1p(-I_T) / t_T, R**2 / D
+
+        def faces(t, y):
+            u = np.append(y, -np.expm1(-beta * t))
+            ubar = 0.5 * (u[:-1] + u[1:])
+            base = np.maximum(1.0 - ubar / i_max, 1e-12)
+            return u, base**m, -m * base ** (m - 1) / i_max if m else 0.0 * base
+
+        def rhs(t, y):
+            u, d, _ = faces(t, y)
+            F = c * d * np.diff(u)
+            return (F - np.append(0.0, F[:-1])) / V / ts
+
+        def jac(t, y):
+            u, d, dd = faces(t, y)
+            du = np.diff(u)
+            # ∂F_{j+1/2}/∂u_j and ∂/∂u_{j+1}
+            a = c * (-d + 0.5 * dd * du)
+            b = c * (d + 0.5 * dd * du)
+            main = (a[:n] - np.append(0.0, b[: n - 1])) / V
+            upper = b[: n - 1] / V[:-1]
+            lower = -a[: n - 1] / V[1:]
+            return (np.diag(lower, -1) + np.diag(main) + np.diag(upper, 1)) / ts
+
+        sol = solve_ivp(rhs, (0.0, TIMES[-1]), np.zeros(n), method="BDF", t_eval=TIMES,
+                        rtol=RTOL, atol=ATOL, jac=jac)
+        return w @ np.vstack([sol.y, -np.expm1(-beta * TIMES)])
+
+    def value_and_grad(x, rel=1e-5):
+        loss = lambda x_: np.sum(index(x_) ** 2)  # noqa: E731
+        g = np.empty(4)
+        for i in range(4):
+            h = rel * max(abs(x[i]), 1.0)
+            xp, xm = x.copy(), x.copy()
+            xp[i] += h
+            xm[i] -= h
+            g[i] = (loss(xp) - loss(xm)) / (2 * h)
+        return loss(x), g
+
+    return index, value_and_grad
+
+
+def clogging_index(op, **options):
+    def index(x):
+        D, t_T, i_max, m = x[0], x[1], x[2], x[3]
+        p = cj.Params(i_T=I_T, D=D, t_T=t_T, R=R)
+        law = CloggingDiffusion(i_max, m)
+        return mol_clogging(ExponentialSurface(p.beta), jnp.asarray(TIMES), p.time_scale,
+                            law, op, **options).I_c
+
+    return index
+
+
+def modal_index(op, adjoint):
+    def index(x):
+        p = cj.Params(i_T=I_T, D=x[0], t_T=x[1], R=R)
+        return cj.solve_diffrax(p, jnp.asarray(TIMES), op, adjoint=adjoint).I_c
+
+    return index
+
+
+def _solver(cls, linear="tridiagonal"):
+    from cembond_jax.kinetics._clogging import _TridiagonalColumns
+
+    ls = _TridiagonalColumns() if linear == "tridiagonal" else None
+    rf = diffrax.with_stepsize_controller_tols(optx.Chord)(
+        **({"linear_solver": ls} if ls is not None else {}))
+    return cls(root_finder=rf) if cls is not diffrax.Tsit5 else cls()
+
+
+def grad_fn(index, mode):
+    """jit of (L, ∇L): reverse mode through ``jax.value_and_grad``, or ``jacfwd``."""
+    def loss(x):
+        return jnp.sum(index(x) ** 2)
+
+    if mode == "jacfwd":
+        return jax.jit(lambda x: (loss(x), jax.jacfwd(loss)(x)))
+    return jax.jit(jax.value_and_grad(loss))
+
+
+def options(op, quick):
+    """(label, index function, gradient mode, x) of every option timed."""
+    x4 = jnp.asarray(X0)
+    rows = [
+        ("M7 sensitivities, Kvaerno5, tridiag (default)", clogging_index(op), "grad", x4),
+        ("ForwardMode (jacfwd), Kvaerno5, tridiag",
+         clogging_index(op, gradient="forward"), "jacfwd", x4),
+    ]
+    if quick:
+        return rows
+    rows += [
+        ("M7 sensitivities, error on sens. too", clogging_index(op, error_on="all"), "grad",
+         x4),
+        ("M7 sensitivities, rtol 1e-6", clogging_index(op, rtol=1e-6), "grad", x4),
+        ("M7 sensitivities, Kvaerno4", clogging_index(op, solver=_solver(diffrax.Kvaerno4)),
+         "grad", x4),
+        ("M7 sensitivities, Kvaerno3", clogging_index(op, solver=_solver(diffrax.Kvaerno3)),
+         "grad", x4),
+        ("M7 sensitivities, Kvaerno5, dense LU", clogging_index(op, linear="dense"), "grad",
+         x4),
+        ("ForwardMode (jacfwd), Kvaerno5, dense LU",
+         clogging_index(op, gradient="forward", linear="dense"), "jacfwd", x4),
+        ("RecursiveCheckpoint (grad), Kvaerno5, tridiag",
+         clogging_index(op, gradient="reverse"), "grad", x4),
+        ("Tsit5 explicit, ForwardMode (jacfwd)",
+         clogging_index(op, gradient="forward", solver=diffrax.Tsit5(), max_steps=100000),
+         "jacfwd", x4),
+    ]
+    return rows
+
+
+def constant_rows(op):
+    """The constant-D system: today's modal path and eq. M6 at m = 0, gradient in (D, t_T)."""
+    x2 = jnp.asarray(X0[:2])
+    m0 = clogging_index(op)
+    return [
+        ("const D: modal, ForwardMode (jacfwd)", modal_index(op, "forward"), "jacfwd", x2),
+        ("const D: modal, RecursiveCheckpoint", modal_index(op, "reverse"), "grad", x2),
+        ("const D: M6 m=0, M7 sensitivities",
+         lambda x: m0(jnp.concatenate([x, jnp.asarray([1.5, 0.0])])), "grad", x2),
+    ]
+
+
+def run(n, min_time, quick):
+    op = cj.radial_operator(n)
+    index_scipy, value_and_grad = scipy_value_and_grad(op)
+    best_s, med_s = timings(lambda: value_and_grad(X0), min_time, min_reps=3)
+    _, g_scipy = value_and_grad(X0)
+    I_tight = np.asarray(jax.jit(clogging_index(op, rtol=1e-10, atol=1e-13))(jnp.asarray(X0)))
+    print(f"\nN = {n}: fwd+grad of L = Σ I_c² over {len(TIMES)} times, ms (load "
+          f"{os.getloadavg()[0]:.1f})")
+    head = (f"{'option':<48}{'best':>9}{'median':>9}{'×scipy':>8}{'max|ΔI|':>10}"
+            f"{'grad err':>10}{'compile s':>10}")
+    print(head)
+    print("-" * len(head))
+    dI_s = np.max(np.abs(index_scipy(X0) - I_tight))
+    print(f"{'scipy BDF + central FD (9 solves), 4 params':<48}{best_s:9.2f}{med_s:9.2f}"
+          f"{1.0:8.1f}{dI_s:10.1e}{'':>10}{'':>10}")
+    g_ref = None
+    for label, index, mode, x in options(op, quick) + ([] if quick else constant_rows(op)):
+        fn = grad_fn(index, mode)
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(x))
+        compile_s = time.perf_counter() - t0
+        best, med = timings(lambda fn=fn, x=x: jax.block_until_ready(fn(x)), min_time)
+        g = np.asarray(fn(x)[1])
+        if g_ref is None:
+            g_ref = g
+        if x.shape[0] == 4:
+            dI = np.max(np.abs(np.asarray(jax.jit(index)(x)) - I_tight))
+            err = np.max(np.abs(g - g_ref)) / np.max(np.abs(g_ref))
+            extra = f"{dI:10.1e}{err:10.1e}"
+        else:
+            extra = f"{'':>10}{'':>10}"
+        print(f"{label:<48}{best:9.2f}{med:9.2f}{med_s / med:8.1f}{extra}{compile_s:10.1f}")
+    err_scipy = np.max(np.abs(g_scipy - g_ref)) / np.max(np.abs(g_ref))
+    print(f"(scipy FD gradient vs the default's: rel. err {err_scipy:.1e}; ×scipy: times "
+          "faster than scipy, medians)")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[32], help="grids (default 32)")
+    ap.add_argument("--min-time", type=float, default=0.5,
+                    help="seconds of repeats per option (default 0.5)")
+    ap.add_argument("--quick", action="store_true",
+                    help="only the default, ForwardMode and scipy")
+    args = ap.parse_args()
+    start = time.perf_counter()
+    print(f"cembond_jax {cj.__version__}, jax {jax.__version__}, diffrax "
+          f"{diffrax.__version__}, {os.cpu_count()} CPUs, float64; load average "
+          f"{os.getloadavg()[0]:.1f} (other processes share the CPUs)")
+    for n in args.n:
+        run(n, args.min_time, args.quick)
+    print(f"\ntotal wall time {time.perf_counter() - start:.0f} s, load average "
+          f"{os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()

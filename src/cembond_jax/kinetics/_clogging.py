@@ -1,0 +1,376 @@
+"""Pore clogging: a diffusion law that decreases as crystals fill the pores (docs/model.md
+eqs. K8, M6, M7). Only diffrax solves it: the MOL system is nonlinear.
+
+The law (eq. K8) is Archie's: the effective diffusivity of a porous medium scales as a power
+of its open porosity, and the crystals fill the pores in proportion to the index, so
+
+    D(i) = D₀ (1 − i/i_max)^m,
+
+with ``i_max > 1`` the index at which the pores would close and ``m ≥ 0`` the cementation
+exponent (``m = 0``: the constant-D model of eq. K1).
+
+The system (eq. M6) keeps the conservative finite volumes of eq. M1 and puts the diffusivity
+on the faces, at the mean of the two node values, so the Jacobian is tridiagonal and
+``I = Σ w_j u_j`` still gains exactly the surface flux (eq. M3). It is integrated in hours,
+so that the output times do not depend on any parameter.
+
+Gradients (eq. M7): by default the whole field's Jacobian with respect to every leaf of the
+laws is integrated with the state (forward sensitivities, one tridiagonal factorisation
+shared by the state and every sensitivity), and handed to JAX through a ``custom_jvp``
+whose tangent is a product with that Jacobian: JAX then needs to differentiate nothing
+inside the solver, and the product is linear, so ``jax.grad``, ``jax.jvp`` and ``jacfwd``
+all work.
+
+The surface enters through a :class:`SurfaceClosure` with three methods (``n_unknowns``,
+``nodes``, ``outer_flux``); :class:`DirichletClosure` imposes a :class:`SurfaceLaw` value. A
+flux (Robin) surface is another closure: the surface node becomes an unknown (``n_unknowns
+= N + 1``, ``nodes(t, y) = y``) and ``outer_flux`` returns ``F_{N+1/2} = Bi (1 − u_N)``;
+the Jacobian stays tridiagonal and nothing else changes.
+"""
+
+from __future__ import annotations
+
+import abc
+
+import diffrax
+import equinox as eqx
+import jax.flatten_util
+import lineax as lx
+import numpy as np
+import optimistix as optx
+
+from .._errors import UserError
+from .._jax import jax, jnp
+from .._params import _check
+from ._boundary import SurfaceLaw
+from ._operator import RadialOperator, radial_operator
+from ._solution import KineticsSolution
+
+_FLOOR = 1e-12  # keeps (1 − u/i_max) positive while a Newton iterate overshoots
+
+
+class DiffusionLaw(eqx.Module):
+    """The diffusion-law protocol: ``D(i)/D₀`` as a function of the bond index."""
+
+    @abc.abstractmethod
+    def relative(self, u):
+        """``D(u)/D₀`` (broadcast over ``u``)."""
+
+
+class ConstantDiffusion(DiffusionLaw):
+    """Constant diffusivity (eq. K1): ``D(i) = D₀``; the exact path and eq. M2 solve it."""
+
+    def relative(self, u):
+        return jnp.ones_like(u)
+
+
+class CloggingDiffusion(DiffusionLaw):
+    """Pore clogging (eq. K8, Archie's law): ``D(i) = D₀ (1 − i/i_max)^m``.
+
+    Attributes:
+        i_max: index at which the pores would close (–), > 1 (the index never exceeds 1).
+        m: cementation exponent (–), ≥ 0; 0 is the constant-D model.
+
+    Examples:
+        >>> law = CloggingDiffusion(i_max=2.0, m=1.0)
+        >>> float(law.relative(1.0))
+        0.5
+    """
+
+    i_max: jax.Array | float
+    m: jax.Array | float
+
+    def __check_init__(self):
+        _check("i_max", self.i_max, lo=1.0)
+        _check("m", self.m, lo=0.0, lo_open=False)
+
+    def relative(self, u):
+        return jnp.maximum(1.0 - u / self.i_max, _FLOOR) ** self.m
+
+
+DIFFUSION_LAWS = {"constant": ConstantDiffusion, "clogging": CloggingDiffusion}
+
+
+def diffusion_law(name: str, *args) -> DiffusionLaw:
+    """The registered diffusion law ``name`` built from ``args``; a :class:`UserError`
+    naming the choices otherwise."""
+    if name not in DIFFUSION_LAWS:
+        raise UserError(f"diffusion must be one of {', '.join(DIFFUSION_LAWS)}, got {name!r}")
+    return DIFFUSION_LAWS[name](*args)
+
+
+class SurfaceClosure(eqx.Module):
+    """How the surface closes eq. M6: which nodes are unknowns and what flux enters.
+
+    A Dirichlet law (:class:`DirichletClosure`) fixes the surface node; a flux (Robin) law
+    makes it an unknown with ``n_unknowns = N + 1``, ``nodes(t, y) = y`` and
+    ``outer_flux = Bi (1 − u_N)``. Pass a closure as ``surface`` to :func:`mol_clogging`.
+    """
+
+    @abc.abstractmethod
+    def n_unknowns(self, n: int) -> int:
+        """Number of unknowns for ``n`` cells."""
+
+    @abc.abstractmethod
+    def nodes(self, t, y):
+        """All node values (N + 1,) from the unknowns ``y`` at time ``t`` (h)."""
+
+    @abc.abstractmethod
+    def outer_flux(self, t, u):
+        """``F_{N+1/2}`` into the surface node's half cell, or ``None`` (no equation there)."""
+
+    def jump_times(self):
+        """Times (h) where the forcing jumps, or ``None``."""
+        return None
+
+
+class DirichletClosure(SurfaceClosure):
+    """The surface node takes the value of a :class:`SurfaceLaw` (eqs. K2, K3)."""
+
+    surface: SurfaceLaw
+
+    def n_unknowns(self, n: int) -> int:
+        return n
+
+    def nodes(self, t, y):
+        return jnp.concatenate([y, jnp.atleast_1d(self.surface(t))])
+
+    def outer_flux(self, t, u):
+        return None
+
+    def jump_times(self):
+        return self.surface.jump_times()
+
+
+class _Grid(eqx.Module):
+    """What eq. M6 needs of the operator: face conductances ``ρ_{j+1/2}/h`` and ``V_j``."""
+
+    c: jax.Array
+    V: jax.Array
+
+    @classmethod
+    def of(cls, op: RadialOperator):
+        return cls(0.5 * (op.rho[:-1] + op.rho[1:]) * op.n, 0.5 * op.weights)
+
+
+def _rhs(t, y, model, grid: _Grid):
+    """Eq. M6 in hours: ``V_j du_j/dt = (F_{j+1/2} − F_{j−1/2}) D₀/R²``, ``F_{−1/2} = 0``."""
+    closure, diffusion, time_scale = model
+    u = closure.nodes(t, y)
+    F = grid.c * diffusion.relative(0.5 * (u[:-1] + u[1:])) * jnp.diff(u)
+    outer = closure.outer_flux(t, u)
+    F_out = F if outer is None else jnp.append(F, outer)
+    F_in = jnp.concatenate([jnp.zeros(1), F_out[:-1]])
+    return (F_out - F_in) / grid.V[: y.shape[0]] / time_scale
+
+
+def surface_flux(t, y, model, op: RadialOperator):
+    """``2 F_{N−1/2}``: the rate at which ``I = Σ w_j u_j`` of the unknowns grows (eq. M3),
+    per unit dimensionless time."""
+    closure, diffusion, _ = model
+    u = closure.nodes(t, y)
+    c = _Grid.of(op).c[-1]
+    return 2.0 * c * diffusion.relative(0.5 * (u[-2] + u[-1])) * (u[-1] - u[-2])
+
+
+class _TridiagonalColumns(lx.AbstractLinearSolver):
+    """Tridiagonal solve of the stage systems of eq. M6 (and M7) for an untagged Jacobian.
+
+    diffrax hands the root finder the Jacobian of ``Y ↦ Y − γh f(Y)`` with ``Y`` of shape
+    (n, q): the state in column 0, the sensitivities in the others. The state column's block
+    is tridiagonal (three products with comb vectors recover it); every sensitivity column
+    has the same block, and the coupling of the sensitivities to the state is left out, as
+    a chord iteration may (it converges to the same root).
+    """
+
+    def init(self, operator, options):
+        shape = operator.in_structure().shape
+        n = shape[0]
+        j = np.arange(n)
+        cols = []
+        for k in range(3):
+            comb = np.zeros(shape)
+            comb[:, 0] = j % 3 == k
+            cols.append(operator.mv(jnp.asarray(comb))[:, 0])
+        cols = jnp.stack(cols)  # cols[k, i] = Σ_{j ≡ k} T[i, j]
+        diag = cols[j % 3, j]
+        lower = cols[(j[1:] - 1) % 3, j[1:]]  # T[i, i − 1], i = 1..n−1
+        upper = cols[(j[:-1] + 1) % 3, j[:-1]]  # T[i, i + 1], i = 0..n−2
+        return diag, lower, upper
+
+    def compute(self, state, vector, options):
+        diag, lower, upper = state
+        x = jax.lax.linalg.tridiagonal_solve(
+            jnp.append(0.0, lower), diag, jnp.append(upper, 0.0), vector
+        )
+        return x, lx.RESULTS.successful, {}
+
+    def transpose(self, state, options):
+        diag, lower, upper = state
+        return (diag, upper, lower), options
+
+    def conj(self, state, options):
+        return state, options
+
+    def assume_full_rank(self):
+        return True
+
+
+def default_solver(linear: str = "tridiagonal"):
+    """Kvaerno5 with a chord root finder and the stage solve ``linear``
+    (``"tridiagonal"`` or ``"dense"``: LU)."""
+    if linear == "tridiagonal":
+        linear_solver = _TridiagonalColumns()
+    elif linear == "dense":
+        linear_solver = lx.AutoLinearSolver(well_posed=None)
+    else:
+        raise UserError(f"linear solve must be 'tridiagonal' or 'dense', got {linear!r}")
+    # optimistix's Chord, not diffrax's VeryChord: on the nonlinear system VeryChord's
+    # divergence test rejects half of the steps (977 steps against 99 at N = 32, m = 2).
+    root_finder = diffrax.with_stepsize_controller_tols(optx.Chord)(linear_solver=linear_solver)
+    return diffrax.Kvaerno5(root_finder=root_finder)
+
+
+def _floats(tree):
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), tree)
+
+
+def _integrate(model, t, op, sensitivities, cfg):
+    """Integrate eq. M6 (with ``sensitivities``, eq. M7 too).
+
+    Returns the nodal field (T, N + 1) and, with ``sensitivities``, its Jacobian
+    (T, N + 1, p) w.r.t. the leaves of ``model`` raveled by ``ravel_pytree`` (else ``None``).
+    """
+    grid = _Grid.of(op)
+    theta, unravel = jax.flatten_util.ravel_pytree(model)
+    p = theta.shape[0] if sensitivities else 0
+    n_y = model[0].n_unknowns(op.n)
+    basis = jnp.eye(p)
+
+    def with_tangents(fn, y, th, S):
+        """``fn(y, th)`` and its derivative along (S[:, k], e_k) for every parameter k."""
+        if not sensitivities:
+            return fn(y, th), None
+        out, lin = jax.linearize(fn, y, th)
+        return out, jax.vmap(lin, in_axes=(1, 0), out_axes=-1)(S, basis)
+
+    def vector_field(t_, Y, th):
+        fy, dS = with_tangents(lambda y, th_: _rhs(t_, y, unravel(th_), grid), Y[:, 0], th,
+                               Y[:, 1:])
+        return fy[:, None] if dS is None else jnp.concatenate([fy[:, None], dS], axis=1)
+
+    def nodal(t_, Y):
+        return with_tangents(lambda y, th_: unravel(th_)[0].nodes(t_, y), Y[:, 0], theta,
+                             Y[:, 1:])
+
+    controller = diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol, norm=cfg.norm)
+    jumps = model[0].jump_times()
+    if jumps is not None:
+        controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
+    t1 = t[-1]
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(vector_field),
+        cfg.solver,
+        t0=0.0,
+        t1=t1,
+        dt0=jnp.clip(0.1 * t1, 1e-12, 1e-4 * model[2]),
+        y0=jnp.zeros((n_y, 1 + p)),
+        args=theta,
+        saveat=diffrax.SaveAt(ts=t),
+        stepsize_controller=controller,
+        adjoint=cfg.adjoint,
+        max_steps=cfg.max_steps,
+        throw=False,
+    )
+    ok = sol.result == diffrax.RESULTS.successful
+    u, J = jax.vmap(nodal)(t, sol.ys)
+    u = jnp.where(ok, u, jnp.nan)
+    return u, (None if J is None else jnp.where(ok, J, jnp.nan))
+
+
+def _state_norm(Y):
+    """RMS of the state column only: the sensitivities ride on the state's steps."""
+    return jnp.sqrt(jnp.mean(Y[:, 0] ** 2))
+
+
+class _Config(eqx.Module):
+    rtol: float
+    atol: float
+    max_steps: int
+    solver: diffrax.AbstractSolver
+    adjoint: diffrax.AbstractAdjoint
+    norm: object
+
+
+_ADJOINTS = {"sensitivity": diffrax.ForwardMode, "forward": diffrax.ForwardMode,
+             "reverse": diffrax.RecursiveCheckpointAdjoint}
+
+
+def mol_clogging(
+    surface: SurfaceLaw | SurfaceClosure,
+    t_h,
+    time_scale,
+    diffusion: DiffusionLaw,
+    op: RadialOperator | None = None,
+    *,
+    rtol: float = 1e-7,
+    atol: float = 1e-10,
+    max_steps: int = 16384,
+    gradient: str = "sensitivity",
+    linear: str = "tridiagonal",
+    error_on: str = "state",
+    solver=None,
+) -> KineticsSolution:
+    """Integrate the nonlinear MOL system of a diffusion law (eq. M6) with diffrax.
+
+    Args:
+        surface: the surface law (a :class:`SurfaceLaw` called with hours, imposed as the
+            surface value), or a :class:`SurfaceClosure` (the hook for a flux law).
+        t_h: output times (T,) in hours, ascending, ≥ 0.
+        time_scale: ``R²/D₀`` in hours.
+        diffusion: the law ``D(i)/D₀`` (:class:`CloggingDiffusion`, eq. K8).
+        op: the MOL operator (default 64 cells); only its grid is used.
+        rtol, atol: tolerances of the PID step-size controller.
+        max_steps: step budget; exceeding it marks the solution as failed.
+        gradient: ``"sensitivity"`` (forward sensitivities integrated with the state, eq.
+            M7, behind a ``custom_jvp``: the fast default), ``"forward"`` (diffrax
+            ``ForwardMode``) or ``"reverse"`` (``RecursiveCheckpointAdjoint``): how JAX
+            differentiates the solve.
+        linear: stage solve, ``"tridiagonal"`` (O(N)) or ``"dense"`` (LU).
+        error_on: ``"state"`` (step control on the state only) or ``"all"`` (on the
+            sensitivities too); ``"sensitivity"`` gradients only.
+        solver: a diffrax solver (default Kvaerno5 with the ``linear`` stage solve).
+
+    Returns:
+        A :class:`KineticsSolution` with dimensionless radii ``r = ρ``; ``ok`` is ``False``
+        and the outputs NaN when the solve failed.
+    """
+    op = radial_operator() if op is None else op
+    if gradient not in _ADJOINTS:
+        raise UserError(f"gradient must be one of {', '.join(_ADJOINTS)}, got {gradient!r}")
+    if error_on not in ("state", "all"):
+        raise UserError(f"error_on must be 'state' or 'all', got {error_on!r}")
+    t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
+    cfg = _Config(rtol, atol, max_steps, default_solver(linear) if solver is None else solver,
+                  _ADJOINTS[gradient](),
+                  _state_norm if error_on == "state" else optx.rms_norm)
+    closure = surface if isinstance(surface, SurfaceClosure) else DirichletClosure(surface)
+    model = _floats((closure, diffusion, time_scale))
+
+    if gradient == "sensitivity":
+
+        @jax.custom_jvp
+        def solve(model):
+            return _integrate(model, t, op, False, cfg)[0]
+
+        @solve.defjvp
+        def _solve_jvp(primals, tangents):
+            field, J = _integrate(primals[0], t, op, True, cfg)
+            d_theta = jax.flatten_util.ravel_pytree(tangents[0])[0]
+            return field, J @ d_theta
+
+        field = solve(model)
+    else:
+        field = _integrate(model, t, op, False, cfg)[0]
+    ok = jnp.all(jnp.isfinite(field))
+    return KineticsSolution(t=t, I_c=field @ op.weights, field=field, r=op.rho, ok=ok)
