@@ -11,8 +11,9 @@ eq. K8 (i_max = 1.5, m = 2): I_c at 13 times in 0.25–24 h, and the gradient of
 * diffrax on eq. M6 (``kinetics.mol_clogging``): the gradient by forward sensitivities
   integrated with the state (eq. M7, the default), by ForwardMode or by
   RecursiveCheckpointAdjoint through the solver; Kvaerno5/4/3 with a chord root finder;
-  tridiagonal or dense (LU) stage solves; rtol 1e-7 (default) or 1e-6; an explicit solver
-  (Tsit5) for the record;
+  tridiagonal or dense (LU) stage solves (LU only for ForwardMode: on the augmented
+  state of M7 it factorises an N(1 + p) matrix and took 2.4 s); tolerances (rtol, atol)
+  (1e-7, 1e-10) (default), (1e-7, 1e-8), (1e-6, 1e-8); an explicit solver (Tsit5);
 * the constant-D system (m = 0) for comparison: ``solve_diffrax`` (modal basis, eq. M5) in
   forward and reverse mode, and eq. M6 with ``ConstantDiffusion``-equivalent m = 0.
 
@@ -165,13 +166,13 @@ def options(op, quick):
     rows += [
         ("M7 sensitivities, error on sens. too", clogging_index(op, error_on="all"), "grad",
          x4),
-        ("M7 sensitivities, rtol 1e-6", clogging_index(op, rtol=1e-6), "grad", x4),
+        ("M7 sensitivities, atol 1e-8", clogging_index(op, atol=1e-8), "grad", x4),
+        ("M7 sensitivities, rtol 1e-6, atol 1e-8", clogging_index(op, rtol=1e-6, atol=1e-8),
+         "grad", x4),
         ("M7 sensitivities, Kvaerno4", clogging_index(op, solver=_solver(diffrax.Kvaerno4)),
          "grad", x4),
         ("M7 sensitivities, Kvaerno3", clogging_index(op, solver=_solver(diffrax.Kvaerno3)),
          "grad", x4),
-        ("M7 sensitivities, Kvaerno5, dense LU", clogging_index(op, linear="dense"), "grad",
-         x4),
         ("ForwardMode (jacfwd), Kvaerno5, dense LU",
          clogging_index(op, gradient="forward", linear="dense"), "jacfwd", x4),
         ("RecursiveCheckpoint (grad), Kvaerno5, tridiag",

@@ -35,6 +35,7 @@ SLOW = [
      ["--skip-emcee", "--out", "{out}/bc", "--extra", "--warmup 5 --draws 5 --chains 1"],
      "bc/summary.csv"),
     ("benchmarks/bench_forward.py", ["--min-time", "0.001"], None),
+    ("benchmarks/bench_diffrax.py", ["--quick", "--min-time", "0.001"], None),
     ("benchmarks/bench_mainjob.py", ["--json", "{out}/mj.json", "--", "--chains", "1",
                                      "--warmup", "5", "--draws", "5", "--no-figures"],
      "mj.json"),

@@ -255,9 +255,14 @@ def _integrate(model, t, op, sensitivities, cfg):
         return out, jax.vmap(lin, in_axes=(1, 0), out_axes=-1)(S, basis)
 
     def vector_field(t_, Y, th):
-        fy, dS = with_tangents(lambda y, th_: _rhs(t_, y, unravel(th_), grid), Y[:, 0], th,
-                               Y[:, 1:])
-        return fy[:, None] if dS is None else jnp.concatenate([fy[:, None], dS], axis=1)
+        f = lambda y, th_: _rhs(t_, y, unravel(th_), grid)  # noqa: E731
+        fy = f(Y[:, 0], th)
+        if not sensitivities:
+            return fy[:, None]
+        # The chord iteration ignores ∂(JS)/∂u anyway: cut it, so that the stage Jacobian
+        # diffrax linearises needs no second derivatives (1.4× faster at N = 32).
+        _, dS = with_tangents(f, jax.lax.stop_gradient(Y[:, 0]), th, Y[:, 1:])
+        return jnp.concatenate([fy[:, None], dS], axis=1)
 
     def nodal(t_, Y):
         return with_tangents(lambda y, th_: unravel(th_)[0].nodes(t_, y), Y[:, 0], theta,

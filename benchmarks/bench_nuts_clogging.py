@@ -1,0 +1,108 @@
+"""NUTS on the pore-clogging law (eq. K8) on the bundled campaign: how long would it take?
+
+A standalone NumPyro model of the campaign's I_c(t) table (the calibration's own model is
+not used: it has no diffusion-law sites yet): shared ``i_T``, ``i_max`` (> 1) and ``m``,
+per-series ``D₀`` and ``t_T``, Normal likelihood with the table's standard errors. The
+forward model is ``kinetics.mol_clogging`` (eq. M6, gradients by eq. M7) vmapped over the
+six series at N = 32 cells (the calibration's default grid).
+
+It runs one chain with small settings, counts the gradient evaluations (leapfrog steps) and
+their mean cost, and prints the projection to the CLI defaults (4 chains × (1000 warmup +
+1000 draws), chains one after another as the diffrax path runs them) from the measured
+steps per iteration: a projection, not a measurement of the full run.
+
+Run: ``python benchmarks/bench_nuts_clogging.py [--warmup 50 --draws 50]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+from numpyro.infer import MCMC, NUTS
+
+import cembond_jax as cj
+from cembond_jax.data import load_reference
+from cembond_jax.kinetics import CloggingDiffusion, ExponentialSurface, mol_clogging
+
+jax.config.update("jax_enable_x64", True)
+
+
+def campaign():
+    ref = load_reference()
+    ic = ref.ic
+    names = tuple(dict.fromkeys(ic.series))
+    times = np.unique(ic.t_h)
+    s_idx = np.array([names.index(s) for s in ic.series])
+    t_idx = np.searchsorted(times, ic.t_h)
+    return names, times, s_idx, t_idx, np.asarray(ic.I_c), np.asarray(ic.I_c_sd), \
+        float(ref.metadata["R_mm"])
+
+
+def model(times, s_idx, t_idx, obs, sd, R, n_series, op):
+    i_T = numpyro.sample("i_T", dist.Uniform(0.5, 0.99))
+    i_max = 1.0 + numpyro.sample("i_max_minus_1", dist.LogNormal(0.0, 1.0))
+    m = numpyro.sample("m", dist.HalfNormal(2.0))
+    with numpyro.plate("series", n_series):
+        D = numpyro.sample("D", dist.LogNormal(jnp.log(25.0), 0.7))
+        t_T = numpyro.sample("t_T", dist.LogNormal(jnp.log(8.0), 0.7))
+
+    def one(D_s, tT_s):
+        p = cj.Params(i_T=i_T, D=D_s, t_T=tT_s, R=R)
+        return mol_clogging(ExponentialSurface(p.beta), times, p.time_scale,
+                            CloggingDiffusion(i_max, m), op).I_c
+
+    I_c = jax.vmap(one)(D, t_T)
+    numpyro.sample("obs", dist.Normal(I_c[s_idx, t_idx], sd), obs=obs)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--warmup", type=int, default=50)
+    ap.add_argument("--draws", type=int, default=50)
+    ap.add_argument("--n-nodes", type=int, default=32)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    names, times, s_idx, t_idx, obs, sd, R = campaign()
+    op = cj.radial_operator(args.n_nodes)
+    print(f"{len(names)} series, {len(obs)} I_c rows, {len(times)} times; N = {op.n}; "
+          f"load average {os.getloadavg()[0]:.1f}")
+    kernel = NUTS(model, init_strategy=numpyro.infer.init_to_median(num_samples=15))
+    mcmc = MCMC(kernel, num_warmup=args.warmup, num_samples=args.draws, num_chains=1,
+                progress_bar=False)
+    margs = (jnp.asarray(times), s_idx, t_idx, jnp.asarray(obs), jnp.asarray(sd), R,
+             len(names), op)
+    t0 = time.perf_counter()
+    mcmc.warmup(jax.random.PRNGKey(args.seed), *margs, collect_warmup=True,
+                extra_fields=("num_steps", "diverging"))
+    warm = mcmc.get_extra_fields()
+    t1 = time.perf_counter()
+    mcmc.run(mcmc.post_warmup_state.rng_key, *margs, extra_fields=("num_steps", "diverging"))
+    t2 = time.perf_counter()
+    draws = mcmc.get_extra_fields()
+    steps_w, steps_d = int(np.sum(warm["num_steps"])), int(np.sum(draws["num_steps"]))
+    # The first call compiles: time the draws phase (compiled) per leapfrog step.
+    per_step = (t2 - t1) / max(steps_d, 1)
+    print(f"warmup {args.warmup} it: {t1 - t0:.1f} s (compile included), {steps_w} steps; "
+          f"draws {args.draws} it: {t2 - t1:.1f} s, {steps_d} steps, "
+          f"{int(np.sum(draws['diverging']))} divergent")
+    print(f"cost per gradient evaluation (6 series): {1e3 * per_step:.1f} ms; "
+          f"mean steps per iteration: warmup {steps_w / args.warmup:.1f}, draws "
+          f"{steps_d / args.draws:.1f}")
+    s = mcmc.get_samples()
+    print("posterior means: " + ", ".join(
+        f"{k}={np.round(np.asarray(v).mean(0), 3).tolist()}" for k, v in s.items()))
+    per_chain = 1000 * (steps_w / args.warmup + steps_d / args.draws) * per_step
+    print(f"projection to the CLI defaults (4 chains × (1000 + 1000), one after another): "
+          f"{4 * per_chain / 60:.0f} min (per chain {per_chain / 60:.1f} min); load average "
+          f"{os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()
