@@ -11,7 +11,8 @@ their mean cost, and prints the projection to the CLI defaults (4 chains × (100
 1000 draws), chains one after another as the diffrax path runs them) from the measured
 steps per iteration: a projection, not a measurement of the full run.
 
-Run: ``python benchmarks/bench_nuts_clogging.py [--warmup 50 --draws 50]``.
+Run: ``python benchmarks/bench_nuts_clogging.py [--warmup 50 --draws 50]
+[--max-tree-depth 10]``; it starts at the generator's values.
 """
 
 from __future__ import annotations
@@ -68,21 +69,42 @@ def main():
     ap.add_argument("--draws", type=int, default=50)
     ap.add_argument("--n-nodes", type=int, default=32)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max-tree-depth", type=int, default=10)
     args = ap.parse_args()
     names, times, s_idx, t_idx, obs, sd, R = campaign()
     op = cj.radial_operator(args.n_nodes)
     print(f"{len(names)} series, {len(obs)} I_c rows, {len(times)} times; N = {op.n}; "
           f"load average {os.getloadavg()[0]:.1f}")
-    kernel = NUTS(model, init_strategy=numpyro.infer.init_to_median(num_samples=15))
-    mcmc = MCMC(kernel, num_warmup=args.warmup, num_samples=args.draws, num_chains=1,
-                progress_bar=False)
     margs = (jnp.asarray(times), s_idx, t_idx, jnp.asarray(obs), jnp.asarray(sd), R,
              len(names), op)
+    # Start at the generator's values (the data were made with constant D: m near 0).
+    gen = load_reference().metadata["generator"]
+    start = {"i_T": gen["i_T"], "i_max_minus_1": 0.5, "m": 0.1,
+             "D": jnp.asarray([gen["series"][s]["D_mm2_h"] for s in names]),
+             "t_T": jnp.asarray([gen["series"][s]["t_T_h"] for s in names])}
+    # One gradient of the potential, compiled, timed alone: the unit of NUTS's cost.
+    pe = numpyro.infer.util.potential_energy
+    unc = numpyro.infer.util.unconstrain_fn(model, margs, {}, start)
+    grad = jax.jit(jax.value_and_grad(lambda u: pe(model, margs, {}, u)))
+    jax.block_until_ready(grad(unc))
+    reps = []
+    for _ in range(10):
+        t0 = time.perf_counter()
+        jax.block_until_ready(grad(unc))
+        reps.append(time.perf_counter() - t0)
+    print(f"one potential gradient (6 series, vmapped): best {1e3 * min(reps):.1f} ms, "
+          f"median {1e3 * float(np.median(reps)):.1f} ms", flush=True)
+    kernel = NUTS(model, init_strategy=numpyro.infer.init_to_value(values=start),
+                  max_tree_depth=args.max_tree_depth)
+    mcmc = MCMC(kernel, num_warmup=args.warmup, num_samples=args.draws, num_chains=1,
+                progress_bar=False)
     t0 = time.perf_counter()
     mcmc.warmup(jax.random.PRNGKey(args.seed), *margs, collect_warmup=True,
                 extra_fields=("num_steps", "diverging"))
     warm = mcmc.get_extra_fields()
     t1 = time.perf_counter()
+    print(f"warmup done: {t1 - t0:.1f} s (compile included), "
+          f"{int(np.sum(warm['num_steps']))} steps", flush=True)
     mcmc.run(mcmc.post_warmup_state.rng_key, *margs, extra_fields=("num_steps", "diverging"))
     t2 = time.perf_counter()
     draws = mcmc.get_extra_fields()

@@ -11,6 +11,7 @@ import pytest
 MODULES = [
     "cembond_jax._params",
     "cembond_jax._simulate",
+    "cembond_jax.kinetics._clogging",
     "cembond_jax.kinetics._exact",
     "cembond_jax.physics._upscaling",
 ]
