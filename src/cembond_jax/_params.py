@@ -43,7 +43,9 @@ class Params(eqx.Module):
     Attributes:
         i_T: bond crystallization index at which a bond turns solid, in (0, 1) (–).
         D: effective diffusion coefficient of the crystallization index (mm²/h).
-        t_T: time at which the surface bonds reach ``i_T`` (h).
+        t_T: time at which the surface bonds reach ``i_T`` (h), the paper's law (eq. K2);
+            ``None`` (the default) for the flux law (eq. K8), whose onset follows from the
+            model.
         k: bond strength ratio ``f_S / f_L`` (–), ≥ 1. Calibrated values are an *effective*
             macroscopic ratio (physics-notes §2.4): they absorb the rolling strength of
             solid bonds.
@@ -60,20 +62,24 @@ class Params(eqx.Module):
 
     i_T: jax.Array | float
     D: jax.Array | float
-    t_T: jax.Array | float
+    t_T: jax.Array | float | None = None
     k: jax.Array | float = 7.0
     R: jax.Array | float = 12.5
 
     def __check_init__(self):
         _check("i_T", self.i_T, lo=0.0, hi=1.0)
         _check("D", self.D, lo=0.0, unit="mm^2/h")
-        _check("t_T", self.t_T, lo=0.0, unit="h")
+        if self.t_T is not None:
+            _check("t_T", self.t_T, lo=0.0, unit="h")
         _check("k", self.k, lo=1.0, lo_open=False)
         _check("R", self.R, lo=0.0, unit="mm")
 
     @property
     def beta(self) -> jax.Array:
         """Surface rate ``β = −ln(1 − i_T)/t_T`` (1/h), eq. K2."""
+        if self.t_T is None:
+            raise UserError("the paper's surface law needs t_T (Params(..., t_T=...)); "
+                            "only the flux law (FluxSurface) goes without")
         return -jnp.log1p(-jnp.asarray(self.i_T)) / self.t_T
 
     @property

@@ -7,7 +7,13 @@ import equinox as eqx
 from ._errors import UserError
 from ._jax import jax, jnp
 from ._params import Params
-from .kinetics import SurfaceLaw, front_position, kinetics_solver, radial_operator
+from .kinetics import (
+    FluxSurface,
+    SurfaceLaw,
+    front_position,
+    kinetics_solver,
+    radial_operator,
+)
 from .strength import DEFAULT_SMOOTHING, strength_law
 
 
@@ -22,6 +28,8 @@ class Simulation(eqx.Module):
         field: bond index at the nodes (T, N + 1).
         r: node radii (N + 1,) in mm.
         ok: ``False`` when the solver failed (outputs are then NaN).
+        t_onset: the flux law's onset time (h), when the surface reaches ``i_T`` (eq. K10);
+            ``None`` for a prescribed surface (where it is ``params.t_T``).
     """
 
     t: jax.Array
@@ -31,6 +39,7 @@ class Simulation(eqx.Module):
     field: jax.Array
     r: jax.Array
     ok: jax.Array
+    t_onset: jax.Array | None = None
 
 
 def simulate(
@@ -56,7 +65,9 @@ def simulate(
             field average, eq. S1) or ``"front"`` (paper's eq. S2).
         smoothing: Heaviside width ε (eq. B2); 0 is sharp. Used by ``law="field"``.
         surface: a :class:`~cembond_jax.kinetics.SurfaceLaw` in hours (default: the paper's
-            law, eq. K2).
+            law, eq. K2), or a :class:`~cembond_jax.kinetics.FluxSurface` (the flux/Robin
+            law, eq. K8; ``params`` then have no ``t_T``: the front law's onset index is
+            the model's own, eq. K10).
         **solver_options: passed to :func:`solve_diffrax` (``rtol``, ``atol``, ``adjoint``…).
 
     Examples:
@@ -71,6 +82,14 @@ def simulate(
         raise UserError(f"solver options {', '.join(solver_options)} need solver='diffrax'")
     op = radial_operator() if n_nodes is None else radial_operator(n_nodes)
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
+    if isinstance(surface, FluxSurface):
+        # The onset index I_c(t_T) is an output of the solve (eq. K10).
+        sol = solve(params, t, op, surface=surface, **solver_options)
+        sim = _observables(params, t, op, sol.field, sol.ok, strength, sol.I_onset, smoothing)
+        return eqx.tree_at(lambda x: x.t_onset, sim, sol.t_onset, is_leaf=lambda x: x is None)
+    if params.t_T is None and (surface is None or strength.needs_onset):
+        raise UserError("the paper's surface law (and the front law on a prescribed "
+                        "surface) needs t_T; pass surface=FluxSurface(h) for the flux law")
     if strength.needs_onset:
         # I_T = I_c(t_T) is needed as well: solve at t_T together with the outputs.
         t_all = jnp.sort(jnp.concatenate([t, jnp.atleast_1d(params.t_T)]))
@@ -84,6 +103,11 @@ def simulate(
         field = jax.vmap(lambda x: jnp.interp(t, sol.t, x), in_axes=1, out_axes=1)(sol.field)
     else:
         I_T, field = None, sol.field
+    return _observables(params, t, op, field, sol.ok, strength, I_T, smoothing)
+
+
+def _observables(params, t, op, field, ok, strength, I_T, smoothing) -> Simulation:
+    """``I_c`` (eq. M3), the front (eq. S5) and the strength law on the nodal ``field``."""
     I_c = field @ op.weights
     rho_T = front_position(field, op.rho, params.i_T)
     ratio = strength.ratio(field, op.weights, op.rho, params.i_T, params.k, I_T=I_T,
@@ -95,5 +119,5 @@ def simulate(
         r_T=rho_T * params.R,
         field=field,
         r=op.rho * params.R,
-        ok=sol.ok,
+        ok=ok,
     )

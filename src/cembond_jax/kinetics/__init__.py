@@ -14,6 +14,13 @@ from ._exact import exact_index as exact_index
 from ._exact import modal_states as modal_states
 from ._exact import mol_field as mol_field
 from ._exact import solve_exact as solve_exact
+from ._flux import FluxSurface as FluxSurface
+from ._flux import RobinModes as RobinModes
+from ._flux import robin_field as robin_field
+from ._flux import robin_modes as robin_modes
+from ._flux import robin_onset as robin_onset
+from ._flux import solve_flux_exact as solve_flux_exact
+from ._flux_diffrax import solve_flux_diffrax as solve_flux_diffrax
 from ._operator import DEFAULT_N as DEFAULT_N
 from ._operator import RadialOperator as RadialOperator
 from ._operator import radial_operator as radial_operator
@@ -21,6 +28,8 @@ from ._registry import SOLVERS as SOLVERS
 from ._registry import kinetics_solver as kinetics_solver
 from ._series import bessel_roots as bessel_roots
 from ._series import product_field as product_field
+from ._series import robin_roots as robin_roots
+from ._series import robin_series as robin_series
 from ._series import product_index as product_index
 from ._series import series_field as series_field
 from ._series import series_index as series_index

@@ -74,8 +74,15 @@ def solve_diffrax(
 
     ``params`` give the time scale ``R²/D`` and the default surface law (the paper's,
     :class:`ExponentialSurface` with ``params.beta``); ``options`` are those of
-    :func:`mol_diffrax`, which does the work.
+    :func:`mol_diffrax`, which does the work. A :class:`FluxSurface` (eq. M6) goes to
+    ``solve_flux_diffrax`` instead.
     """
+    from ._flux import FluxSurface
+
+    if isinstance(surface, FluxSurface):  # the Robin system: its own vector field
+        from ._flux_diffrax import solve_flux_diffrax
+
+        return solve_flux_diffrax(params, t_h, op, surface, **options)
     surface = ExponentialSurface(params.beta) if surface is None else surface
     sol = mol_diffrax(surface, t_h, params.time_scale, op, **options)
     return KineticsSolution(t=sol.t, I_c=sol.I_c, field=sol.field, r=sol.r * params.R, ok=sol.ok)

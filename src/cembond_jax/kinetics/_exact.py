@@ -23,6 +23,7 @@ import equinox as eqx
 from .._jax import jax, jnp
 from .._params import Params
 from ._boundary import ExponentialSurface, PaperSurface, SurfaceLaw
+from ._flux import FluxSurface, solve_flux_exact
 from ._operator import RadialOperator, radial_operator
 from ._solution import KineticsSolution
 
@@ -167,7 +168,7 @@ def solve_exact(
         t_h: output times (T,) in hours, ≥ 0.
         op: the MOL operator (default: :func:`radial_operator` with 64 cells).
         surface: a :class:`SurfaceLaw` in hours (default: the paper's law with
-            ``params.beta``, eq. K2).
+            ``params.beta``, eq. K2), or a :class:`FluxSurface` (eqs. E3–E4).
 
     Returns:
         A :class:`KineticsSolution`; ``ok`` is always ``True``.
@@ -178,6 +179,8 @@ def solve_exact(
         >>> [round(float(x), 3) for x in sol.I_c]
         [0.0, 0.853]
     """
+    if isinstance(surface, FluxSurface):
+        return solve_flux_exact(params, t_h, op, surface)
     op = radial_operator() if op is None else op
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
     field = exact_field(params, t, op, surface)

@@ -76,3 +76,46 @@ def product_field(params: Params, t_h, r_mm, n_terms: int = 4000) -> jax.Array:
     s = params.s(jnp.atleast_1d(jnp.asarray(t_h, dtype=float)))
     g = ExponentialSurface(params.b)(s)
     return g[:, None] * (1.0 - jnp.exp(-(j**2) * s[:, None]) @ coef.T)
+
+
+# --------------------------------------------------------------- the flux (Robin) law
+
+
+def robin_roots(biot: float, n_terms: int) -> np.ndarray:
+    """First ``n_terms`` positive roots of ``β J₁(β) = Bi J₀(β)`` (eq. C5; Crank §5.3).
+
+    The n-th root lies between the (n−1)-th root of ``J₁`` (0 for n = 1) and the n-th root
+    of ``J₀``; found by bisection on ``β J₁(β) − Bi J₀(β)``, which changes sign there.
+    """
+    lo = np.concatenate([[0.0], sp.jn_zeros(1, n_terms - 1)]) if n_terms > 1 else np.zeros(1)
+    hi = sp.jn_zeros(0, n_terms)
+
+    def f(b):
+        return b * sp.j1(b) - biot * sp.j0(b)
+
+    f_lo = f(lo)
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        same = np.sign(f(mid)) == np.sign(f_lo)
+        lo, hi = np.where(same, mid, lo), np.where(same, hi, mid)
+    return 0.5 * (lo + hi)
+
+
+def robin_series(biot: float, s, rho, n_terms: int = 4000):
+    """Continuum solution of the flux law from ``u = 0`` (eqs. C5–C6; Crank eqs. 5.49–5.51).
+
+    ``u(ρ, s) = 1 − Σ_n 2 Bi J₀(β_n ρ)/((β_n² + Bi²) J₀(β_n)) e^{−β_n² s}`` and
+    ``I(s) = 1 − Σ_n 4 Bi²/(β_n² (β_n² + Bi²)) e^{−β_n² s}``. NumPy/SciPy throughout (the
+    independent reference of the MOL); ``biot``, ``s`` and ``rho`` concrete.
+
+    Returns:
+        ``(field (T, len(rho)), I (T,))``.
+    """
+    beta = robin_roots(float(biot), n_terms)
+    s = np.atleast_1d(np.asarray(s, dtype=float))
+    rho = np.atleast_1d(np.asarray(rho, dtype=float))
+    decay = np.exp(-np.outer(s, beta**2))
+    coef = 2.0 * biot / ((beta**2 + biot**2) * sp.j0(beta))
+    field = 1.0 - decay @ (coef * sp.j0(np.outer(rho, beta))).T
+    index = 1.0 - decay @ (4.0 * biot**2 / (beta**2 * (beta**2 + biot**2)))
+    return field, index

@@ -16,6 +16,9 @@ class KineticsSolution(eqx.Module):
         field: bond index ``i_c`` at the nodes (T, N + 1); the last column is the surface.
         r: node radii (N + 1,) in mm.
         ok: ``True`` when the solve succeeded (always for the exact propagator).
+        t_onset: for a law whose onset is an output of the solve (the flux law, eq. K10),
+            the time (h) at which the surface reaches ``i_T``; ``None`` otherwise.
+        I_onset: the index ``I_c`` at that time, ``None`` otherwise.
     """
 
     t: jax.Array
@@ -23,6 +26,8 @@ class KineticsSolution(eqx.Module):
     field: jax.Array
     r: jax.Array
     ok: jax.Array
+    t_onset: jax.Array | None = None
+    I_onset: jax.Array | None = None
 
     def front_radius(self, i_T) -> jax.Array:
         """Front radius ``r_T(t)`` in mm where ``i_c = i_T`` (R before onset, 0 after)."""

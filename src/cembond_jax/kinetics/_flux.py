@@ -1,0 +1,161 @@
+"""The flux (Robin) surface law: its MOL system and exact propagator (docs/model.md §2–§4).
+
+The surface exchanges with the drying air instead of following a prescribed history:
+
+    D ∂i/∂r (R, t) = h (1 − i(R, t)),   Bi = hR/D,   ∂u/∂ρ = Bi (1 − u) at ρ = 1   (K8, K9)
+
+so the surface value ``g(s) = u(1, s)`` is an output of the solve, and the onset time ``t_T``
+(the surface reaches ``i_T``) follows from the model (eq. K10).
+
+In the finite volumes of eq. M1 the surface node becomes an unknown whose outer face carries
+the Robin flux (eq. M6), ``V_N du_N/ds = Bi (1 − u_N) − F_{N−1/2}``, so that
+``dI/ds = 2 Bi (1 − u_N)`` holds exactly for ``I = Σ w_j u_j`` (eq. M3). The system
+``M du/ds = K_Bi u + Bi e_N`` has a constant input and the steady state ``u = 1``; through
+the symmetric ``M^{−1/2} K_Bi M^{−1/2} = Q diag(−μ) Qᵀ`` (eq. M7, an ``eigh`` per value of
+``Bi``, differentiable because the eigenvalues of this Jacobi matrix are simple)
+
+    u(s) = 1 − P (e^{−μ s} ⊙ a),   I(s) = 1 − 2 Σ_n a_n² e^{−μ_n s},          (E3, E4)
+
+with ``P = M^{−1/2} Q`` and ``a = Qᵀ M^{1/2} 1``.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+
+from .._errors import UserError
+from .._jax import jax, jnp
+from .._params import Params
+from ._operator import RadialOperator, radial_operator
+from ._solution import KineticsSolution
+
+
+class FluxSurface(eqx.Module):
+    """The flux (Robin) surface law ``D ∂i/∂r = h (1 − i)`` at ``r = R`` (eqs. K8–K9).
+
+    Unlike a :class:`SurfaceLaw` it prescribes no history: the surface value and the onset
+    time are outputs of the solve. Pass it as ``surface=`` to ``simulate``,
+    ``solve_exact`` or ``solve_diffrax``; the parameters then need no ``t_T``.
+
+    Attributes:
+        h: mass-transfer coefficient (mm/h), > 0; traced, so it can be calibrated.
+
+    Examples:
+        >>> from cembond_jax import Params, simulate
+        >>> from cembond_jax.kinetics import FluxSurface
+        >>> sim = simulate(Params(i_T=0.9, D=17.0), [9.0], surface=FluxSurface(h=2.0))
+        >>> round(float(sim.I_c[0]), 3)
+        0.875
+    """
+
+    h: jax.Array | float
+
+    def __check_init__(self):
+        if not isinstance(self.h, jax.core.Tracer):
+            import numpy as np
+
+            h = np.asarray(self.h, dtype=float)
+            if not np.all(np.isfinite(h)) or np.any(h <= 0):
+                raise UserError(f"the mass-transfer coefficient h must be > 0 mm/h, got {h}")
+
+    def biot(self, params: Params) -> jax.Array:
+        """Biot number ``Bi = hR/D`` (eq. K9), dimensionless."""
+        return self.h * jnp.asarray(params.R) / params.D
+
+
+class RobinModes(eqx.Module):
+    """Eigenbasis of the Robin MOL system for one Biot number (eq. M7).
+
+    Attributes:
+        mu: decay rates (N + 1,), ascending; P: eigenvectors ``M^{−1/2}Q`` (N + 1, N + 1);
+        a: ``P⁻¹ 1 = Qᵀ M^{1/2} 1`` (N + 1,).
+    """
+
+    mu: jax.Array
+    P: jax.Array
+    a: jax.Array
+
+
+def robin_matrix(biot, op: RadialOperator) -> jax.Array:
+    """``K_Bi`` of eq. M6 on the ``N + 1`` nodes: conductances ``ρ_{j+1/2}/h = j + 1/2``,
+    the Robin term ``−Bi`` on the surface node; symmetric, negative definite for Bi > 0."""
+    c = jnp.arange(op.n) + 0.5
+    diag = -jnp.concatenate([jnp.zeros(1), c]) - jnp.concatenate([c, jnp.zeros(1)])
+    diag = diag.at[-1].add(-biot)
+    return jnp.diag(diag) + jnp.diag(c, 1) + jnp.diag(c, -1)
+
+
+def robin_modes(biot, op: RadialOperator) -> RobinModes:
+    """Eigendecomposition of the Robin system (eq. M7), differentiable in ``biot`` (scalar)."""
+    sq = jnp.sqrt(0.5 * op.weights)  # M^{1/2}, M = diag(V_j) = diag(w_j/2)
+    sym = robin_matrix(biot, op) / sq[:, None] / sq[None, :]
+    lam, Q = jnp.linalg.eigh(sym)
+    Q = Q[:, ::-1]  # least negative first -> ascending decay rates
+    return RobinModes(mu=-lam[::-1], P=Q / sq[:, None], a=Q.T @ sq)
+
+
+def robin_field(biot, s, op: RadialOperator, modes: RobinModes | None = None) -> jax.Array:
+    """Exact nodal field (…, N + 1) of the Robin MOL system at times ``s`` (eq. E3)."""
+    m = robin_modes(biot, op) if modes is None else modes
+    decay = jnp.exp(-jnp.asarray(s)[..., None] * m.mu) * m.a
+    return 1.0 - decay @ m.P.T
+
+
+def robin_onset(modes: RobinModes, level, *, iters: int = 100):
+    """Dimensionless onset ``s_T`` with ``u_N(s_T) = level`` and ``I(s_T)`` (eqs. K10, E4).
+
+    The surface value rises monotonically from 0 to 1 (the system is cooperative and its
+    velocity starts non-negative). Bisection in log time, then one Newton step whose
+    derivative is taken through the implicit function theorem: ``s_T`` is differentiable.
+    """
+    level = jnp.asarray(level)
+    c = modes.P[-1] * modes.a  # 1 − u_N(s) = Σ c_n e^{−μ_n s}
+
+    def surface(s):
+        return 1.0 - jnp.sum(c * jnp.exp(-modes.mu * s))
+
+    # 1 − u_N ≤ Σ|c_n| e^{−μ_0 s}: past s_hi the surface is above the level.
+    c_abs = jax.lax.stop_gradient(jnp.sum(jnp.abs(c)))
+    s_hi = jnp.maximum(jnp.log(c_abs / (1.0 - level)), 1e-3) / modes.mu[0]
+    lohi = (jnp.log(1e-16 * s_hi), jnp.log(s_hi))
+
+    def body(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        above = surface(jnp.exp(mid)) >= level
+        return jnp.where(above, lo, mid), jnp.where(above, mid, hi)
+
+    lo, hi = jax.lax.stop_gradient(jax.lax.fori_loop(0, iters, body, lohi))
+    s_b = jnp.exp(0.5 * (lo + hi))
+    val, slope = jax.jvp(surface, (s_b,), (jnp.ones_like(s_b),))
+    s_T = s_b - (val - level) / jax.lax.stop_gradient(slope)
+    I_T = 1.0 - 2.0 * jnp.sum(modes.a**2 * jnp.exp(-modes.mu * s_T))
+    return s_T, I_T
+
+
+def _check_params(params: Params) -> None:
+    if params.t_T is not None:
+        raise UserError(
+            "the flux surface law has no t_T: the onset time follows from the model "
+            "(when the surface reaches i_T); build Params without t_T"
+        )
+
+
+def solve_flux_exact(
+    params: Params, t_h, op: RadialOperator | None, surface: FluxSurface
+) -> KineticsSolution:
+    """The flux law by the exact eigen propagator (eqs. E3–E4, K10); scalar parameters.
+
+    ``solve_exact(params, t_h, op, surface=FluxSurface(h))`` comes here. The onset time
+    ``t_onset`` (h) and index ``I_onset = I_c(t_T)`` are part of the solution.
+    """
+    _check_params(params)
+    op = radial_operator() if op is None else op
+    t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
+    modes = robin_modes(surface.biot(params), op)
+    field = robin_field(None, params.s(t), op, modes)
+    s_T, I_T = robin_onset(modes, params.i_T)
+    return KineticsSolution(
+        t=t, I_c=field @ op.weights, field=field, r=op.rho * params.R, ok=jnp.asarray(True),
+        t_onset=s_T * params.time_scale, I_onset=I_T,
+    )
