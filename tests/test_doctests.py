@@ -12,6 +12,7 @@ MODULES = [
     "cembond_jax._params",
     "cembond_jax._simulate",
     "cembond_jax.kinetics._exact",
+    "cembond_jax.kinetics._flux",
     "cembond_jax.physics._upscaling",
 ]
 

@@ -32,6 +32,7 @@ _API = {
     "ExponentialSurface": ".kinetics",
     "PiecewiseRateSurface": ".kinetics",
     "SurfaceLaw": ".kinetics",
+    "FluxSurface": ".kinetics",
     "SOLVERS": ".kinetics",
     "solve_exact": ".kinetics",
     "solve_diffrax": ".kinetics",

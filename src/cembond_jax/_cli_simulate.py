@@ -55,6 +55,29 @@ def check_n_nodes(n_nodes: int, option: str = "--n-nodes") -> None:
     check_limit("n_nodes", n_nodes, option)
 
 
+SURFACES = ("dirichlet", "flux")
+"""``--surface``: the paper's prescribed surface law (eq. K2) or the flux law (eq. K8)."""
+
+
+def _check_surface(surface: str, tT, h) -> None:
+    """``--tT`` belongs to the Dirichlet law, ``--h`` to the flux law: one of them, never both."""
+    if surface not in SURFACES:
+        raise UserError(f"--surface must be one of {', '.join(SURFACES)}, got {surface!r}")
+    if surface == "flux":
+        if tT is not None:
+            raise UserError("--tT is for --surface dirichlet: under the flux law the onset "
+                            "time follows from the model (give --h)")
+        if h is None:
+            raise UserError("--surface flux needs --h (mass-transfer coefficient, mm/h)")
+        if not math.isfinite(h) or h <= 0:
+            raise UserError(f"--h must be > 0 mm/h, got {h}")
+    else:
+        if h is not None:
+            raise UserError("--h needs --surface flux (the paper's law takes --tT)")
+        if tT is None:
+            raise UserError("--surface dirichlet needs --tT (surface onset time, h)")
+
+
 def _format_rows(header: str, rows) -> str:
     lines = [header]
     lines += [",".join(f"{v:.10g}" for v in row) for row in rows]
@@ -64,7 +87,15 @@ def _format_rows(header: str, rows) -> str:
 def simulate_cmd(
     iT: float = typer.Option(..., "--iT", help="Bond transition index i_T, in (0, 1)."),
     D: float = typer.Option(..., "--D", help="Diffusion coefficient D (mm^2/h), > 0."),
-    tT: float = typer.Option(..., "--tT", help="Surface onset time t_T (h), > 0."),
+    tT: float = typer.Option(
+        None, "--tT", help="Surface onset time t_T (h), > 0 (--surface dirichlet)."
+    ),
+    surface: str = typer.Option(
+        "dirichlet", "--surface", help="dirichlet (paper's law, needs --tT) | flux (needs --h)"
+    ),
+    h: float = typer.Option(
+        None, "--h", help="Mass-transfer coefficient h (mm/h), > 0 (--surface flux)."
+    ),
     k: float = typer.Option(7.0, "--k", help="Bond strength ratio k = f_S/f_L, >= 1."),
     R: float = typer.Option(12.5, "--R", help="Sample radius R (mm), > 0."),
     times: str = typer.Option(None, "--times", help="Output times (h), comma-separated."),
@@ -109,6 +140,7 @@ def simulate_cmd(
         raise UserError(f"--solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
     if law not in STRENGTH_LAWS:
         raise UserError(f"--law must be one of {', '.join(STRENGTH_LAWS)}, got {law!r}")
+    _check_surface(surface, tT, h)
     if not math.isfinite(smoothing) or smoothing < 0:
         raise UserError(f"--smoothing must be >= 0, got {smoothing}")
     check_n_nodes(n_nodes)
@@ -130,6 +162,10 @@ def simulate_cmd(
 
     params = Params(i_T=iT, D=D, t_T=tT, k=k, R=R)
     opts = dict(n_nodes=n_nodes, solver=solver, law=law, smoothing=smoothing)
+    if surface == "flux":
+        from .kinetics import FluxSurface
+
+        opts["surface"] = FluxSurface(h=h)
     sim = simulate(params, np.asarray(t), **opts)
     if not bool(sim.ok):
         raise UserError("the diffrax solve failed (step budget exceeded); try --solver exact")

@@ -28,9 +28,9 @@ from ._registry import SOLVERS as SOLVERS
 from ._registry import kinetics_solver as kinetics_solver
 from ._series import bessel_roots as bessel_roots
 from ._series import product_field as product_field
+from ._series import product_index as product_index
 from ._series import robin_roots as robin_roots
 from ._series import robin_series as robin_series
-from ._series import product_index as product_index
 from ._series import series_field as series_field
 from ._series import series_index as series_index
 from ._solution import KineticsSolution as KineticsSolution
