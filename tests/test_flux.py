@@ -147,7 +147,6 @@ def test_exact_equals_diffrax(exact32, basis):
 
 def _observables(solver, **options):
     """(D, h, i_T, k) -> I_c, field-law and front-law ratios at late times, onset time."""
-    op = radial_operator(16)
     t = np.array([6.0, 9.0, 14.0])
 
     def f(x):
@@ -156,10 +155,8 @@ def _observables(solver, **options):
         field = simulate(params, t, n_nodes=16, solver=solver, surface=surf, **options)
         front = simulate(params, t, n_nodes=16, solver=solver, surface=surf, law="front",
                          **options)
-        sol = (solve_exact if solver == "exact" else solve_diffrax)(params, t, op,
-                                                                    surface=surf, **options)
         return jnp.concatenate([field.I_c, field.sigma_ratio, front.sigma_ratio,
-                                jnp.atleast_1d(sol.t_onset)])
+                                jnp.atleast_1d(front.t_onset)])
 
     return f
 

@@ -119,7 +119,9 @@ def simulate_cmd(
     """Simulate I_c(t), the strength ratio sigma/sigma_L and the front radius r_T(t).
 
     Writes columns t_h,I_c,sigma_ratio,r_T_mm (one row per time); with --profile-times and
-    --profile-out also t_h,r_mm,i_c.
+    --profile-out also t_h,r_mm,i_c. The surface follows the paper's law (--surface
+    dirichlet, with --tT) or exchanges with the air (--surface flux, with --h; the onset
+    time then follows from the model).
     """
     if (times is None) == (t_end is None):
         raise UserError("give exactly one of --times or --t-end")

@@ -25,7 +25,7 @@ import equinox as eqx
 
 from .._errors import UserError
 from .._jax import jax, jnp
-from .._params import Params
+from .._params import Params, _check
 from ._operator import RadialOperator, radial_operator
 from ._solution import KineticsSolution
 
@@ -51,12 +51,7 @@ class FluxSurface(eqx.Module):
     h: jax.Array | float
 
     def __check_init__(self):
-        if not isinstance(self.h, jax.core.Tracer):
-            import numpy as np
-
-            h = np.asarray(self.h, dtype=float)
-            if not np.all(np.isfinite(h)) or np.any(h <= 0):
-                raise UserError(f"the mass-transfer coefficient h must be > 0 mm/h, got {h}")
+        _check("h", self.h, lo=0.0, unit="mm/h")
 
     def biot(self, params: Params) -> jax.Array:
         """Biot number ``Bi = hR/D`` (eq. K9), dimensionless."""
@@ -64,7 +59,7 @@ class FluxSurface(eqx.Module):
 
 
 class RobinModes(eqx.Module):
-    """Eigenbasis of the Robin MOL system for one Biot number (eq. M7).
+    """Eigenbasis of the Robin MOL system for one Biot number (eq. M7), and its solution.
 
     Attributes:
         mu: decay rates (N + 1,), ascending; P: eigenvectors ``M^{−1/2}Q`` (N + 1, N + 1);
@@ -74,6 +69,46 @@ class RobinModes(eqx.Module):
     mu: jax.Array
     P: jax.Array
     a: jax.Array
+
+    def field(self, s) -> jax.Array:
+        """Exact nodal field (…, N + 1) at dimensionless times ``s`` (eq. E3)."""
+        return 1.0 - (jnp.exp(-jnp.asarray(s)[..., None] * self.mu) * self.a) @ self.P.T
+
+    def index(self, s) -> jax.Array:
+        """Exact ``I(s) = 1 − 2 Σ a_n² e^{−μ_n s}`` (eq. E4)."""
+        return 1.0 - 2.0 * jnp.sum(self.a**2 * jnp.exp(-jnp.asarray(s)[..., None] * self.mu),
+                                   axis=-1)
+
+    def onset(self, level, *, iters: int = 100):
+        """Onset ``s_T`` with ``u_N(s_T) = level``, and ``I(s_T)`` (eqs. K10, E4).
+
+        The surface value rises monotonically from 0 to 1 (the system is cooperative and its
+        velocity starts non-negative). Bisection in log time, then one Newton step whose
+        derivative is taken through the implicit function theorem: ``s_T`` is
+        differentiable.
+        """
+        level = jnp.asarray(level)
+        c = self.P[-1] * self.a  # 1 − u_N(s) = Σ c_n e^{−μ_n s}
+
+        def surface(s):
+            return 1.0 - jnp.sum(c * jnp.exp(-self.mu * s))
+
+        # 1 − u_N ≤ Σ|c_n| e^{−μ_0 s}: past s_hi the surface is above the level.
+        c_abs = jax.lax.stop_gradient(jnp.sum(jnp.abs(c)))
+        s_hi = jnp.maximum(jnp.log(c_abs / (1.0 - level)), 1e-3) / self.mu[0]
+        lohi = (jnp.log(1e-16 * s_hi), jnp.log(s_hi))
+
+        def body(_, lohi):
+            lo, hi = lohi
+            mid = 0.5 * (lo + hi)
+            above = surface(jnp.exp(mid)) >= level
+            return jnp.where(above, lo, mid), jnp.where(above, mid, hi)
+
+        lo, hi = jax.lax.stop_gradient(jax.lax.fori_loop(0, iters, body, lohi))
+        s_b = jnp.exp(0.5 * (lo + hi))
+        val, slope = jax.jvp(surface, (s_b,), (jnp.ones_like(s_b),))
+        s_T = s_b - (val - level) / jax.lax.stop_gradient(slope)
+        return s_T, self.index(s_T)
 
 
 def robin_matrix(biot, op: RadialOperator) -> jax.Array:
@@ -86,7 +121,8 @@ def robin_matrix(biot, op: RadialOperator) -> jax.Array:
 
 
 def robin_modes(biot, op: RadialOperator) -> RobinModes:
-    """Eigendecomposition of the Robin system (eq. M7), differentiable in ``biot`` (scalar)."""
+    """Eigendecomposition of the Robin system (eq. M7), differentiable in ``biot`` (scalar;
+    ``vmap`` for several)."""
     sq = jnp.sqrt(0.5 * op.weights)  # M^{1/2}, M = diag(V_j) = diag(w_j/2)
     sym = robin_matrix(biot, op) / sq[:, None] / sq[None, :]
     lam, Q = jnp.linalg.eigh(sym)
@@ -94,43 +130,9 @@ def robin_modes(biot, op: RadialOperator) -> RobinModes:
     return RobinModes(mu=-lam[::-1], P=Q / sq[:, None], a=Q.T @ sq)
 
 
-def robin_field(biot, s, op: RadialOperator, modes: RobinModes | None = None) -> jax.Array:
+def robin_field(biot, s, op: RadialOperator) -> jax.Array:
     """Exact nodal field (…, N + 1) of the Robin MOL system at times ``s`` (eq. E3)."""
-    m = robin_modes(biot, op) if modes is None else modes
-    decay = jnp.exp(-jnp.asarray(s)[..., None] * m.mu) * m.a
-    return 1.0 - decay @ m.P.T
-
-
-def robin_onset(modes: RobinModes, level, *, iters: int = 100):
-    """Dimensionless onset ``s_T`` with ``u_N(s_T) = level`` and ``I(s_T)`` (eqs. K10, E4).
-
-    The surface value rises monotonically from 0 to 1 (the system is cooperative and its
-    velocity starts non-negative). Bisection in log time, then one Newton step whose
-    derivative is taken through the implicit function theorem: ``s_T`` is differentiable.
-    """
-    level = jnp.asarray(level)
-    c = modes.P[-1] * modes.a  # 1 − u_N(s) = Σ c_n e^{−μ_n s}
-
-    def surface(s):
-        return 1.0 - jnp.sum(c * jnp.exp(-modes.mu * s))
-
-    # 1 − u_N ≤ Σ|c_n| e^{−μ_0 s}: past s_hi the surface is above the level.
-    c_abs = jax.lax.stop_gradient(jnp.sum(jnp.abs(c)))
-    s_hi = jnp.maximum(jnp.log(c_abs / (1.0 - level)), 1e-3) / modes.mu[0]
-    lohi = (jnp.log(1e-16 * s_hi), jnp.log(s_hi))
-
-    def body(_, lohi):
-        lo, hi = lohi
-        mid = 0.5 * (lo + hi)
-        above = surface(jnp.exp(mid)) >= level
-        return jnp.where(above, lo, mid), jnp.where(above, mid, hi)
-
-    lo, hi = jax.lax.stop_gradient(jax.lax.fori_loop(0, iters, body, lohi))
-    s_b = jnp.exp(0.5 * (lo + hi))
-    val, slope = jax.jvp(surface, (s_b,), (jnp.ones_like(s_b),))
-    s_T = s_b - (val - level) / jax.lax.stop_gradient(slope)
-    I_T = 1.0 - 2.0 * jnp.sum(modes.a**2 * jnp.exp(-modes.mu * s_T))
-    return s_T, I_T
+    return robin_modes(biot, op).field(s)
 
 
 def _check_params(params: Params) -> None:
@@ -153,8 +155,8 @@ def solve_flux_exact(
     op = radial_operator() if op is None else op
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
     modes = robin_modes(surface.biot(params), op)
-    field = robin_field(None, params.s(t), op, modes)
-    s_T, I_T = robin_onset(modes, params.i_T)
+    field = modes.field(params.s(t))
+    s_T, I_T = modes.onset(params.i_T)
     return KineticsSolution(
         t=t, I_c=field @ op.weights, field=field, r=op.rho * params.R, ok=jnp.asarray(True),
         t_onset=s_T * params.time_scale, I_onset=I_T,

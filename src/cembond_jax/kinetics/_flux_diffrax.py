@@ -27,6 +27,7 @@ from ._solution import KineticsSolution
 
 
 def _affine(s, y, args):
+    # dy/ds = L y + f: L the dense M⁻¹K_Bi (nodal) or the diagonal −μ (modal).
     decay, forcing = args
     return decay @ y + forcing if decay.ndim == 2 else decay * y + forcing
 
@@ -71,7 +72,7 @@ def solve_flux_diffrax(
     V = 0.5 * op.weights
     if basis == "modal":
         modes = robin_modes(biot, op)
-        args = (modes.mu * -1.0, biot * modes.P[-1])
+        args = (-modes.mu, biot * modes.P[-1])  # P⁻¹(Bi M⁻¹e_N) = Bi Pᵀe_N
         to_nodes = modes.P
         solver = _modal_solver() if solver is None else solver
     elif basis == "nodal":
