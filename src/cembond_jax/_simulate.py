@@ -85,8 +85,8 @@ def simulate(
     if isinstance(surface, FluxSurface):
         # The onset index I_c(t_T) is an output of the solve (eq. K10).
         sol = solve(params, t, op, surface=surface, **solver_options)
-        sim = _observables(params, t, op, sol.field, sol.ok, strength, sol.I_onset, smoothing)
-        return eqx.tree_at(lambda x: x.t_onset, sim, sol.t_onset, is_leaf=lambda x: x is None)
+        return _observables(params, t, op, sol.field, sol.ok, strength, sol.I_onset, smoothing,
+                            t_onset=sol.t_onset)
     if params.t_T is None and (surface is None or strength.needs_onset):
         raise UserError("the paper's surface law (and the front law on a prescribed "
                         "surface) needs t_T; pass surface=FluxSurface(h) for the flux law")
@@ -106,7 +106,7 @@ def simulate(
     return _observables(params, t, op, field, sol.ok, strength, I_T, smoothing)
 
 
-def _observables(params, t, op, field, ok, strength, I_T, smoothing) -> Simulation:
+def _observables(params, t, op, field, ok, strength, I_T, smoothing, t_onset=None):
     """``I_c`` (eq. M3), the front (eq. S5) and the strength law on the nodal ``field``."""
     I_c = field @ op.weights
     rho_T = front_position(field, op.rho, params.i_T)
@@ -120,4 +120,5 @@ def _observables(params, t, op, field, ok, strength, I_T, smoothing) -> Simulati
         field=field,
         r=op.rho * params.R,
         ok=ok,
+        t_onset=t_onset,
     )
