@@ -42,7 +42,7 @@ def test_default_priors_are_bounded_and_centred():
     rng = np.random.default_rng(0)
     x = numpy_draws(pri["k"], (20000,), rng)
     assert x.min() >= 1.0 and x.max() <= 300.0
-    assert np.median(x) == pytest.approx(10.0, rel=0.05)
+    assert np.median(x) == pytest.approx(35.0, rel=0.05)
 
 
 def test_numpy_unconstrain_matches_numpyro_bijection():
@@ -80,11 +80,15 @@ def test_prepare_data_rules(tables):
     ic, st = tables
     d = prepare_data(ic, st)
     assert d.series == ("s1",) and d.unit == "kPa"
-    assert not d.infer_sigma_Ic  # every I_c row has a replicate sd
-    np.testing.assert_allclose(d.ic_sd, ic.I_c_sd / np.sqrt(ic.n))
+    # replicate sds are data (eq. L5), not known errors: the noise is always inferred
+    assert d.infer_sigma_Ic
+    assert not prepare_data(ic, st, sample_ic_sd=0.01).infer_sigma_Ic
+    np.testing.assert_allclose(d.ic_se, ic.I_c_sd / np.sqrt(ic.n))
+    np.testing.assert_array_equal(d.var_rows, np.flatnonzero(ic.n >= 2))
     assert d.latent_rows.size == 0
-    d2 = prepare_data(ic, st, ic_sd_floor=0.01)
-    np.testing.assert_allclose(d2.ic_sd, np.hypot(ic.I_c_sd / np.sqrt(ic.n), 0.01))
+    np.testing.assert_allclose(d.floor, [0.0])
+    np.testing.assert_allclose(prepare_data(ic, st, ic_sd_floor=0.01).floor, [0.01])
+    np.testing.assert_allclose(prepare_data(ic, st, ic_sd_floor={"s1": 0.02}).floor, [0.02])
     import dataclasses
 
     # Strength samples with a drying time: their measured I_c is already in the I_c table
@@ -143,8 +147,15 @@ def test_inference_data_contract(recovery):
     post = idata.posterior
     assert post["D_mm2_per_h"].dims == ("chain", "draw", "series")
     assert list(post["D_mm2_per_h"].coords["series"].values) == ["s1"]
-    assert set(idata.log_likelihood.data_vars) == {"Ic_obs", "Ic_sample_obs", "sigma_obs"}
-    assert idata.log_likelihood["sigma_obs"].dims == ("chain", "draw", "strength_obs")
+    assert set(idata.log_likelihood.data_vars) == {"Ic_obs", "Ic_var_obs", "samples_obs"}
+    assert idata.log_likelihood["samples_obs"].dims == ("chain", "draw", "strength_obs")
+    assert set(idata.posterior_predictive.data_vars) == {"Ic_obs", "Ic_var_obs",
+                                                         "Ic_sample_obs", "sigma_obs"}
+    assert idata.posterior["sigma_Ic"].dims == ("chain", "draw", "series")
+    for name in ("clock_sd", "outlier_frac"):
+        assert idata.posterior[name].dims == ("chain", "draw")
+    p = idata.constant_data["outlier_prob"].values
+    assert p.shape == (idata.observed_data["sigma_obs"].size,) and np.all((p >= 0) & (p <= 1))
     a = post.attrs
     assert a["R_mm"] == 12.5 and a["n_nodes"] == 32 and a["solver"] == "exact"
     assert json.loads(a["versions"])["numpyro"]
@@ -165,15 +176,17 @@ def test_one_pass_loglik_matches_numpyro_log_likelihood(recovery):
     res = recovery.result
     flat = {k: v.reshape((-1,) + v.shape[2:])[:7] for k, v in res.samples.items()}
     kw = res.cfg.model_kwargs()
-    ll, pp = _loglik_and_predictive(res.data, res.priors, kw, flat, jax.random.PRNGKey(0))
+    ll, pp, out = _loglik_and_predictive(res.data, res.priors, kw, flat, jax.random.PRNGKey(0))
     ref = log_likelihood(calibration_model, flat, res.data, res.priors, **kw)
-    assert set(ll) == {"Ic_obs", "Ic_sample_obs", "sigma_obs"}
+    assert set(ll) == {"Ic_obs", "Ic_var_obs", "samples_obs"}
     for name, v in ll.items():
         np.testing.assert_allclose(np.asarray(v), np.asarray(ref[name]), rtol=1e-10,
                                    err_msg=name)
-        assert pp[name].shape == v.shape
+    assert pp["Ic_obs"].shape == ll["Ic_obs"].shape
+    assert pp["sigma_obs"].shape == ll["samples_obs"].shape
+    assert out.shape == (res.data.st_sigma.size,)
     # replicates scatter around the data with the model's noise (not copies of the data)
-    z = (np.asarray(pp["Ic_obs"]) - res.data.ic_obs) / res.data.ic_sd
+    z = (np.asarray(pp["Ic_obs"]) - res.data.ic_obs) / res.data.ic_se
     assert 0.3 < np.std(z) < 3.0 and not np.allclose(z, 0)
 
 
@@ -215,7 +228,7 @@ def test_diffrax_solver_runs_the_same_pipeline(tables):
     assert cal.result.chain_method == "sequential"
     x = post["i_T"].values
     assert x.shape == (1, 10) and np.all(np.isfinite(x)) and np.all((x > 0) & (x < 1))
-    assert np.isfinite(cal.idata.log_likelihood["sigma_obs"].values).all()
+    assert np.isfinite(cal.idata.log_likelihood["samples_obs"].values).all()
 
 
 def test_prediction_bands(recovery):

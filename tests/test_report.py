@@ -133,17 +133,18 @@ def test_misfit_rows_of_the_run_flag_a_shifted_observation(calibration_run):
 
     idata = from_netcdf(calibration_run / "posterior.nc")
     rows = misfit_rows(idata)
-    assert {r["site"] for r in rows} >= {"I_c(t) table", "strength samples"}
+    # raw records first: the reference campaign's samples, no replicate-mean table
+    assert {r["site"] for r in rows} == {"I_c of strength samples", "strength samples"}
     alls = [r for r in rows if r["series"] == "all"]
     assert all(0.0 <= r["out90"] <= 1.0 and r["out99"] <= r["out90"] for r in alls)
     # the CLI's posterior.nc keeps ranks, not draws: every I_c observation above all of its
     # predictive draws is outside every interval, and flagged
     assert "posterior_predictive" not in idata.groups()
     cd = idata.constant_data
-    n = int(cd["rank_Ic_obs"].attrs["n_draws"])
-    cd["rank_Ic_obs"][:] = n
+    n = int(cd["rank_Ic_sample_obs"].attrs["n_draws"])
+    cd["rank_Ic_sample_obs"][:] = n
     shifted = next(r for r in misfit_rows(idata)
-                   if r["site"] == "I_c(t) table" and r["series"] == "all")
+                   if r["site"] == "I_c of strength samples" and r["series"] == "all")
     assert shifted["out90"] == 1.0 and shifted["out99"] == 1.0 and shifted["status"] == "warn"
     # every strength sample at the median of its predictive draws: none outside, noted
     cd["rank_sigma_obs"][:] = int(cd["rank_sigma_obs"].attrs["n_draws"]) // 2

@@ -15,16 +15,23 @@ import numpy as np
 
 SUMMARY_COLUMNS = ("mean", "sd", "hdi_5%", "hdi_95%", "r_hat", "ess_bulk", "ess_tail")
 PARAM_ORDER = ("i_T", "D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa", "sigma_Ic", "sigma_log",
-               "I_c_true")
+               "clock_sd", "outlier_frac", "I_c_true")
 
 DIMS = {
     "D_mm2_per_h": ["series"],
     "t_T_h": ["series"],
+    "sigma_Ic": ["series"],
     "I_c_true": ["latent_obs"],
     "Ic_obs": ["ic_obs"],
-    "Ic_sample_obs": ["strength_ic_obs"],
+    "Ic_var_obs": ["ic_var_obs"],
+    "samples_obs": ["strength_obs"],
+    "Ic_sample_obs": ["strength_obs"],
     "sigma_obs": ["strength_obs"],
 }
+"""Dims of every site and observed variable. ``samples_obs`` (the joint density of a
+sample's I_c and σ, eq. L3) is one log-likelihood per sample; its observed values and
+predictive draws are kept as ``Ic_sample_obs`` (NaN where a sample's I_c is not observed)
+and ``sigma_obs``."""
 
 
 def az():
@@ -58,7 +65,7 @@ def coords_of(data) -> dict:
         "series": list(data.series),
         "ic_obs": np.arange(data.ic_obs.size),
         "strength_obs": np.arange(data.st_sigma.size),
-        "strength_ic_obs": np.asarray(data.st_ic_rows),
+        "ic_var_obs": np.asarray(data.var_rows),
         "latent_obs": np.asarray(data.latent_rows),
     }
 
@@ -83,16 +90,18 @@ def build_idata(result, *, log_lik: dict, post_pred: dict, attrs: dict):
         C, Dn = result.extra["diverging"].shape
         stats["mode"] = np.repeat(result.modes.labels[:, None], Dn, axis=1).astype(np.int64)
         stats["mode_weight"] = np.repeat(result.modes.chain_weight[:, None] * C, Dn, axis=1)
-    observed = {"Ic_obs": data.ic_obs, "sigma_obs": data.st_sigma}
+    observed = {"Ic_obs": data.ic_obs, "Ic_var_obs": data.ic_row_sd[data.var_rows] ** 2,
+                "sigma_obs": data.st_sigma}
     if data.st_ic_rows.size:
-        observed["Ic_sample_obs"] = data.st_ic_obs[data.st_ic_rows]
-    # without the log-likelihood (predictive=False) every non-empty data site is observed
-    observed = {k: v for k, v in observed.items()
-                if k in log_lik or k == "sigma_obs" or (not log_lik and np.size(v))}
+        ic_s = np.full(data.st_sigma.size, np.nan)
+        ic_s[data.st_ic_rows] = data.st_ic_obs[data.st_ic_rows]
+        observed["Ic_sample_obs"] = ic_s
+    observed = {k: v for k, v in observed.items() if k == "sigma_obs" or np.size(v)}
     constant = {
         "ic_t_h": (data.ic_t, "ic_obs"),
         "ic_series": (np.asarray(data.series)[data.ic_series], "ic_obs"),
-        "ic_se": (data.ic_sd, "ic_obs"),
+        "ic_se": (data.ic_se, "ic_obs"),
+        "ic_n": (data.ic_n, "ic_obs"),
         "strength_t_h": (data.st_t, "strength_obs"),
         "strength_series": (np.asarray(data.series)[data.st_series], "strength_obs"),
         "strength_I_c": (data.st_ic_obs, "strength_obs"),
@@ -156,6 +165,45 @@ def add_predictive_ranks(idata) -> None:
                                           attrs={"n_draws": n})
 
 
+OUTLIER_LIST_PROB = 0.5
+"""A sample is listed as an outlier in diagnostics.txt when its posterior outlier
+probability (eq. L4) exceeds this."""
+
+
+def add_outlier_prob(idata, prob: np.ndarray) -> None:
+    """Store each strength sample's posterior probability of being an outlier (eq. L4) as
+    ``constant_data.outlier_prob``."""
+    import xarray as xr
+
+    cd = idata.constant_data
+    cd["outlier_prob"] = xr.DataArray(np.asarray(prob, float), dims=["strength_obs"],
+                                      coords={"strength_obs": cd["strength_obs"]})
+
+
+def outlier_lines(idata, limit: int = 20) -> list[str]:
+    """diagnostics.txt lines listing the samples the posterior treats as outliers."""
+    cd = getattr(idata, "constant_data", None)
+    if cd is None or "outlier_prob" not in cd.data_vars:
+        return ["outliers: not computed (run without the pointwise pass or with "
+                "outliers = false)"]
+    p = np.asarray(cd["outlier_prob"].values, float)
+    sig = np.asarray(idata.observed_data["sigma_obs"].values, float)
+    order = [int(j) for j in np.argsort(-p) if p[j] > OUTLIER_LIST_PROB]
+    head = (f"outliers (posterior probability > {OUTLIER_LIST_PROB:g} of the outlier "
+            f"component, eq. L4): {len(order)} of {p.size} strength samples")
+    lines = [head]
+    ser = np.asarray(cd["strength_series"].values).astype(str)
+    t = np.asarray(cd["strength_t_h"].values, float)
+    Ic = np.asarray(cd["strength_I_c"].values, float)
+    for j in order[:limit]:
+        lines.append(f"  strength row {j + 1}: series {ser[j]}, t_h {t[j]:g}, I_c {Ic[j]:.4g}, "
+                     f"sigma {sig[j]:.4g}: p = {p[j]:.2f}")
+    if len(order) > limit:
+        lines.append(f"  … and {len(order) - limit} more (constant_data.outlier_prob in "
+                     "posterior.nc)")
+    return lines
+
+
 def predictive_ranks(pred, obs) -> tuple[np.ndarray, int, list]:
     """Each observation's rank among its predictive draws (the number of draws below it):
     ``pred`` a (chain, draw, …) DataArray, ``obs`` the observed DataArray. Returns (ranks,
@@ -163,7 +211,8 @@ def predictive_ranks(pred, obs) -> tuple[np.ndarray, int, list]:
     dims = [d for d in pred.dims if d not in ("chain", "draw")]
     p = np.asarray(pred.stack(_s=("chain", "draw")).transpose("_s", *dims).values)
     o = np.asarray(obs.transpose(*dims).values)
-    return np.sum(p < o[None], axis=0).astype(np.int32), int(p.shape[0]), dims
+    rank = np.where(np.isnan(o), -1, np.sum(p < o[None], axis=0))  # -1: not observed
+    return rank.astype(np.int32), int(p.shape[0]), dims
 
 
 def to_netcdf(idata, path, *, predictive: bool = True) -> None:

@@ -194,7 +194,14 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     """
     import jax
 
-    from ._arviz import add_predictive_ranks, build_idata, diagnostics_text, summary_frame
+    from ._arviz import (
+        add_outlier_prob,
+        add_predictive_ranks,
+        build_idata,
+        diagnostics_text,
+        outlier_lines,
+        summary_frame,
+    )
     from ._runner import run_nuts
 
     config = dict(config or {})
@@ -214,8 +221,9 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     flat = {k: v.reshape((-1,) + v.shape[2:]) for k, v in res.samples.items()}
     kw = run.model_kwargs()
     t_post = time.perf_counter()
-    ll, pp = (_loglik_and_predictive(data, priors, kw, flat, jax.random.PRNGKey(run.seed + 1))
-              if predictive else ({}, {}))
+    ll, pp, outlier_prob = (
+        _loglik_and_predictive(data, priors, kw, flat, jax.random.PRNGKey(run.seed + 1))
+        if predictive else ({}, {}, None))
     C, Dn = run.chains, run.draws
     ll = {k: np.asarray(v).reshape((C, Dn) + np.shape(v)[1:]) for k, v in ll.items()}
     pp = {k: np.asarray(v).reshape((C, Dn) + np.shape(v)[1:]) for k, v in pp.items()}
@@ -239,6 +247,9 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
         "chain_method": res.chain_method,
         "sigma_L_prior_center_kPa": float("nan") if center is None else center,
         "sample_ic_sd": "sigma_Ic" if data.sample_ic_sd is None else data.sample_ic_sd,
+        "clock_nodes": run.clock_nodes,
+        "outliers": run.outliers,
+        "records": str(meta.get("records", "tables")),
         "ic_sd_floor": floor if floor is not None else 0.0,
         "sample_ic": mcfg.get("sample_ic", "auto"),
         "n_sample_ic_observed": int(data.st_ic_rows.size),
@@ -251,14 +262,49 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     }
     idata = build_idata(res, log_lik=ll, post_pred=pp, attrs=attrs)
     add_predictive_ranks(idata)
+    if outlier_prob is not None and kw.get("outliers", True):
+        add_outlier_prob(idata, np.asarray(outlier_prob))
     summary = summary_frame(idata)
     attrs["postprocess_s"] = time.perf_counter() - t_post
     text, nums = diagnostics_text(idata, summary, wall_s=res.wall_s,
                                   chain_method=res.chain_method, cfg=run)
+    fit, fit_nums = fit_lines(idata)
+    text += "\n" + "\n".join(fit + [""] + outlier_lines(idata)) + "\n"
+    nums.update(fit_nums)
     return Calibration(idata, summary, text, nums, res, data, priors, attrs)
 
 
-OBS_SITES = ("Ic_obs", "Ic_sample_obs", "sigma_obs")
+def fit_lines(idata) -> tuple[list[str], dict]:
+    """Posterior predictive checks for diagnostics.txt: per observed site and series, the
+    observations outside their 90 % and 99 % predictive intervals against the share
+    expected by chance (report.misfit_rows), with advice when the model does not fit."""
+    from ..report import misfit_rows
+
+    rows = misfit_rows(idata)
+    if not rows:
+        return ["posterior predictive checks: not computed (no predictive pass)"], {}
+    lines = ["posterior predictive checks (observations outside their predictive interval; "
+             "expected share in brackets):"]
+    worst = []
+    for r in rows:
+        lines.append(f"  {r['site']}, {r['series']}: n = {r['n']}, outside 90 %: "
+                     f"{r['out90']:.3f} ({r['exp90']:.3f}), outside 99 %: {r['out99']:.3f} "
+                     f"({r['exp99']:.3f}) - {r['text']}")
+        if r["status"] == "warn":
+            worst.append(f"{r['site']} ({r['series']})")
+    n99 = sum(round(r["out99"] * r["n"]) for r in rows if r["series"] == "all")
+    nums = {"outside_99": int(n99), "misfit_groups": worst}
+    if worst:
+        lines.append(
+            "WARNING the model misses part of the data: " + ", ".join(worst) + ". Look at "
+            "fit_residuals.png; a time range off in one series points at the drying law "
+            "(another surface law, or the clock spread), a strength regime off at the "
+            "strength law (--law front), isolated points at outliers or recording errors "
+            "(listed below when the outlier component took them).")
+    return lines, nums
+
+
+OBS_SITES = ("Ic_obs", "Ic_var_obs", "samples_obs")
 
 
 def _loglik_and_predictive(data, priors, kw, flat, key):
@@ -267,8 +313,13 @@ def _loglik_and_predictive(data, priors, kw, flat, key):
     One traced model run per draw gives both: each observed site's distribution scores the
     data (log-likelihood) and draws a replicate (predictive), so the forward model runs
     once per draw instead of once for ``log_likelihood`` and again for ``Predictive``.
+    ``samples_obs`` gives one log-likelihood per sample (its I_c and σ together, eq. L3);
+    its draws are split into ``Ic_sample_obs`` and ``sigma_obs``, and each sample's
+    probability of being an outlier (eq. L4), averaged over the draws, is returned as
+    ``outlier_prob``.
     """
     import jax
+    import jax.numpy as jnp
     from numpyro import handlers
 
     from ._model import calibration_model
@@ -281,12 +332,22 @@ def _loglik_and_predictive(data, priors, kw, flat, key):
         keys = jax.random.split(k_pred, len(names))
         ll = {n: tr[n]["fn"].log_prob(tr[n]["value"]) for n in names}
         pp = {n: tr[n]["fn"].sample(kk) for n, kk in zip(names, keys, strict=True)}
-        return ll, pp
+        rec = pp.pop("samples_obs", None)
+        out = jnp.zeros(data.st_sigma.size)
+        if rec is not None:
+            pp["sigma_obs"] = rec[..., 1]
+            if data.st_ic_rows.size:
+                pp["Ic_sample_obs"] = rec[..., 0]
+            site = tr["samples_obs"]
+            if kw.get("outliers", True):
+                out = site["fn"].outlier_prob(site["value"])
+        return ll, pp, out
 
     @jax.jit
     def both(samples, key):
         n = jax.tree.leaves(samples)[0].shape[0]
-        return jax.vmap(one)(samples, jax.random.split(key, n))
+        ll, pp, out = jax.vmap(one)(samples, jax.random.split(key, n))
+        return ll, pp, out.mean(axis=0)
 
     return both(flat, key)
 

@@ -3,13 +3,16 @@
 Sites (docs/calibration.md §1):
 
 * ``i_T``, ``k`` and (strength in kPa) ``sigma_L_kPa`` are shared by all series (same brine,
-  same bond law, same grains); ``D_mm2_per_h`` and ``t_T_h`` live on the ``series`` plate.
-* ``sigma_Ic`` (I_c noise sd) exists only when some I_c row has no replicate sd;
-  ``sigma_log`` is the lognormal scatter of the strength.
+  same bond law, same grains); ``D_mm2_per_h``, ``t_T_h`` and ``sigma_Ic`` (the replicate
+  noise of one measured I_c, above the balance resolution) live on the ``series`` plate.
+* ``clock_sd``: log-sd of the sample-to-sample drying clock (eq. L1), integrated out by
+  Gauss–Hermite quadrature; ``sigma_log``: the lognormal load scatter of the strength;
+  ``outlier_frac``: the weight of the outlier component (eq. L4).
 * ``I_c_true`` (plate ``latent_obs``): the true index of each strength sample whose drying
   time is unknown (errors in variables, see :func:`calibration_model`).
-* Observations: ``Ic_obs`` (plate ``ic_obs``), ``Ic_sample_obs`` (plate ``strength_ic_obs``:
-  the measured I_c of the strength samples) and ``sigma_obs`` (plate ``strength_obs``).
+* Observations: ``Ic_obs`` (plate ``ic_obs``: replicate means of an I_c table, eq. L6),
+  ``Ic_var_obs`` (their sample variances, eq. L5) and ``samples_obs`` (plate
+  ``strength_obs``: each strength sample's measured I_c and σ together, eq. L3).
 """
 
 from __future__ import annotations
@@ -38,12 +41,13 @@ class ModelData:
     R_mm: float
     unit: str  # "ratio" or "kPa"
     times: np.ndarray  # (T,) sorted unique drying times needed by the likelihood
-    # I_c(t) rows
+    # I_c(t) rows (replicate means)
     ic_t: np.ndarray
     ic_series: np.ndarray
     ic_tidx: np.ndarray
     ic_obs: np.ndarray
-    ic_sd: np.ndarray  # known standard error of the row mean, NaN where inferred
+    ic_row_sd: np.ndarray  # sample sd of the row's replicates, NaN where not given
+    ic_n: np.ndarray  # replicates behind the row mean (1 where not given)
     # strength rows
     st_t: np.ndarray  # NaN where unknown
     st_series: np.ndarray
@@ -52,15 +56,24 @@ class ModelData:
     st_ic_obs: np.ndarray
     st_sigma: np.ndarray
     st_n: np.ndarray
-    st_ic_rows: np.ndarray  # strength rows with a measured I_c
+    st_ic_rows: np.ndarray  # strength rows with a measured I_c that is observed
     latent_rows: np.ndarray  # strength rows with unknown t (need a latent true I_c)
-    sample_ic_sd: float | None  # sd of one sample's measured I_c; None: use sigma_Ic
+    floor: np.ndarray  # (S,) balance-resolution sd of one measured I_c, per series
+    sample_ic_sd: float | None  # known sd of one measured I_c; None: infer sigma_Ic
 
     @property
     def infer_sigma_Ic(self) -> bool:
-        return bool(np.any(~np.isfinite(self.ic_sd))) or (
-            self.sample_ic_sd is None and self.st_ic_rows.size > 0
-        )
+        return self.sample_ic_sd is None and (self.ic_obs.size + self.st_ic_rows.size) > 0
+
+    @property
+    def var_rows(self) -> np.ndarray:
+        """I_c rows whose replicate sd is observed (n ≥ 2 and a finite sd, eq. L5)."""
+        return np.flatnonzero((self.ic_n >= 2) & np.isfinite(self.ic_row_sd)).astype(np.int32)
+
+    @property
+    def ic_se(self) -> np.ndarray:
+        """The row sd over √n (NaN where not given): what a plot's error bar shows."""
+        return self.ic_row_sd / np.sqrt(self.ic_n)
 
 
 def _series_index(names: tuple[str, ...], col) -> np.ndarray:
@@ -80,22 +93,25 @@ def prepare_data(
     """Check the tables and build the model arrays.
 
     Args:
-        ic: I_c(t) table (may be empty only if every strength row has a drying time).
-        strength: strength table (``sigma`` in ``"ratio"`` or ``"kPa"``).
+        ic: I_c(t) table of replicate means (may be empty: raw records carry their own I_c).
+        strength: strength table (``sigma`` in ``"ratio"`` or ``"kPa"``); one row per sample
+            when the campaign has raw records.
         R_mm: sample radius.
-        sample_ic_sd: sd of one strength sample's measured I_c; default the median replicate
-            sd of the I_c table when every row gives one, otherwise the inferred ``sigma_Ic``.
-        ic_sd_floor: resolution floor of a row's standard error (a number or
-            ``{series: number}``), added in quadrature: replicates weighed on a balance of
-            resolution ``δm`` share their rounding when their true values are close, so a
-            mean is never better than ``δm/(√6 m_water,0)`` (:func:`resolution_floor`).
+        sample_ic_sd: a known sd of one sample's measured I_c (above the resolution floor);
+            default None: inferred per series (``sigma_Ic``), informed by the replicate sds
+            of the I_c table (eq. L5) and the scatter of the records.
+        ic_sd_floor: the balance-resolution sd of one measured I_c (a number or
+            ``{series: number}``, :func:`resolution_floor`): it adds to each sample's noise
+            in quadrature, and it does not average out in a replicate mean (replicates
+            whose true values are within a resolution round alike).
         sample_ic: which measured I_c of strength samples enter the likelihood.
             ``"auto"`` (default): those without a drying time (they need it to place the
-            sample on its curve), and all of them when the I_c table is empty — but not
-            those with a drying time when an I_c table is given, because such a table is
-            normally the replicate means of the same weighings (``data convert``) and using
-            both would count every weighing twice. ``"all"``: every finite one (when the
-            I_c table comes from other samples). ``"none"``: only the latent rows.
+            sample on its curve), and all of them when the I_c table is empty (raw
+            records) — but not those with a drying time when an I_c table is given,
+            because such a table is normally the replicate means of the same weighings
+            (``data convert``) and using both would count every weighing twice. ``"all"``:
+            every finite one (when the I_c table comes from other samples). ``"none"``:
+            only the latent rows.
     """
     if sample_ic not in ("auto", "all", "none"):
         raise UserError(f"[model] sample_ic must be auto, all or none, got {sample_ic!r}")
@@ -122,16 +138,13 @@ def prepare_data(
     n_ic = np.where(np.isfinite(ic.n) & (np.asarray(ic.n) >= 1), ic.n, 1).astype(float)
     sd = np.asarray(ic.I_c_sd, float)
     if ic_sd_floor is None:
-        fl = np.zeros(sd.shape)
+        floor = np.zeros(len(series))
     elif isinstance(ic_sd_floor, dict):
-        fl = np.array([float(ic_sd_floor.get(str(s), 0.0)) for s in ic.series])
+        floor = np.array([float(ic_sd_floor.get(s, 0.0)) for s in series])
     else:
-        fl = np.full(sd.shape, float(ic_sd_floor))
-    if np.any(~np.isfinite(fl)) or np.any(fl < 0):
+        floor = np.full(len(series), float(ic_sd_floor))
+    if np.any(~np.isfinite(floor)) or np.any(floor < 0):
         raise UserError("ic_sd_floor must be finite and >= 0")
-    # an sd of 0 (replicates that rounded alike) is known only through the floor
-    known = np.isfinite(sd) & ((sd > 0) | (fl > 0))
-    ic_se = np.where(known, np.sqrt(np.where(known, sd, 0.0) ** 2 / n_ic + fl**2), np.nan)
 
     st_t = np.asarray(strength.t_h, float)
     st_sigma = np.asarray(strength.sigma, float)
@@ -149,8 +162,6 @@ def prepare_data(
     ic_tidx = np.searchsorted(times, ic_t).astype(np.int32)
     st_tidx = np.where(has_t, np.searchsorted(times, np.where(has_t, st_t, 0.0)), 0)
 
-    if sample_ic_sd is None and known.size and np.all(known):
-        sample_ic_sd = float(np.median(sd))
     return ModelData(
         series=series,
         R_mm=float(R_mm),
@@ -160,7 +171,8 @@ def prepare_data(
         ic_series=_series_index(series, ic.series),
         ic_tidx=ic_tidx,
         ic_obs=ic_obs,
-        ic_sd=ic_se,
+        ic_row_sd=np.where(np.isfinite(sd) & (sd >= 0), sd, np.nan),
+        ic_n=n_ic,
         st_t=st_t,
         st_series=_series_index(series, strength.series),
         st_tidx=st_tidx.astype(np.int32),
@@ -170,7 +182,8 @@ def prepare_data(
         st_n=st_n.astype(float),
         st_ic_rows=_sample_ic_rows(st_ic, has_t, sample_ic, len(ic) > 0),
         latent_rows=np.flatnonzero(~has_t).astype(np.int32),
-        sample_ic_sd=sample_ic_sd,
+        floor=floor,
+        sample_ic_sd=None if sample_ic_sd is None else float(sample_ic_sd),
     )
 
 
@@ -256,67 +269,106 @@ def calibration_model(
     solver: str = "exact",
     solver_opts: dict | None = None,
     law: str = "field",
+    clock_nodes: int | None = None,
+    outliers: bool = True,
     observe: bool = True,
     obs: dict | None = None,
 ):
     """The joint model of I_c(t) and σ^Y data (NumPyro; ``observe=False`` for prior draws).
 
-    Errors in variables: the strength rises steeply with I_c near onset, so the measured
-    I_c of a strength sample is not treated as exact. When the sample's drying time is known
-    its predicted σ and I_c both come from the series curves at that time and its measured
-    I_c is one more (noisy) observation of I_c(t); when it is unknown, a latent true index
-    ``I_c_true ~ U(0, 1)`` carries the sample along its series' parametric curve
-    (I_c(t), σ(t)) and the measured I_c observes it with noise.
+    The measurement model is that of a lab (docs/calibration.md §1, eqs. L1–L6):
 
-    ``obs`` optionally replaces the observed values (``Ic_obs``, ``Ic_sample_obs``,
-    ``sigma_obs``; same shapes) so that one compiled sampler serves many data sets (SBC).
+    * every sample dries on its own clock around its series curve, ``t → t·e^{τε}``,
+      ``ε ~ N(0, 1)``, integrated out by Gauss–Hermite quadrature on ``clock_nodes`` nodes
+      (default :data:`~._likelihood.CLOCK_NODES`; 1: no clock spread, no ``clock_sd``);
+    * one sample's measured I_c and strength move together along the curve
+      (:class:`~._likelihood.SampleRecords`): the I_c is censored at 1, ``ln σ`` is a
+      mixture of the load scatter and (``outliers``) a broad component for broken samples;
+    * a replicate-mean row of an I_c table is Gaussian around the clock-averaged curve with
+      the variance of its replicates over n plus the resolution floor, and its sample sd is
+      data, not truth (:class:`~._likelihood.ReplicateVariance`).
+
+    Errors in variables: when a strength sample's drying time is unknown, a latent true
+    index ``I_c_true ~ U(0, 1)`` carries it along its series' parametric curve
+    (I_c(t), σ(t)) and its measured I_c observes that index.
+
+    ``obs`` optionally replaces the observed values (``Ic_obs``, ``Ic_var_obs``,
+    ``samples_obs``; same shapes) so that one compiled sampler serves many data sets (SBC).
     """
     import jax
     import jax.numpy as jnp
     import numpyro
     import numpyro.distributions as dist
 
+    from ._likelihood import CLOCK_NODES, SD_CENSOR_MIN, ReplicateVariance, SampleRecords
+    from ._likelihood import clock_nodes as gauss_hermite
     from ._priors import numpyro_dist
 
+    K = CLOCK_NODES if clock_nodes is None else int(clock_nodes)
     S = len(data.series)
-    o = {"Ic_obs": data.ic_obs, "Ic_sample_obs": data.st_ic_obs[data.st_ic_rows],
-         "sigma_obs": data.st_sigma, **(obs or {})}
+    vr = data.var_rows
+    o = {"Ic_obs": data.ic_obs, "Ic_var_obs": data.ic_row_sd[vr] ** 2,
+         "samples_obs": sample_values(data), **(obs or {})}
     i_T = numpyro.sample("i_T", numpyro_dist(priors["i_T"]))
     with numpyro.plate("series", S):
         D = numpyro.sample("D_mm2_per_h", numpyro_dist(priors["D_mm2_per_h"]))
         t_T = numpyro.sample("t_T_h", numpyro_dist(priors["t_T_h"]))
+        if data.infer_sigma_Ic:
+            sigma_Ic = numpyro.sample("sigma_Ic", numpyro_dist(priors["sigma_Ic"]))
+        else:
+            sigma_Ic = jnp.full(S, data.sample_ic_sd or 0.0)
     k = numpyro.sample("k", numpyro_dist(priors["k"]))
     if data.unit == "kPa":
         sigma_L = numpyro.sample("sigma_L_kPa", numpyro_dist(priors["sigma_L_kPa"]))
     else:
         sigma_L = 1.0
-    sigma_Ic = numpyro.sample("sigma_Ic", numpyro_dist(priors["sigma_Ic"])) \
-        if data.infer_sigma_Ic else None
     sigma_log = numpyro.sample("sigma_log", numpyro_dist(priors["sigma_log"]))
+    tau = numpyro.sample("clock_sd", numpyro_dist(priors["clock_sd"])) if K > 1 else 0.0
+    pi = numpyro.sample("outlier_frac", numpyro_dist(priors["outlier_frac"])) \
+        if outliers else 0.0
 
+    # ---- the series curves at every needed time on every clock node (eq. L1)
+    x, w = gauss_hermite(K)
+    T = data.times.size
+    tk = (jnp.asarray(data.times)[:, None] * jnp.exp(tau * jnp.asarray(x))[None, :]).ravel()
+    order = jnp.argsort(tk)  # diffrax saves at ascending times
     kw = dict(R_mm=data.R_mm, n_nodes=n_nodes, smoothing=smoothing, solver=solver,
               solver_opts=solver_opts, law=law)
-    I_all, ratio_all, _, ok = forward(i_T, D, t_T, k, jnp.asarray(data.times), **kw)
+    I_f, r_f, _, ok = forward(i_T, D, t_T, k, tk[order], **kw)
+    inv = jnp.argsort(order)
+    I_all = I_f[:, inv].reshape(S, T, K)
+    ratio_all = r_f[:, inv].reshape(S, T, K)
     ok_all = jnp.all(ok) & jnp.all(jnp.isfinite(I_all)) & jnp.all(jnp.isfinite(ratio_all))
     # A failed solve (diffrax only) rejects the proposal instead of crashing the run.
     numpyro.factor("solver_ok", jnp.where(ok_all, 0.0, -jnp.inf))
     I_all = jnp.where(ok_all, I_all, 0.5)
     ratio_all = jnp.where(ok_all, ratio_all, 1.0)
+    sd2 = sigma_Ic**2  # (S,)
+    floor2 = jnp.asarray(data.floor) ** 2
 
-    # ---- I_c(t) rows
+    # ---- I_c(t) rows: replicate means and their sample variances (eqs. L5, L6)
     if data.ic_obs.size:
-        mu = I_all[data.ic_series, data.ic_tidx]
-        known = np.isfinite(data.ic_sd)
-        sd = jnp.asarray(np.where(known, data.ic_sd, 1.0))
-        if not np.all(known):
-            sd = jnp.where(jnp.asarray(known), sd, sigma_Ic)
+        s_ = data.ic_series
+        Ik = I_all[s_, data.ic_tidx]  # (R, K)
+        mean = Ik @ w
+        var_clock = ((Ik - mean[:, None]) ** 2) @ w
+        n = jnp.asarray(data.ic_n)
+        se = jnp.sqrt((sd2[s_] + var_clock) / n + floor2[s_])
         with numpyro.plate("ic_obs", data.ic_obs.size):
-            numpyro.sample("Ic_obs", dist.Normal(mu, sd),
+            numpyro.sample("Ic_obs", dist.Normal(mean, se),
                            obs=jnp.asarray(o["Ic_obs"]) if observe else None)
+        if vr.size:
+            v1 = sd2[s_[vr]] + var_clock[vr] + floor2[s_[vr]]
+            thr = np.maximum(data.floor[s_[vr]], SD_CENSOR_MIN)
+            with numpyro.plate("ic_var_obs", vr.size):
+                numpyro.sample("Ic_var_obs", ReplicateVariance(data.ic_n[vr], v1, thr),
+                               obs=jnp.asarray(o["Ic_var_obs"]) if observe else None)
 
-    # ---- strength samples: their true I_c and strength ratio
+    # ---- strength samples: their true I_c and strength ratio at each clock node
     n_st = data.st_sigma.size
-    I_s = I_all[data.st_series, data.st_tidx]
+    if n_st == 0:  # I_c(t) only (identifiability study; the CLI requires strength data)
+        return
+    I_s = I_all[data.st_series, data.st_tidx]  # (n, K)
     r_s = ratio_all[data.st_series, data.st_tidx]
     if data.latent_rows.size:
         L = data.latent_rows.size
@@ -333,23 +385,25 @@ def calibration_model(
         rg = jnp.where(okg, rg, 1.0)
         ser = data.st_series[data.latent_rows]
         r_lat = jax.vmap(jnp.interp)(I_true, Ig[ser], rg[ser])
-        I_s = I_s.at[data.latent_rows].set(I_true)
-        r_s = r_s.at[data.latent_rows].set(r_lat)
+        I_s = I_s.at[data.latent_rows].set(jnp.broadcast_to(I_true[:, None], (L, K)))
+        r_s = r_s.at[data.latent_rows].set(jnp.broadcast_to(r_lat[:, None], (L, K)))
 
-    if data.st_ic_rows.size:
-        rows = data.st_ic_rows
-        sd1 = sigma_Ic if data.sample_ic_sd is None else data.sample_ic_sd
-        sd_rows = sd1 / jnp.sqrt(jnp.asarray(data.st_n[rows]))
-        with numpyro.plate("strength_ic_obs", rows.size):
-            numpyro.sample("Ic_sample_obs", dist.Normal(I_s[rows], sd_rows),
-                           obs=jnp.asarray(o["Ic_sample_obs"]) if observe else None)
-
-    if n_st == 0:  # I_c(t) only (identifiability study; the CLI requires strength data)
-        return
+    has_I = np.zeros(n_st, bool)
+    has_I[data.st_ic_rows] = True
+    s_ = data.st_series
     log_mu = jnp.log(sigma_L * jnp.maximum(r_s, 1e-12))
     with numpyro.plate("strength_obs", n_st):
         numpyro.sample(
-            "sigma_obs",
-            dist.LogNormal(log_mu, sigma_log / jnp.sqrt(jnp.asarray(data.st_n))),
-            obs=jnp.asarray(o["sigma_obs"]) if observe else None,
+            "samples_obs",
+            SampleRecords(I_s, log_mu, w, jnp.sqrt(sd2[s_] + floor2[s_]),
+                          sigma_log / jnp.sqrt(jnp.asarray(data.st_n)), pi, has_I),
+            obs=jnp.asarray(o["samples_obs"]) if observe else None,
         )
+
+
+def sample_values(data: ModelData) -> np.ndarray:
+    """The observed value of ``samples_obs``: ``[I_c, σ]`` per strength row (n, 2), the
+    I_c entry 0 where it is not observed (:attr:`ModelData.st_ic_rows`)."""
+    I = np.zeros(data.st_sigma.size)
+    I[data.st_ic_rows] = data.st_ic_obs[data.st_ic_rows]
+    return np.stack([I, data.st_sigma], axis=-1)

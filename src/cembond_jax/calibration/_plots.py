@@ -125,9 +125,16 @@ def fit_figures(cal, n_draws: int = 400):
         a.fill_between(t, qI[1, s], qI[2, s], alpha=0.4, color="C0", label="50 %")
         a.plot(t, qI[0, s], color="C0", label="median")
         m = data.ic_series == s
-        se = np.where(np.isfinite(data.ic_sd[m]), data.ic_sd[m], 0.0)
-        a.errorbar(data.ic_t[m], data.ic_obs[m], yerr=se, fmt="o", ms=3, color="k",
-                   label="data")
+        if m.any():
+            se = np.where(np.isfinite(data.ic_se[m]), data.ic_se[m], 0.0)
+            a.errorbar(data.ic_t[m], data.ic_obs[m], yerr=se, fmt="o", ms=3, color="k",
+                       label="replicate means")
+        rec = np.zeros(data.st_sigma.size, bool)
+        rec[data.st_ic_rows] = True
+        rec &= (data.st_series == s) & data.st_has_t
+        if rec.any():
+            a.plot(data.st_t[rec], data.st_ic_obs[rec], ".", ms=3, color="k", alpha=0.6,
+                   label="samples")
         a.set_title(name, fontsize=9)
         a.set_xlabel("t (h)")
         a.set_ylabel("I_c")
@@ -169,6 +176,42 @@ def label_synthetic(fig, synthetic) -> None:
     fig.tight_layout(rect=(0.0, 0.0, 1.0, top))
 
 
+def residual_figure(idata):
+    """Probability integral transform of every observation (its rank among its posterior
+    predictive draws over their number) against drying time, by site and series: under the
+    model the points are uniform on [0, 1]; bands of points near 0 or 1 at some times show
+    where the model misses. Dashed: the 99 % interval."""
+    plt = _plt()
+    cd, od = idata.constant_data, idata.observed_data
+    sites = [(k, lab, tv, sv) for k, lab, tv, sv in (
+        ("Ic_obs", "I_c table rows", "ic_t_h", "ic_series"),
+        ("Ic_sample_obs", "I_c of samples", "strength_t_h", "strength_series"),
+        ("sigma_obs", "strength of samples", "strength_t_h", "strength_series"))
+        if f"rank_{k}" in cd.data_vars and k in od.data_vars]
+    fig, axes = plt.subplots(1, max(len(sites), 1), figsize=(4.2 * max(len(sites), 1), 3.2),
+                             squeeze=False)
+    for a, (k, lab, tv, sv) in zip(axes[0], sites, strict=False):
+        r = np.asarray(cd[f"rank_{k}"].values, float)
+        n = float(cd[f"rank_{k}"].attrs["n_draws"])
+        t = np.asarray(cd[tv].values, float)
+        ser = np.asarray(cd[sv].values).astype(str)
+        seen = r >= 0
+        for i, name in enumerate(dict.fromkeys(ser[seen])):
+            m = seen & (ser == name)
+            a.plot(t[m], (r[m] + 0.5) / (n + 1), ".", ms=3, color=f"C{i % 10}", label=name)
+        for y in (0.005, 0.995):
+            a.axhline(y, ls="--", lw=0.8, color="0.4")
+        a.set_ylim(0, 1)
+        a.set_xlabel("t (h)")
+        a.set_ylabel("PIT")
+        a.set_title(lab, fontsize=9)
+    if sites:
+        axes[0][0].legend(fontsize=6, ncol=2)
+    fig.suptitle("posterior predictive PIT by time and series (uniform under the model)")
+    fig.tight_layout()
+    return fig
+
+
 def calibration_figures(cal, out_dir) -> None:
     from pathlib import Path
 
@@ -178,6 +221,8 @@ def calibration_figures(cal, out_dir) -> None:
     f1, f2 = fit_figures(cal)
     figs["fit_Ic.png"] = f1
     figs["fit_sigma.png"] = f2
+    if any(v.startswith("rank_") for v in cal.idata.constant_data.data_vars):
+        figs["fit_residuals.png"] = residual_figure(cal.idata)
     synthetic = cal.idata.posterior.attrs.get("synthetic", False)
     for name, fig in figs.items():
         label_synthetic(fig, synthetic)

@@ -51,7 +51,7 @@ def _fmt(v) -> str:
 
 # Parameter names as they appear in the posterior (the design engineer reads these).
 PHYSICAL = ("i_T", "D_mm2_per_h", "t_T_h", "k")
-PER_SERIES = ("D_mm2_per_h", "t_T_h")
+PER_SERIES = ("D_mm2_per_h", "t_T_h", "sigma_Ic")
 
 
 def default_priors(sigma_L_center_kPa: float | None = None) -> dict[str, Prior]:
@@ -70,20 +70,28 @@ def default_priors(sigma_L_center_kPa: float | None = None) -> dict[str, Prior]:
         sl = Prior("lognormal", {"median": c, "sd_log": 0.5, "low": c / 30.0, "high": c * 30.0},
                    "kPa", "centred on the micromechanical σY_L of the grains (eq. U3)")
     return {
-        "i_T": Prior("beta", {"a": 2.0, "b": 1.5}, "-",
-                     "bond index at which a bond turns solid; bounded in (0, 1)"),
+        "i_T": Prior("beta", {"a": 18.0, "b": 2.5}, "-",
+                     "bond index at which a bond turns solid: onset near I_c ≈ 0.9 (paper "
+                     "§3; 90 % in 0.74–0.96)"),
         "D_mm2_per_h": Prior(
             "lognormal", {"median": 12.0, "sd_log": 1.0, "low": 0.36, "high": 360.0}, "mm^2/h",
             "physics-notes §5: 3.6 – 36 mm²/h; bounds 10x wider"),
         "t_T_h": Prior("lognormal", {"median": 5.0, "sd_log": 1.0, "low": 0.1, "high": 100.0},
                        "h", "surface reaches i_T; drying window 0.25 – 18 h"),
-        "k": Prior("lognormal", {"median": 10.0, "sd_log": 1.0, "low": 1.0, "high": 300.0}, "-",
-                   "effective f_S/f_L (physics-notes §2.4: may reach ~35)"),
+        "k": Prior("lognormal", {"median": 35.0, "sd_log": 0.5, "low": 1.0, "high": 300.0}, "-",
+                   "effective f_S/f_L: the paper's 30–40x rises need k ≳ 35 "
+                   "(physics-notes §2.4; 90 % in 15–80)"),
         "sigma_L_kPa": sl,
-        "sigma_Ic": Prior("halfnormal", {"scale": 0.05}, "-",
-                          "I_c noise sd, only when the data give no replicate sd"),
+        "sigma_Ic": Prior("halfnormal", {"scale": 0.02}, "-",
+                          "per series: sd of one measured I_c above the balance resolution "
+                          "(eq. L3); replicate sds inform it (eq. L5)"),
         "sigma_log": Prior("halfnormal", {"scale": 0.5}, "-",
-                           "lognormal strength scatter (sd of ln σ)"),
+                           "lognormal load scatter (sd of ln σ) of an intact sample"),
+        "clock_sd": Prior("halfnormal", {"scale": 0.1}, "-",
+                          "log-sd of the sample-to-sample drying clock (eq. L1)"),
+        "outlier_frac": Prior("beta", {"a": 1.0, "b": 19.0}, "-",
+                              "share of strength samples in the outlier component (eq. L4; "
+                              "prior mean 5 %)"),
     }
 
 
@@ -125,10 +133,10 @@ def _check_prior(name: str, spec: dict, default: Prior | None) -> Prior:
     if dist in ("lognormal", "loguniform") and lo is not None and lo <= 0:
         raise UserError(f"config [priors.{name}].low must be > 0 for dist {dist!r}, got {lo:g}")
     # physical bounds the model cannot leave
-    phys = {"i_T": (0.0, 1.0), "k": (1.0, math.inf)}
+    phys = {"i_T": (0.0, 1.0), "k": (1.0, math.inf), "outlier_frac": (0.0, 1.0)}
     plo, phi = phys.get(name, (0.0, math.inf))
-    if dist == "beta" and name != "i_T":
-        raise UserError(f"config [priors.{name}]: dist 'beta' is only for i_T")
+    if dist == "beta" and name not in ("i_T", "outlier_frac"):
+        raise UserError(f"config [priors.{name}]: dist 'beta' is only for i_T and outlier_frac")
     if dist in ("normal",) and (lo is None or lo < plo or hi > phi):
         raise UserError(
             f"config [priors.{name}]: a normal prior needs low >= {plo:g} and high <= {phi:g}"

@@ -19,6 +19,7 @@ from ..data import in_range
 from ..kinetics import SOLVERS
 from ..strength import STRENGTH_LAWS
 from ._compiled import descender, pick_starts
+from ._likelihood import CLOCK_NODES
 from ._model import DEFAULT_N_NODES, ModelData, calibration_model
 
 CHAIN_METHODS = ("auto", "parallel", "vectorized", "sequential")
@@ -70,6 +71,8 @@ FIELD_CHECKS = {
     "law": (_OneOf(STRENGTH_LAWS), _OneOf(STRENGTH_LAWS)),
     "rtol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
     "atol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
+    "clock_nodes": _int(1, 21),
+    "outliers": ((lambda v: isinstance(v, bool)), "true or false"),
     "init_candidates": _int(1),
     "init_steps": _int(0),
     "progress_bar": ((lambda v: v is None or isinstance(v, bool)), "true, false or unset"),
@@ -100,6 +103,8 @@ class RunConfig:
     law: str = "field"  # a name of strength.STRENGTH_LAWS
     rtol: float = 1e-7
     atol: float = 1e-10
+    clock_nodes: int = CLOCK_NODES  # Gauss–Hermite nodes of the sample clocks (1: none)
+    outliers: bool = True  # the outlier component of the strength likelihood (eq. L4)
     init_candidates: int = 256
     init_steps: int = 300
     progress_bar: bool | None = None  # None: sys.stderr.isatty()
@@ -126,7 +131,7 @@ class RunConfig:
 
     def model_kwargs(self) -> dict:
         kw = dict(n_nodes=self.n_nodes, smoothing=float(self.smoothing), solver=self.solver,
-                  law=self.law)
+                  law=self.law, clock_nodes=self.clock_nodes, outliers=self.outliers)
         if self.solver == "diffrax":
             kw["solver_opts"] = {"rtol": float(self.rtol), "atol": float(self.atol),
                                  "adjoint": "forward"}
@@ -183,7 +188,7 @@ def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
 
     kw = cfg.model_kwargs()
     rng = np.random.default_rng(np.asarray(jax.random.key_data(key)).ravel())
-    unc = start_candidates(data, priors, cfg.init_candidates, rng)
+    unc = start_candidates(data, priors, cfg.init_candidates, rng, cfg)
 
     def potential(u):
         return potential_energy(calibration_model, (data, priors), kw, u)
@@ -224,14 +229,15 @@ def _unconstrain(name: str, priors: dict, x) -> np.ndarray:
     return numpy_unconstrain(priors[name], x)
 
 
-def start_candidates(data: ModelData, priors: dict, n: int, rng) -> dict:
+def start_candidates(data: ModelData, priors: dict, n: int, rng,
+                     cfg: RunConfig | None = None) -> dict:
     """``n`` unconstrained start candidates per latent site: prior draws (NumPy, no
     compilation), and the measured I_c of each sample for its latent true index."""
     from ._priors import PER_SERIES, numpy_draws
 
     S = len(data.series)
     out = {}
-    for name in _latent_sites(data):
+    for name in _latent_sites(data, cfg):
         if name == "I_c_true":  # start near the measured I_c of each sample
             obs = np.clip(data.st_ic_obs[data.latent_rows], 0.02, 0.98)
             x = np.broadcast_to(obs, (n, obs.size)).copy()
@@ -246,13 +252,18 @@ def _log(msg: str) -> None:
         print(msg, file=sys.stderr)
 
 
-def _latent_sites(data: ModelData) -> list[str]:
+def _latent_sites(data: ModelData, cfg: RunConfig | None = None) -> list[str]:
+    cfg = cfg or RunConfig()
     names = ["i_T", "D_mm2_per_h", "t_T_h", "k"]
     if data.unit == "kPa":
         names.append("sigma_L_kPa")
     if data.infer_sigma_Ic:
         names.append("sigma_Ic")
     names.append("sigma_log")
+    if cfg.clock_nodes > 1:
+        names.append("clock_sd")
+    if cfg.outliers:
+        names.append("outlier_frac")
     if data.latent_rows.size:
         names.append("I_c_true")
     return names
@@ -309,14 +320,16 @@ def run_nuts(data: ModelData, priors: dict, cfg: RunConfig) -> RunResult:
     )
     samples = {k: np.asarray(v) for k, v in mcmc.get_samples(group_by_chain=True).items()}
     extra = {k: np.asarray(v) for k, v in mcmc.get_extra_fields(group_by_chain=True).items()}
-    modes = find_modes(data, priors, samples, extra["potential_energy"])
+    modes = find_modes(data, priors, samples, extra["potential_energy"], cfg)
     wall = time.perf_counter() - t0
     return RunResult(mcmc, samples, extra, method, wall, data, priors, cfg, init_s, modes)
 
 
-def find_modes(data: ModelData, priors: dict, samples: dict, potential_energy):
+def find_modes(data: ModelData, priors: dict, samples: dict, potential_energy,
+               cfg: RunConfig | None = None):
     """Modes among the chains and their mass (eqs. W1–W2) from the constrained draws."""
     from ._modes import flatten_draws, mode_weights
 
-    z = {name: _unconstrain(name, priors, samples[name]) for name in _latent_sites(data)}
+    z = {name: _unconstrain(name, priors, samples[name])
+         for name in _latent_sites(data, cfg)}
     return mode_weights(flatten_draws(z), np.asarray(potential_energy, float))

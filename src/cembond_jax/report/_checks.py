@@ -10,10 +10,11 @@ import math
 
 import numpy as np
 
-SITE_LABELS = {"Ic_obs": "I_c(t) table", "Ic_sample_obs": "I_c of strength samples",
-               "sigma_obs": "strength samples"}
-# observed site -> (constant_data variable with each observation's series, its dimension)
-SITE_SERIES = {"Ic_obs": "ic_series", "sigma_obs": "strength_series"}
+SITE_LABELS = {"Ic_obs": "I_c(t) table", "Ic_var_obs": "replicate variances of the table",
+               "Ic_sample_obs": "I_c of strength samples", "sigma_obs": "strength samples"}
+# observed site -> the constant_data variable with each observation's series
+SITE_SERIES = {"Ic_obs": "ic_series", "sigma_obs": "strength_series",
+               "Ic_sample_obs": "strength_series"}
 
 
 def _ok(good: bool | None, yes: str, no: str) -> dict:
@@ -128,11 +129,12 @@ def misfit_rows(idata, probs=(0.9, 0.99)) -> list[dict]:
             n_pred = int(cd[f"rank_{site}"].attrs["n_draws"])
         else:
             continue
-        groups = [("all", np.ones(obs.shape, bool))]
+        seen = rank >= 0  # -1: not observed (a sample whose I_c was not measured)
+        groups = [("all", seen)]
         sv = SITE_SERIES.get(site)
         if cd is not None and sv in cd.data_vars and cd[sv].size == obs.size:
             ser = np.asarray(cd[sv].values).astype(str)
-            groups += [(s, ser == s) for s in dict.fromkeys(ser)]
+            groups += [(s, seen & (ser == s)) for s in dict.fromkeys(ser[seen])]
         for name, m in groups:
             row = {"site": SITE_LABELS[site], "series": name, "n": int(m.sum())}
             for p in probs:
