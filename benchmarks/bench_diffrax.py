@@ -2,20 +2,20 @@
 
 What is timed, at N = 32 cells (``--n`` adds grids), on the bundled campaign's generator
 parameters (i_T = 0.92, D₀ = 25 mm²/h, t_T = 8 h, R = 12.5 mm) with the clogging law of
-eq. K8 (i_max = 1.5, m = 2): I_c at 13 times in 0.25–24 h, and the gradient of
+eq. K11 (i_max = 1.5, m = 2): I_c at 13 times in 0.25–24 h, and the gradient of
 ``L = Σ_t I_c(t)²`` with respect to (D₀, t_T, i_max, m), returned together ("fwd+grad").
 
-* scipy: ``solve_ivp(method="BDF")`` on the same system (eq. M6, its analytic tridiagonal
+* scipy: ``solve_ivp(method="BDF")`` on the same system (eq. M8, its analytic tridiagonal
   Jacobian as a dense matrix), gradient by central finite differences (2·4 + 1 = 9 solves):
   the baseline of the ratios;
-* diffrax on eq. M6 (``kinetics.mol_clogging``): the gradient by forward sensitivities
-  integrated with the state (eq. M7, the default), by ForwardMode or by
+* diffrax on eq. M8 (``kinetics.mol_clogging``): the gradient by forward sensitivities
+  integrated with the state (eq. M9, the default), by ForwardMode or by
   RecursiveCheckpointAdjoint through the solver; Kvaerno5/4/3 with a chord root finder;
   tridiagonal or dense (LU) stage solves (LU only for ForwardMode: on the augmented
-  state of M7 it factorises an N(1 + p) matrix and took 2.4 s); tolerances (rtol, atol)
+  state of M9 it factorises an N(1 + p) matrix and took 2.4 s); tolerances (rtol, atol)
   (1e-7, 1e-10) (default), (1e-7, 1e-8), (1e-6, 1e-8); an explicit solver (Tsit5);
 * the constant-D system (m = 0) for comparison: ``solve_diffrax`` (modal basis, eq. M5) in
-  forward and reverse mode, and eq. M6 with ``ConstantDiffusion``-equivalent m = 0.
+  forward and reverse mode, and eq. M8 with ``ConstantDiffusion``-equivalent m = 0.
 
 Every JAX function is jitted and compiled first. Each time is the minimum and the median of
 repeats (``block_until_ready`` included); the ratio ``×scipy`` is the scipy median over the
@@ -65,7 +65,7 @@ def timings(fn, min_time, min_reps=5):
 
 
 def scipy_value_and_grad(op):
-    """Eq. M6 in hours with scipy's BDF, its gradient by central differences."""
+    """Eq. M8 in hours with scipy's BDF, its gradient by central differences."""
     rho, w = np.asarray(op.rho), np.asarray(op.weights)
     c = 0.5 * (rho[:-1] + rho[1:]) * op.n
     V = 0.5 * w[:-1]
@@ -157,21 +157,21 @@ def options(op, quick):
     """(label, index function, gradient mode, x) of every option timed."""
     x4 = jnp.asarray(X0)
     rows = [
-        ("M7 sensitivities, Kvaerno5, tridiag (default)", clogging_index(op), "grad", x4),
+        ("M9 sensitivities, Kvaerno5, tridiag (default)", clogging_index(op), "grad", x4),
         ("ForwardMode (jacfwd), Kvaerno5, tridiag",
          clogging_index(op, gradient="forward"), "jacfwd", x4),
     ]
     if quick:
         return rows
     rows += [
-        ("M7 sensitivities, error on sens. too", clogging_index(op, error_on="all"), "grad",
+        ("M9 sensitivities, error on sens. too", clogging_index(op, error_on="all"), "grad",
          x4),
-        ("M7 sensitivities, atol 1e-8", clogging_index(op, atol=1e-8), "grad", x4),
-        ("M7 sensitivities, rtol 1e-6, atol 1e-8", clogging_index(op, rtol=1e-6, atol=1e-8),
+        ("M9 sensitivities, atol 1e-8", clogging_index(op, atol=1e-8), "grad", x4),
+        ("M9 sensitivities, rtol 1e-6, atol 1e-8", clogging_index(op, rtol=1e-6, atol=1e-8),
          "grad", x4),
-        ("M7 sensitivities, Kvaerno4", clogging_index(op, solver=_solver(diffrax.Kvaerno4)),
+        ("M9 sensitivities, Kvaerno4", clogging_index(op, solver=_solver(diffrax.Kvaerno4)),
          "grad", x4),
-        ("M7 sensitivities, Kvaerno3", clogging_index(op, solver=_solver(diffrax.Kvaerno3)),
+        ("M9 sensitivities, Kvaerno3", clogging_index(op, solver=_solver(diffrax.Kvaerno3)),
          "grad", x4),
         ("ForwardMode (jacfwd), Kvaerno5, dense LU",
          clogging_index(op, gradient="forward", linear="dense"), "jacfwd", x4),
@@ -185,13 +185,13 @@ def options(op, quick):
 
 
 def constant_rows(op):
-    """The constant-D system: today's modal path and eq. M6 at m = 0, gradient in (D, t_T)."""
+    """The constant-D system: today's modal path and eq. M8 at m = 0, gradient in (D, t_T)."""
     x2 = jnp.asarray(X0[:2])
     m0 = clogging_index(op)
     return [
         ("const D: modal, ForwardMode (jacfwd)", modal_index(op, "forward"), "jacfwd", x2),
         ("const D: modal, RecursiveCheckpoint", modal_index(op, "reverse"), "grad", x2),
-        ("const D: M6 m=0, M7 sensitivities",
+        ("const D: M8 m=0, M9 sensitivities",
          lambda x: m0(jnp.concatenate([x, jnp.asarray([1.5, 0.0])])), "grad", x2),
     ]
 

@@ -1,9 +1,9 @@
-"""NUTS on the pore-clogging law (eq. K8) on the bundled campaign: how long would it take?
+"""NUTS on the pore-clogging law (eq. K11) on the bundled campaign: how long would it take?
 
 A standalone NumPyro model of the campaign's I_c(t) table (the calibration's own model is
 not used: it has no diffusion-law sites yet): shared ``i_T``, ``i_max`` (> 1) and ``m``,
 per-series ``D₀`` and ``t_T``, Normal likelihood with the table's standard errors. The
-forward model is ``kinetics.mol_clogging`` (eq. M6, gradients by eq. M7) vmapped over the
+forward model is ``kinetics.mol_clogging`` (eq. M8, gradients by eq. M9) vmapped over the
 six series at N = 32 cells (the calibration's default grid).
 
 It runs one chain with small settings, counts the gradient evaluations (leapfrog steps) and

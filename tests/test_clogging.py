@@ -1,20 +1,32 @@
-"""Pore-clogging diffusion (docs/model.md eqs. K8, M6, M7): the nonlinear MOL system.
+"""Pore-clogging diffusion (docs/model.md eqs. K11, M8, M9): the nonlinear MOL system,
+with a prescribed surface (K2) and with the flux law (K8).
 
-One small grid (N = 16) and one jitted index function of x = (D₀, t_T, i_max, m), compiled
-once for the module; every check reuses it.
+One small grid (N = 16) and, for each surface law, one jitted function of the parameters
+(prescribed: x = (D₀, t_T, i_max, m); flux: x = (D₀, h, i_max, m, i_T)), compiled once for
+the module. The independent references: the exact propagators of the constant-D systems
+at m = 0 (E1; the flux law's E3, itself checked against Crank's series in test_flux.py),
+a SciPy BDF solve of the flux system written in NumPy for m > 0, central differences for
+the gradients.
 """
+
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
 
 import cembond_jax as cj
 from cembond_jax.kinetics import (
     CloggingDiffusion,
     DirichletClosure,
     ExponentialSurface,
+    FluxSurface,
+    RobinClosure,
     mol_clogging,
+    robin_matrix,
+    solve_diffrax,
 )
 from cembond_jax.kinetics._clogging import _Grid, _rhs, surface_flux
 
@@ -64,18 +76,23 @@ def test_m0_through_simulate_equals_exact_field_and_strength():
     assert np.max(np.abs(np.asarray(dx.sigma_ratio) - np.asarray(ex.sigma_ratio))) <= 1e-6
 
 
-def test_gradients_vs_central_differences(index, grad):
-    g = np.asarray(grad(jnp.asarray(X0)))
-    loss = lambda x: float(jnp.sum(index(jnp.asarray(x)) ** 2))  # noqa: E731
-    fd = np.empty(4)
-    for i in range(4):
-        h = 1e-4 * X0[i]
-        xp, xm = X0.copy(), X0.copy()
-        xp[i] += h
-        xm[i] -= h
-        fd[i] = (loss(xp) - loss(xm)) / (2 * h)
+def _assert_central_differences(g, loss, x0, rel, floor):
+    """``g`` equals central differences of ``loss`` (steps ``rel · x0``) to 1e-4 of the
+    largest component, and every component exceeds ``floor``: the check is not vacuous."""
+    fd = np.empty(x0.size)
+    for i in range(x0.size):
+        step = rel * x0[i]
+        xp, xm = x0.copy(), x0.copy()
+        xp[i] += step
+        xm[i] -= step
+        fd[i] = (float(loss(jnp.asarray(xp))) - float(loss(jnp.asarray(xm)))) / (2 * step)
     assert np.all(np.abs(g - fd) <= 1e-4 * np.max(np.abs(fd))), (g, fd)
-    assert np.all(np.abs(g) > 1e-3)  # every parameter matters: the check is not vacuous
+    assert np.all(np.abs(g) > floor), g
+
+
+def test_gradients_vs_central_differences(index, grad):
+    _assert_central_differences(np.asarray(grad(jnp.asarray(X0))),
+                                lambda x: jnp.sum(index(x) ** 2), X0, 1e-4, 1e-3)
 
 
 def test_forward_mode_equals_reverse_mode(grad):
@@ -133,3 +150,112 @@ def test_clogging_law_checks_and_exact_refuses():
                     diffusion=CloggingDiffusion(1.5, 2.0))
     with pytest.raises(cj.UserError, match="diffusion must be one of"):
         cj.kinetics.diffusion_law("sticky")
+
+
+# ------------------------------------------------------------------ with the flux law (K8)
+
+XF = np.array([25.0, 2.0, 1.5, 2.0, I_T])  # D₀ (mm²/h), h (mm/h), i_max, m, i_T
+
+
+def _flux(x, **options):
+    p = cj.Params(i_T=x[4], D=x[0], R=R)
+    return solve_diffrax(p, TIMES, cj.radial_operator(N), surface=FluxSurface(x[1]),
+                         diffusion=CloggingDiffusion(x[2], x[3]), **{**TIGHT, **options})
+
+
+def _flux_loss(x, **options):
+    sol = _flux(x, **options)
+    return jnp.sum(sol.I_c**2) + 0.1 * sol.t_onset + sol.I_onset
+
+
+@pytest.fixture(scope="module")
+def flux_loss():
+    return jax.jit(_flux_loss)
+
+
+def test_flux_m0_equals_exact_robin_propagator():
+    # m = 0 is the constant-D flux system (M6): its eigen propagator (E3, E4, K10) is the
+    # independent answer, field, onset and both strength laws.
+    x = XF.copy()
+    x[3] = 0.0
+    sol = _flux(x)
+    p = cj.Params(i_T=I_T, D=XF[0], k=7.0, R=R)
+    exact = cj.solve_exact(p, TIMES, cj.radial_operator(N), surface=FluxSurface(XF[1]))
+    assert bool(sol.ok)
+    assert np.max(np.abs(np.asarray(sol.field) - np.asarray(exact.field))) <= 1e-8
+    assert float(sol.t_onset) == pytest.approx(float(exact.t_onset), rel=1e-7)
+    assert float(sol.I_onset) == pytest.approx(float(exact.I_onset), abs=1e-8)
+    for law in ("field", "front"):
+        ex = cj.simulate(p, TIMES, n_nodes=N, surface=FluxSurface(XF[1]), law=law)
+        dx = cj.simulate(p, TIMES, n_nodes=N, solver="diffrax", surface=FluxSurface(XF[1]),
+                         diffusion=CloggingDiffusion(XF[2], 0.0), law=law, **TIGHT)
+        assert np.max(np.abs(np.asarray(dx.sigma_ratio) - np.asarray(ex.sigma_ratio))) <= 1e-6
+        assert float(dx.t_onset) == pytest.approx(float(ex.t_onset), rel=1e-7)
+
+
+def _scipy_flux(x, t_eval):
+    """Eq. M8 with the Robin face of M6, in NumPy (hours), by SciPy's BDF."""
+    D0, h, i_max, m, _ = x
+    n, biot, time_scale = N, h * R / D0, R**2 / D0
+    half = np.concatenate([[0.0], (np.arange(n) + 0.5) / n, [1.0]])
+    V = 0.5 * (half[1:] ** 2 - half[:-1] ** 2)
+
+    def rhs(t, u):
+        d = np.maximum(1.0 - 0.5 * (u[:-1] + u[1:]) / i_max, 1e-12) ** m
+        flux = np.concatenate([[0.0], half[1:-1] * n * d * np.diff(u), [biot * (1.0 - u[-1])]])
+        return np.diff(flux) / V / time_scale
+
+    sol = solve_ivp(rhs, (0.0, t_eval[-1]), np.zeros(n + 1), method="BDF", t_eval=t_eval,
+                    rtol=1e-11, atol=1e-13)
+    return sol.y.T
+
+
+def test_flux_clogging_equals_scipy_bdf():
+    u_ref = _scipy_flux(XF, np.asarray(TIMES))
+    sol = _flux(XF)
+    assert np.max(np.abs(np.asarray(sol.field) - u_ref)) <= 1e-7
+    # the onset on the dense output is where the reference's surface value reaches i_T
+    t_T = float(sol.t_onset)
+    assert _scipy_flux(XF, np.array([t_T]))[0, -1] == pytest.approx(I_T, abs=1e-8)
+    x = XF.copy()
+    x[3] = 0.0
+    assert abs(t_T - float(_flux(x).t_onset)) > 0.01  # the law changes the onset
+
+
+def test_flux_gradients_vs_central_differences(flux_loss):
+    # D₀, h, i_max, m and i_T (through the onset only) all matter
+    g = np.asarray(jax.jit(jax.grad(_flux_loss))(jnp.asarray(XF)))
+    _assert_central_differences(g, flux_loss, XF, 1e-5, 1e-2)
+    # ForwardMode through the solver (diffrax differentiates the dense output) agrees
+    gf = jax.jit(jax.jacfwd(functools.partial(_flux_loss, gradient="forward")))(jnp.asarray(XF))
+    np.testing.assert_allclose(np.asarray(gf), g, rtol=1e-5, atol=1e-8)
+
+
+def test_flux_closure_is_the_robin_system_and_conserves_mass():
+    # At m = 0 the vector field of M8 with the Robin closure is M⁻¹(K_Bi u + Bi e_N) of M6
+    # (robin_matrix); at any m, Σ w_j du_j/ds over all N + 1 nodes is 2 Bi (1 − u_N).
+    op = cj.radial_operator(N)
+    p = cj.Params(i_T=I_T, D=XF[0], R=R)
+    closure = RobinClosure.of(p, FluxSurface(XF[1]))
+    biot = float(FluxSurface(XF[1]).biot(p))
+    u = jnp.asarray(np.random.default_rng(1).uniform(0.0, 0.9, N + 1))
+    V = 0.5 * op.weights
+    linear = (robin_matrix(biot, op) @ u + jnp.zeros(N + 1).at[-1].set(biot)) / V
+    model = (closure, CloggingDiffusion(XF[2], 0.0), p.time_scale)
+    np.testing.assert_allclose(np.asarray(_rhs(0.0, u, model, _Grid.of(op))) * p.time_scale,
+                               np.asarray(linear), rtol=1e-12, atol=1e-12)
+    model = (closure, CloggingDiffusion(XF[2], XF[3]), p.time_scale)
+    du_ds = np.asarray(_rhs(0.0, u, model, _Grid.of(op))) * p.time_scale
+    assert float(np.asarray(op.weights) @ du_ds) == pytest.approx(
+        2.0 * biot * (1.0 - float(u[-1])), rel=1e-12)
+    assert float(surface_flux(0.0, u, model, op)) == pytest.approx(
+        2.0 * biot * (1.0 - float(u[-1])), rel=1e-12)
+
+
+def test_flux_clogging_refuses_t_T_and_exact():
+    with pytest.raises(cj.UserError, match="no t_T"):
+        cj.simulate(cj.Params(i_T=I_T, D=25.0, t_T=8.0), TIMES, solver="diffrax",
+                    surface=FluxSurface(2.0), diffusion=CloggingDiffusion(1.5, 2.0))
+    with pytest.raises(cj.UserError, match="solver='diffrax'"):
+        cj.simulate(cj.Params(i_T=I_T, D=25.0), TIMES, surface=FluxSurface(2.0),
+                    diffusion=CloggingDiffusion(1.5, 2.0))

@@ -13,6 +13,7 @@ MODULES = [
     "cembond_jax._simulate",
     "cembond_jax.kinetics._clogging",
     "cembond_jax.kinetics._exact",
+    "cembond_jax.kinetics._flux",
     "cembond_jax.physics._upscaling",
 ]
 

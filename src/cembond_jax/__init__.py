@@ -32,6 +32,7 @@ _API = {
     "ExponentialSurface": ".kinetics",
     "PiecewiseRateSurface": ".kinetics",
     "SurfaceLaw": ".kinetics",
+    "FluxSurface": ".kinetics",
     "DiffusionLaw": ".kinetics",
     "ConstantDiffusion": ".kinetics",
     "CloggingDiffusion": ".kinetics",

@@ -10,6 +10,7 @@ from ._params import Params
 from .kinetics import (
     ConstantDiffusion,
     DiffusionLaw,
+    FluxSurface,
     SurfaceLaw,
     front_position,
     kinetics_solver,
@@ -29,6 +30,8 @@ class Simulation(eqx.Module):
         field: bond index at the nodes (T, N + 1).
         r: node radii (N + 1,) in mm.
         ok: ``False`` when the solver failed (outputs are then NaN).
+        t_onset: the flux law's onset time (h), when the surface reaches ``i_T`` (eq. K10);
+            ``None`` for a prescribed surface (where it is ``params.t_T``).
     """
 
     t: jax.Array
@@ -38,6 +41,7 @@ class Simulation(eqx.Module):
     field: jax.Array
     r: jax.Array
     ok: jax.Array
+    t_onset: jax.Array | None = None
 
 
 def simulate(
@@ -64,10 +68,12 @@ def simulate(
             field average, eq. S1) or ``"front"`` (paper's eq. S2).
         smoothing: Heaviside width ε (eq. B2); 0 is sharp. Used by ``law="field"``.
         surface: a :class:`~cembond_jax.kinetics.SurfaceLaw` in hours (default: the paper's
-            law, eq. K2).
+            law, eq. K2), or a :class:`~cembond_jax.kinetics.FluxSurface` (the flux/Robin
+            law, eq. K8; ``params`` then have no ``t_T``: the front law's onset index is
+            the model's own, eq. K10).
         diffusion: a :class:`~cembond_jax.kinetics.DiffusionLaw` (default constant ``D``,
-            eq. K1); :class:`~cembond_jax.kinetics.CloggingDiffusion` (eq. K8, with
-            ``D₀ = params.D``) needs ``solver="diffrax"``.
+            eq. K1); :class:`~cembond_jax.kinetics.CloggingDiffusion` (eq. K11, with
+            ``D₀ = params.D``) needs ``solver="diffrax"`` and takes either surface law.
         **solver_options: passed to :func:`solve_diffrax` (``rtol``, ``atol``, ``adjoint``…).
 
     Examples:
@@ -89,6 +95,14 @@ def simulate(
         solver_options["diffusion"] = diffusion
     op = radial_operator() if n_nodes is None else radial_operator(n_nodes)
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
+    if isinstance(surface, FluxSurface):
+        # The onset index I_c(t_T) is an output of the solve (eq. K10).
+        sol = solve(params, t, op, surface=surface, **solver_options)
+        return _observables(params, t, op, sol.field, sol.ok, strength, sol.I_onset, smoothing,
+                            t_onset=sol.t_onset)
+    if params.t_T is None and (surface is None or strength.needs_onset):
+        raise UserError("the paper's surface law (and the front law on a prescribed "
+                        "surface) needs t_T; pass surface=FluxSurface(h) for the flux law")
     if strength.needs_onset:
         # I_T = I_c(t_T) is needed as well: solve at t_T together with the outputs.
         t_all = jnp.sort(jnp.concatenate([t, jnp.atleast_1d(params.t_T)]))
@@ -102,6 +116,11 @@ def simulate(
         field = jax.vmap(lambda x: jnp.interp(t, sol.t, x), in_axes=1, out_axes=1)(sol.field)
     else:
         I_T, field = None, sol.field
+    return _observables(params, t, op, field, sol.ok, strength, I_T, smoothing)
+
+
+def _observables(params, t, op, field, ok, strength, I_T, smoothing, t_onset=None):
+    """``I_c`` (eq. M3), the front (eq. S5) and the strength law on the nodal ``field``."""
     I_c = field @ op.weights
     rho_T = front_position(field, op.rho, params.i_T)
     ratio = strength.ratio(field, op.weights, op.rho, params.i_T, params.k, I_T=I_T,
@@ -113,5 +132,6 @@ def simulate(
         r_T=rho_T * params.R,
         field=field,
         r=op.rho * params.R,
-        ok=sol.ok,
+        ok=ok,
+        t_onset=t_onset,
     )

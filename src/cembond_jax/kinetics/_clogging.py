@@ -1,7 +1,7 @@
 """Pore clogging: a diffusion law that decreases as crystals fill the pores (docs/model.md
-eqs. K8, M6, M7). Only diffrax solves it: the MOL system is nonlinear.
+eqs. K11, M8, M9). Only diffrax solves it: the MOL system is nonlinear.
 
-The law (eq. K8) is Archie's: the effective diffusivity of a porous medium scales as a power
+The law (eq. K11) is Archie's: the effective diffusivity of a porous medium scales as a power
 of its open porosity, and the crystals fill the pores in proportion to the index, so
 
     D(i) = D₀ (1 − i/i_max)^m,
@@ -9,23 +9,26 @@ of its open porosity, and the crystals fill the pores in proportion to the index
 with ``i_max > 1`` the index at which the pores would close and ``m ≥ 0`` the cementation
 exponent (``m = 0``: the constant-D model of eq. K1).
 
-The system (eq. M6) keeps the conservative finite volumes of eq. M1 and puts the diffusivity
+The system (eq. M8) keeps the conservative finite volumes of eq. M1 and puts the diffusivity
 on the faces, at the mean of the two node values, so the Jacobian is tridiagonal and
 ``I = Σ w_j u_j`` still gains exactly the surface flux (eq. M3). It is integrated in hours,
 so that the output times do not depend on any parameter.
 
-Gradients (eq. M7): by default the whole field's Jacobian with respect to every leaf of the
+Gradients (eq. M9): by default the whole field's Jacobian with respect to every leaf of the
 laws is integrated with the state (forward sensitivities, one tridiagonal factorisation
 shared by the state and every sensitivity), and handed to JAX through a ``custom_jvp``
 whose tangent is a product with that Jacobian: JAX then needs to differentiate nothing
 inside the solver, and the product is linear, so ``jax.grad``, ``jax.jvp`` and ``jacfwd``
 all work.
 
-The surface enters through a :class:`SurfaceClosure` with three methods (``n_unknowns``,
-``nodes``, ``outer_flux``); :class:`DirichletClosure` imposes a :class:`SurfaceLaw` value. A
-flux (Robin) surface is another closure: the surface node becomes an unknown (``n_unknowns
-= N + 1``, ``nodes(t, y) = y``) and ``outer_flux`` returns ``F_{N+1/2} = Bi (1 − u_N)``;
-the Jacobian stays tridiagonal and nothing else changes.
+The surface enters through a :class:`SurfaceClosure` (``n_unknowns``, ``nodes``,
+``outer_flux``, ``onset_level``): :class:`DirichletClosure` imposes a :class:`SurfaceLaw`
+value (eqs. K2, K3); :class:`RobinClosure` is the flux law of eqs. K8–K10 (a
+:class:`~cembond_jax.kinetics.FluxSurface`, its Biot number ``hR/D₀`` from
+``FluxSurface.biot``): the surface node becomes an unknown whose outer face carries the
+Robin flux of eq. M6, the Jacobian stays tridiagonal, and the onset (eq. K10) is found on
+the dense output by the flux law's own :func:`~cembond_jax.kinetics._flux.dense_onset`,
+its tangent from the sensitivities (eq. M9).
 """
 
 from __future__ import annotations
@@ -43,6 +46,7 @@ from .._errors import UserError
 from .._jax import jax, jnp
 from .._params import _check
 from ._boundary import SurfaceLaw
+from ._flux import FluxSurface, _check_params, dense_onset
 from ._operator import RadialOperator, radial_operator
 from ._solution import KineticsSolution
 
@@ -65,7 +69,7 @@ class ConstantDiffusion(DiffusionLaw):
 
 
 class CloggingDiffusion(DiffusionLaw):
-    """Pore clogging (eq. K8, Archie's law): ``D(i) = D₀ (1 − i/i_max)^m``.
+    """Pore clogging (eq. K11, Archie's law): ``D(i) = D₀ (1 − i/i_max)^m``.
 
     Attributes:
         i_max: index at which the pores would close (–), > 1 (the index never exceeds 1).
@@ -100,11 +104,11 @@ def diffusion_law(name: str, *args) -> DiffusionLaw:
 
 
 class SurfaceClosure(eqx.Module):
-    """How the surface closes eq. M6: which nodes are unknowns and what flux enters.
+    """How the surface closes eq. M8: which nodes are unknowns and what flux enters.
 
-    A Dirichlet law (:class:`DirichletClosure`) fixes the surface node; a flux (Robin) law
-    makes it an unknown with ``n_unknowns = N + 1``, ``nodes(t, y) = y`` and
-    ``outer_flux = Bi (1 − u_N)``. Pass a closure as ``surface`` to :func:`mol_clogging`.
+    A prescribed law (:class:`DirichletClosure`) fixes the surface node; the flux law
+    (:class:`RobinClosure`) makes it an unknown. Pass a closure as ``surface`` to
+    :func:`mol_clogging`.
     """
 
     @abc.abstractmethod
@@ -121,6 +125,11 @@ class SurfaceClosure(eqx.Module):
 
     def jump_times(self):
         """Times (h) where the forcing jumps, or ``None``."""
+        return None
+
+    def onset_level(self):
+        """The surface value whose first time the solve returns (eq. K10), or ``None`` (the
+        onset is a parameter, not an output)."""
         return None
 
 
@@ -142,8 +151,39 @@ class DirichletClosure(SurfaceClosure):
         return self.surface.jump_times()
 
 
+class RobinClosure(SurfaceClosure):
+    """The flux (Robin) law on eq. M8 (eqs. K8–K10, M6): all ``N + 1`` nodes are unknowns,
+    the outer face carries ``F_{N+1/2} = Bi (1 − u_N)``, and the onset is where ``u_N``
+    reaches ``level`` (``i_T``). Build it with :meth:`of`.
+
+    Attributes:
+        biot: ``Bi = hR/D₀`` (eq. K9 at ``D = D₀``); level: ``i_T``.
+    """
+
+    biot: jax.Array | float
+    level: jax.Array | float
+
+    @classmethod
+    def of(cls, params, surface: FluxSurface) -> RobinClosure:
+        """The closure of ``surface`` for ``params`` (``D₀ = params.D``; no ``t_T``)."""
+        _check_params(params)
+        return cls(surface.biot(params), params.i_T)
+
+    def n_unknowns(self, n: int) -> int:
+        return n + 1
+
+    def nodes(self, t, y):
+        return y
+
+    def outer_flux(self, t, u):
+        return self.biot * (1.0 - u[-1])
+
+    def onset_level(self):
+        return self.level
+
+
 class _Grid(eqx.Module):
-    """What eq. M6 needs of the operator: face conductances ``ρ_{j+1/2}/h`` and ``V_j``."""
+    """What eq. M8 needs of the operator: face conductances ``ρ_{j+1/2}/h`` and ``V_j``."""
 
     c: jax.Array
     V: jax.Array
@@ -154,7 +194,7 @@ class _Grid(eqx.Module):
 
 
 def _rhs(t, y, model, grid: _Grid):
-    """Eq. M6 in hours: ``V_j du_j/dt = (F_{j+1/2} − F_{j−1/2}) D₀/R²``, ``F_{−1/2} = 0``."""
+    """Eq. M8 in hours: ``V_j du_j/dt = (F_{j+1/2} − F_{j−1/2}) D₀/R²``, ``F_{−1/2} = 0``."""
     closure, diffusion, time_scale = model
     u = closure.nodes(t, y)
     F = grid.c * diffusion.relative(0.5 * (u[:-1] + u[1:])) * jnp.diff(u)
@@ -165,16 +205,19 @@ def _rhs(t, y, model, grid: _Grid):
 
 
 def surface_flux(t, y, model, op: RadialOperator):
-    """``2 F_{N−1/2}``: the rate at which ``I = Σ w_j u_j`` of the unknowns grows (eq. M3),
-    per unit dimensionless time."""
+    """The rate at which ``Σ w_j u_j`` over the unknowns grows (eq. M3), per unit
+    dimensionless time: ``2 F_{N−1/2}`` (prescribed surface) or ``2 F_{N+1/2}`` (flux law)."""
     closure, diffusion, _ = model
     u = closure.nodes(t, y)
+    outer = closure.outer_flux(t, u)
+    if outer is not None:
+        return 2.0 * outer
     c = _Grid.of(op).c[-1]
     return 2.0 * c * diffusion.relative(0.5 * (u[-2] + u[-1])) * (u[-1] - u[-2])
 
 
 class _TridiagonalColumns(lx.AbstractLinearSolver):
-    """Tridiagonal solve of the stage systems of eq. M6 (and M7) for an untagged Jacobian.
+    """Tridiagonal solve of the stage systems of eq. M8 (and M9) for an untagged Jacobian.
 
     diffrax hands the root finder the Jacobian of ``Y ↦ Y − γh f(Y)`` with ``Y`` of shape
     (n, q): the state in column 0, the sensitivities in the others. The state column's block
@@ -236,15 +279,18 @@ def _floats(tree):
 
 
 def _integrate(model, t, op, sensitivities, cfg):
-    """Integrate eq. M6 (with ``sensitivities``, eq. M7 too).
+    """Integrate eq. M8 (with ``sensitivities``, eq. M9 too).
 
-    Returns the nodal field (T, N + 1) and, with ``sensitivities``, its Jacobian
-    (T, N + 1, p) w.r.t. the leaves of ``model`` raveled by ``ravel_pytree`` (else ``None``).
+    Returns the nodal field (T, N + 1), the onset ``(t_T, I_T)`` (2,) of a closure with an
+    ``onset_level`` (else (0,)), and, with ``sensitivities``, their Jacobians (T, N + 1, p)
+    and (2 or 0, p) w.r.t. the leaves of ``model`` raveled by ``ravel_pytree`` (else
+    ``None``).
     """
     grid = _Grid.of(op)
     theta, unravel = jax.flatten_util.ravel_pytree(model)
     p = theta.shape[0] if sensitivities else 0
-    n_y = model[0].n_unknowns(op.n)
+    closure = model[0]
+    n_y = closure.n_unknowns(op.n)
     basis = jnp.eye(p)
 
     def with_tangents(fn, y, th, S):
@@ -269,9 +315,10 @@ def _integrate(model, t, op, sensitivities, cfg):
                              Y[:, 1:])
 
     controller = diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol, norm=cfg.norm)
-    jumps = model[0].jump_times()
+    jumps = closure.jump_times()
     if jumps is not None:
         controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
+    level = closure.onset_level()
     t1 = t[-1]
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
@@ -281,7 +328,7 @@ def _integrate(model, t, op, sensitivities, cfg):
         dt0=jnp.clip(0.1 * t1, 1e-12, 1e-4 * model[2]),
         y0=jnp.zeros((n_y, 1 + p)),
         args=theta,
-        saveat=diffrax.SaveAt(ts=t),
+        saveat=diffrax.SaveAt(ts=t, dense=level is not None),
         stepsize_controller=controller,
         adjoint=cfg.adjoint,
         max_steps=cfg.max_steps,
@@ -289,8 +336,30 @@ def _integrate(model, t, op, sensitivities, cfg):
     )
     ok = sol.result == diffrax.RESULTS.successful
     u, J = jax.vmap(nodal)(t, sol.ys)
-    u = jnp.where(ok, u, jnp.nan)
-    return u, (None if J is None else jnp.where(ok, J, jnp.nan))
+    onset, J_onset = jnp.zeros(0), (None if J is None else jnp.zeros((0, p)))
+    if level is not None:
+        def state(t_):
+            return closure.nodes(t_, sol.evaluate(t_)[:, 0])
+
+        onset, J_onset = _onset(state, lambda t_: nodal(t_, sol.evaluate(t_)), level, t1, op,
+                                cfg.onset_iters, theta, unravel, sensitivities)
+    nan = lambda x: None if x is None else jnp.where(ok, x, jnp.nan)  # noqa: E731
+    return nan(u), nan(onset), nan(J), nan(J_onset)
+
+
+def _onset(state, nodal, level, t1, op, iters, theta, unravel, sensitivities):
+    """Eq. K10 on the dense output (``state(t)``: the nodes; ``nodal(t)``: the nodes and
+    their Jacobian ``S``): ``(t_T, I_T)`` and, with ``sensitivities``, their Jacobian
+    (2, p) by the implicit function theorem (eq. M9)."""
+    t_T = dense_onset(lambda t_: state(t_)[-1], level, t1, iters)
+    if not sensitivities:
+        return jnp.stack([t_T, op.weights @ state(t_T)]), None
+    (u_T, S_T), (du_T, _) = jax.jvp(nodal, (t_T,), (jnp.ones_like(t_T),))
+    reached = state(t1)[-1] >= level  # as in dense_onset: else t_T = t1, fixed
+    d_level = jax.grad(lambda th: unravel(th)[0].onset_level())(theta)
+    dt_T = jnp.where(reached, (d_level - S_T[-1]) / du_T[-1], 0.0)
+    dI_T = op.weights @ (S_T + du_T[:, None] * dt_T[None, :])
+    return jnp.stack([t_T, op.weights @ u_T]), jnp.stack([dt_T, dI_T])
 
 
 def _state_norm(Y):
@@ -302,6 +371,7 @@ class _Config(eqx.Module):
     rtol: float
     atol: float
     max_steps: int
+    onset_iters: int
     solver: diffrax.AbstractSolver
     adjoint: diffrax.AbstractAdjoint
     norm: object
@@ -325,30 +395,35 @@ def mol_clogging(
     linear: str = "tridiagonal",
     error_on: str = "state",
     solver=None,
+    onset_iters: int = 60,
 ) -> KineticsSolution:
-    """Integrate the nonlinear MOL system of a diffusion law (eq. M6) with diffrax.
+    """Integrate the nonlinear MOL system of a diffusion law (eq. M8) with diffrax.
 
     Args:
-        surface: the surface law (a :class:`SurfaceLaw` called with hours, imposed as the
-            surface value), or a :class:`SurfaceClosure` (the hook for a flux law).
+        surface: a prescribed surface law (a :class:`SurfaceLaw` called with hours, imposed
+            as the surface value), or a :class:`SurfaceClosure`: ``RobinClosure.of(params,
+            FluxSurface(h))`` for the flux law (``solve_diffrax`` builds it).
         t_h: output times (T,) in hours, ascending, ≥ 0.
         time_scale: ``R²/D₀`` in hours.
-        diffusion: the law ``D(i)/D₀`` (:class:`CloggingDiffusion`, eq. K8).
+        diffusion: the law ``D(i)/D₀`` (:class:`CloggingDiffusion`, eq. K11).
         op: the MOL operator (default 64 cells); only its grid is used.
         rtol, atol: tolerances of the PID step-size controller.
         max_steps: step budget; exceeding it marks the solution as failed.
         gradient: ``"sensitivity"`` (forward sensitivities integrated with the state, eq.
-            M7, behind a ``custom_jvp``: the fast default), ``"forward"`` (diffrax
+            M9, behind a ``custom_jvp``: the fast default), ``"forward"`` (diffrax
             ``ForwardMode``) or ``"reverse"`` (``RecursiveCheckpointAdjoint``): how JAX
             differentiates the solve.
         linear: stage solve, ``"tridiagonal"`` (O(N)) or ``"dense"`` (LU).
         error_on: ``"state"`` (step control on the state only) or ``"all"`` (on the
             sensitivities too); ``"sensitivity"`` gradients only.
         solver: a diffrax solver (default Kvaerno5 with the ``linear`` stage solve).
+        onset_iters: bisection steps on the dense output for the flux law's onset.
 
     Returns:
-        A :class:`KineticsSolution` with dimensionless radii ``r = ρ``; ``ok`` is ``False``
-        and the outputs NaN when the solve failed.
+        A :class:`KineticsSolution` with dimensionless radii ``r = ρ``; under the flux law
+        with ``t_onset`` (h) and ``I_onset`` (eq. K10; the last output time and the index
+        there when the surface has not reached ``i_T`` by then). ``ok`` is ``False`` and
+        the outputs NaN when the solve failed.
     """
     op = radial_operator() if op is None else op
     if gradient not in _ADJOINTS:
@@ -356,7 +431,8 @@ def mol_clogging(
     if error_on not in ("state", "all"):
         raise UserError(f"error_on must be 'state' or 'all', got {error_on!r}")
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
-    cfg = _Config(rtol, atol, max_steps, default_solver(linear) if solver is None else solver,
+    cfg = _Config(rtol, atol, max_steps, onset_iters,
+                  default_solver(linear) if solver is None else solver,
                   _ADJOINTS[gradient](),
                   _state_norm if error_on == "state" else optx.rms_norm)
     closure = surface if isinstance(surface, SurfaceClosure) else DirichletClosure(surface)
@@ -366,16 +442,19 @@ def mol_clogging(
 
         @jax.custom_jvp
         def solve(model):
-            return _integrate(model, t, op, False, cfg)[0]
+            return _integrate(model, t, op, False, cfg)[:2]
 
         @solve.defjvp
         def _solve_jvp(primals, tangents):
-            field, J = _integrate(primals[0], t, op, True, cfg)
+            field, onset, J, J_onset = _integrate(primals[0], t, op, True, cfg)
             d_theta = jax.flatten_util.ravel_pytree(tangents[0])[0]
-            return field, J @ d_theta
+            return (field, onset), (J @ d_theta, J_onset @ d_theta)
 
-        field = solve(model)
+        field, onset = solve(model)
     else:
-        field = _integrate(model, t, op, False, cfg)[0]
+        field, onset = _integrate(model, t, op, False, cfg)[:2]
     ok = jnp.all(jnp.isfinite(field))
-    return KineticsSolution(t=t, I_c=field @ op.weights, field=field, r=op.rho, ok=ok)
+    has_onset = closure.onset_level() is not None
+    return KineticsSolution(t=t, I_c=field @ op.weights, field=field, r=op.rho, ok=ok,
+                            t_onset=onset[0] if has_onset else None,
+                            I_onset=onset[1] if has_onset else None)

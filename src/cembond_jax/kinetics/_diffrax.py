@@ -25,7 +25,7 @@ from .._errors import UserError
 from .._jax import jnp
 from .._params import Params
 from ._boundary import ExponentialSurface, SurfaceLaw
-from ._clogging import ConstantDiffusion, DiffusionLaw, mol_clogging
+from ._clogging import ConstantDiffusion, DiffusionLaw, RobinClosure, mol_clogging
 from ._operator import RadialOperator, radial_operator
 from ._solution import KineticsSolution
 
@@ -76,17 +76,34 @@ def solve_diffrax(
 
     ``params`` give the time scale ``R²/D`` (``R²/D₀`` for a diffusion law) and the default
     surface law (the paper's, :class:`ExponentialSurface` with ``params.beta``).
-    ``diffusion``: ``None`` or :class:`ConstantDiffusion` solve eq. M2 with
-    :func:`mol_diffrax`; any other :class:`DiffusionLaw` (pore clogging, eq. K8) the
-    nonlinear system M6 with :func:`mol_clogging`. ``options`` are those of the function
-    that does the work.
+
+    * constant ``D`` (``diffusion`` ``None`` or :class:`ConstantDiffusion`): a prescribed
+      surface by :func:`mol_diffrax` (eq. M2), a :class:`FluxSurface` by
+      ``solve_flux_diffrax`` (eq. M6);
+    * any other :class:`DiffusionLaw` (pore clogging, eq. K11): the nonlinear system M8 by
+      :func:`mol_clogging`, with either surface law (a :class:`FluxSurface` closed by
+      ``RobinClosure``).
+
+    ``options`` are those of the function that does the work. Under the flux law the
+    solution carries ``t_onset`` and ``I_onset`` (eq. K10).
     """
-    surface = ExponentialSurface(params.beta) if surface is None else surface
-    if diffusion is None or isinstance(diffusion, ConstantDiffusion):
+    from ._flux import FluxSurface
+
+    constant = diffusion is None or isinstance(diffusion, ConstantDiffusion)
+    if isinstance(surface, FluxSurface) and constant:  # the Robin system: its own vector field
+        from ._flux_diffrax import solve_flux_diffrax
+
+        return solve_flux_diffrax(params, t_h, op, surface, **options)
+    if isinstance(surface, FluxSurface):
+        surface = RobinClosure.of(params, surface)
+    elif surface is None:
+        surface = ExponentialSurface(params.beta)
+    if constant:
         sol = mol_diffrax(surface, t_h, params.time_scale, op, **options)
     else:
         sol = mol_clogging(surface, t_h, params.time_scale, diffusion, op, **options)
-    return KineticsSolution(t=sol.t, I_c=sol.I_c, field=sol.field, r=sol.r * params.R, ok=sol.ok)
+    return KineticsSolution(t=sol.t, I_c=sol.I_c, field=sol.field, r=sol.r * params.R, ok=sol.ok,
+                            t_onset=sol.t_onset, I_onset=sol.I_onset)
 
 
 def mol_diffrax(
