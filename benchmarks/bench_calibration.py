@@ -4,15 +4,19 @@
    as the user runs it: ``cembond calibrate --out DIR`` in a fresh process; wall time
    (compilation included), R-hat, ESS, divergences, and peak memory (getrusage of the child).
 2. Bands: ``time_bands`` for 4000 draws × 200 times, after compilation.
-3. emcee + scipy ``solve_ivp`` (BDF) on the same likelihood, priors and data, for a fixed
-   wall-time budget, started in the posterior bulk (a favourable start); ESS/s side by side.
+3. emcee + scipy ``solve_ivp`` (BDF) on the same likelihood (the lab likelihood, eqs.
+   L1–L6, with the run's clock nodes and outlier setting; the per-sample records through
+   the JAX ``SampleRecords.log_prob``, see :func:`numpy_model`), priors and data, for a
+   fixed wall-time budget, started in the posterior bulk (a favourable start); ESS/s side
+   by side.
 
 Usage::
 
     python benchmarks/bench_calibration.py [--emcee-seconds 60] [--skip-emcee] [--out DIR]
     python benchmarks/bench_calibration.py --direct 600   # 4. one series, both ESS measured
 
-4. ``--direct``: NUTS and emcee on one synthetic series (6 parameters), emcee run long
+4. ``--direct``: NUTS and emcee on one synthetic series (9 parameters: i_T, D, t_T, k, σ_L,
+   sigma_Ic, sigma_log, clock_sd, outlier_frac; 6 before the lab likelihood), emcee run long
    enough that its autocorrelation time, hence its ESS, is measured, not bounded.
 """
 
@@ -65,20 +69,69 @@ def bands_timing(post_path: Path) -> dict:
 # --------------------------------------------------------------------------- emcee side
 
 
-def numpy_model(data, priors, n_nodes: int, smoothing: float):
-    """The calibration model's log posterior in NumPy/SciPy, forward by solve_ivp (BDF)."""
+def numpy_model(data, priors, n_nodes: int, smoothing: float, *,
+                clock_nodes: int | None = None, outliers: bool = True):
+    """The calibration model's log posterior in NumPy/SciPy, forward by solve_ivp (BDF).
+
+    The independent baseline of the emcee comparison: the same priors, forward model (the
+    MOL system of ``n_nodes`` cells and the field average of the strength, eq. S1) and
+    likelihood (docs/calibration.md §1, eqs. L1–L6) as ``calibration_model`` with
+    ``clock_nodes`` and ``outliers`` as in the run, but the curves come from SciPy's BDF
+    integrator, one ``solve_ivp`` per series at every drying time on every Gauss–Hermite
+    node of the clock (eq. L1), and the replicate rows (eqs. L5, L6) are NumPy/SciPy.
+    **Not re-implemented:** the per-sample records (``samples_obs``, eq. L3, the closed-form
+    integral over the clock of :class:`~cembond_jax.calibration._likelihood.SampleRecords`)
+    are scored by that JAX distribution's ``log_prob`` through one jitted function (CPU,
+    compiled once on the first call, then timed inside every log-posterior evaluation:
+    about 2 % of one on the reference campaign, whose six BDF solves take the rest, so
+    emcee's cost is still the SciPy side). Checked against NumPyro's ``log_density`` of
+    the model to 1e-4 nats (the BDF tolerances) on the reference campaign and on one
+    synthetic series, with and without the clock and the outliers.
+
+    Returns ``(names, log_post)``: the parameter names in the order of ``theta`` —
+    ``i_T``, ``D[s]``…, ``t_T[s]``…, ``k``, ``sigma_L_kPa`` (kPa data), ``sigma_Ic[s]``…
+    (when inferred), ``sigma_log``, ``clock_sd`` (``clock_nodes`` > 1), ``outlier_frac``
+    (``outliers``) — and the log posterior (``-inf`` outside the support or when a
+    solve fails). Strength samples without a drying time (latent ``I_c_true``) are not
+    supported.
+    """
+    import jax
+    import jax.numpy as jnp
     from scipy import stats
     from scipy.integrate import solve_ivp
-    from scipy.special import betaln, log_ndtr
+    from scipy.special import betaln, gammainc
 
+    import cembond_jax._jax  # noqa: F401  (float64)
+    from cembond_jax.calibration._likelihood import CLOCK_NODES, SD_CENSOR_MIN, SampleRecords
+    from cembond_jax.calibration._likelihood import clock_nodes as gauss_hermite
+    from cembond_jax.calibration._model import sample_values
     from cembond_jax.kinetics._operator import _build
 
+    if data.latent_rows.size:
+        raise NotImplementedError("numpy_model: strength samples without a drying time")
     rho, w, A, e, _, _, _ = _build(n_nodes)
     S = len(data.series)
-    if data.latent_rows.size or data.infer_sigma_Ic and data.sample_ic_sd is None:
-        pass
-    names = ["i_T"] + [f"D[{s}]" for s in data.series] + [f"t_T[{s}]" for s in data.series] \
-        + ["k", "sigma_L_kPa"] + (["sigma_Ic"] if data.infer_sigma_Ic else []) + ["sigma_log"]
+    K = CLOCK_NODES if clock_nodes is None else int(clock_nodes)
+    xk, wk = gauss_hermite(K)
+    kpa = data.unit == "kPa"
+    infer_sIc = data.infer_sigma_Ic
+    names = (["i_T"] + [f"D[{s}]" for s in data.series] + [f"t_T[{s}]" for s in data.series]
+             + ["k"] + (["sigma_L_kPa"] if kpa else [])
+             + ([f"sigma_Ic[{s}]" for s in data.series] if infer_sIc else []) + ["sigma_log"]
+             + (["clock_sd"] if K > 1 else []) + (["outlier_frac"] if outliers else []))
+    floor2 = np.asarray(data.floor, float) ** 2
+    vr = data.var_rows
+    s2_obs = data.ic_row_sd[vr] ** 2
+    thr2 = np.maximum(data.floor[data.ic_series[vr]], SD_CENSOR_MIN) ** 2
+    n_st = data.st_sigma.size
+    has_I = np.zeros(n_st, bool)
+    has_I[data.st_ic_rows] = True
+    value = jnp.asarray(sample_values(data))
+
+    @jax.jit
+    def records_lp(I_s, log_mu, sd_I, sd_log, pi):
+        return jnp.sum(SampleRecords(I_s, log_mu, xk, wk, sd_I, sd_log, pi, has_I)
+                       .log_prob(value))
 
     def lp_prior(name, x):
         p = priors[name]
@@ -102,12 +155,12 @@ def numpy_model(data, priors, n_nodes: int, smoothing: float):
             return stats.halfnorm.logpdf(x, scale=a["scale"])
         raise NotImplementedError(p.dist)
 
-    _ = log_ndtr
-
-    def forward(i_T, D, t_T):
+    def forward(i_T, D, t_T, t_h):
+        """States (len(t_h), N+1) at the times ``t_h`` (any order, repeats allowed)."""
         beta = -math.log1p(-i_T) / t_T
         tau = data.R_mm**2 / D
-        s_out = data.times / tau
+        t_u, inv = np.unique(t_h, return_inverse=True)
+        s_out = t_u / tau
 
         def f(s, u):
             return A @ u + e * (-math.expm1(-beta * s * tau))
@@ -116,61 +169,93 @@ def numpy_model(data, priors, n_nodes: int, smoothing: float):
                         jac=A, rtol=1e-7, atol=1e-10)
         if not sol.success:
             return None
-        g = -np.expm1(-beta * data.times)
-        return np.vstack([sol.y, g[None]]).T  # (T, N+1)
+        g = -np.expm1(-beta * t_u)
+        return np.vstack([sol.y, g[None]]).T[inv.ravel()]  # (len(t_h), N+1)
 
     def log_post(theta):
-        theta = np.asarray(theta)
-        i_T = theta[0]
-        D = theta[1:1 + S]
-        tT = theta[1 + S:1 + 2 * S]
-        k, sL = theta[1 + 2 * S], theta[2 + 2 * S]
-        j = 3 + 2 * S
-        sIc = theta[j] if data.infer_sigma_Ic else None
-        slog = theta[-1]
-        lp = lp_prior("i_T", i_T) + lp_prior("k", k) + lp_prior("sigma_L_kPa", sL) \
-            + lp_prior("sigma_log", slog)
+        theta = np.asarray(theta, float)
+        it = iter(theta)
+
+        def take(n):
+            return np.array([next(it) for _ in range(n)])
+
+        i_T = next(it)
+        D, tT = take(S), take(S)
+        k = next(it)
+        sL = next(it) if kpa else 1.0
+        sIc = take(S) if infer_sIc else np.full(S, data.sample_ic_sd or 0.0)
+        slog = next(it)
+        clock = next(it) if K > 1 else 0.0
+        pi = next(it) if outliers else 0.0
+        lp = lp_prior("i_T", i_T) + lp_prior("k", k) + lp_prior("sigma_log", slog)
         lp += sum(lp_prior("D_mm2_per_h", d) + lp_prior("t_T_h", t) for d, t in zip(D, tT,
                                                                                     strict=True))
-        if sIc is not None:
-            lp += lp_prior("sigma_Ic", sIc)
+        if kpa:
+            lp += lp_prior("sigma_L_kPa", sL)
+        if infer_sIc:
+            lp += sum(lp_prior("sigma_Ic", x) for x in sIc)
+        if K > 1:
+            lp += lp_prior("clock_sd", clock)
+        if outliers:
+            lp += lp_prior("outlier_frac", pi)
         if not np.isfinite(lp):
             return -np.inf
-        I_all = np.empty((S, data.times.size))
+        # the curves at every needed time on every clock node (eq. L1): (S, T, K)
+        T = data.times.size
+        tk = (data.times[:, None] * np.exp(clock * xk)[None, :]).ravel()
+        I_all = np.empty((S, T, K))
         r_all = np.empty_like(I_all)
         for s in range(S):
-            F = forward(i_T, D[s], tT[s])
+            F = forward(i_T, D[s], tT[s], tk)
             if F is None:
                 return -np.inf
-            I_all[s] = F @ w
+            I_all[s] = (F @ w).reshape(T, K)
             x = F - i_T
             y = np.clip(x / smoothing, 0, 1) if smoothing > 0 else (x > 0).astype(float)
-            r_all[s] = 1 + (k - 1) / (1 - i_T) * ((x * y * y * (3 - 2 * y)) @ w)
-        mu = I_all[data.ic_series, data.ic_tidx]
-        sd = np.where(np.isfinite(data.ic_sd), data.ic_sd, sIc if sIc is not None else 1.0)
-        ll = stats.norm.logpdf(data.ic_obs, mu, sd).sum()
-        I_s = I_all[data.st_series, data.st_tidx]
-        r_s = r_all[data.st_series, data.st_tidx]
-        rows = data.st_ic_rows
-        sd1 = sIc if data.sample_ic_sd is None else data.sample_ic_sd
-        ll += stats.norm.logpdf(data.st_ic_obs[rows], I_s[rows], sd1 / np.sqrt(data.st_n[rows])
-                                ).sum()
-        ll += stats.norm.logpdf(np.log(data.st_sigma), np.log(sL * r_s),
-                                slog / np.sqrt(data.st_n)).sum() - np.log(data.st_sigma).sum()
-        return lp + ll
+            r_all[s] = (1 + (k - 1) / (1 - i_T) * ((x * y * y * (3 - 2 * y)) @ w)).reshape(T, K)
+        sd2 = sIc**2
+        ll = 0.0
+        if data.ic_obs.size:  # replicate means (L6) and their sample variances (L5)
+            s_ = data.ic_series
+            Ik = I_all[s_, data.ic_tidx]  # (R, K)
+            mean = Ik @ wk
+            var_clock = ((Ik - mean[:, None]) ** 2) @ wk
+            se = np.sqrt((sd2[s_] + var_clock) / data.ic_n + floor2[s_])
+            ll += stats.norm.logpdf(data.ic_obs, mean, se).sum()
+            if vr.size:
+                v1 = sd2[s_[vr]] + var_clock[vr] + floor2[s_[vr]]
+                a = 0.5 * (data.ic_n[vr] - 1.0)
+                rate = a / v1
+                below = s2_obs < thr2
+                dens = stats.gamma.logpdf(np.where(below, thr2, s2_obs), a, scale=1.0 / rate)
+                cens = np.log(np.maximum(gammainc(a, rate * thr2), 1e-300))
+                ll += np.where(below, cens, dens).sum()
+        if n_st:  # one joint [I_c, σ] record per strength sample (L3, L4): JAX, see above
+            s_ = data.st_series
+            I_s = I_all[s_, data.st_tidx]
+            r_s = r_all[s_, data.st_tidx]
+            ll += float(records_lp(I_s, np.log(sL * np.maximum(r_s, 1e-12)),
+                                   np.sqrt(sd2[s_] + floor2[s_]), slog / np.sqrt(data.st_n),
+                                   pi))
+        return lp + ll if np.isfinite(ll) else -np.inf
 
     return names, log_post
 
 
 def posterior_matrix(post, n_series: int) -> np.ndarray:
-    """NUTS draws as rows in ``numpy_model``'s parameter order (i_T, D, t_T, k, σ_L,
-    [σ_Ic], σ_log)."""
-    cols = [post["i_T"].values.ravel()[:, None], post["D_mm2_per_h"].values.reshape(-1, n_series),
-            post["t_T_h"].values.reshape(-1, n_series), post["k"].values.ravel()[:, None],
-            post["sigma_L_kPa"].values.ravel()[:, None]]
+    """NUTS draws as rows in ``numpy_model``'s parameter order (i_T, D, t_T, k, [σ_L],
+    [σ_Ic per series], σ_log, [clock_sd], [outlier_frac]): the sites the posterior has."""
+    def col(name):
+        return post[name].values.ravel()[:, None]
+
+    cols = [col("i_T"), post["D_mm2_per_h"].values.reshape(-1, n_series),
+            post["t_T_h"].values.reshape(-1, n_series), col("k")]
+    if "sigma_L_kPa" in post:
+        cols.append(col("sigma_L_kPa"))
     if "sigma_Ic" in post:
-        cols.append(post["sigma_Ic"].values.ravel()[:, None])
-    cols.append(post["sigma_log"].values.ravel()[:, None])
+        cols.append(post["sigma_Ic"].values.reshape(-1, n_series))
+    cols.append(col("sigma_log"))
+    cols += [col(n) for n in ("clock_sd", "outlier_frac") if n in post]
     return np.hstack(cols)
 
 
@@ -184,6 +269,7 @@ def run_emcee(log_post, draws: np.ndarray, seconds: float, min_steps: int, seed:
     nw = 2 * ndim + 2
     rng = np.random.default_rng(seed)
     p0 = draws[rng.choice(draws.shape[0], nw, replace=False)]
+    log_post(p0[0])  # compiles numpy_model's jitted SampleRecords term, outside the timing
     t0 = time.perf_counter()
     lp0 = np.array([log_post(x) for x in p0])
     t_eval = (time.perf_counter() - t0) / nw
@@ -206,11 +292,13 @@ def emcee_run(post_nc: Path, seconds: float, seed: int = 0) -> dict:
     from cembond_jax.data import reference_campaign_path
 
     ic, st, meta = _campaign_inputs(reference_campaign_path())
-    data = prepare_data(ic, st, R_mm=meta.get("R_mm", 12.5), ic_sd_floor=meta["ic_sd_floor"])
+    data = prepare_data(ic, st, R_mm=meta.get("R_mm", 12.5), ic_sd_floor=meta.get("ic_sd_floor"))
     priors = build_priors(None, sigma_L_center(meta))
     idata = from_netcdf(post_nc)
-    n_nodes = int(idata.posterior.attrs["n_nodes"])
-    names, log_post = numpy_model(data, priors, n_nodes, float(idata.posterior.attrs["smoothing"]))
+    at = idata.posterior.attrs
+    names, log_post = numpy_model(data, priors, int(at["n_nodes"]), float(at["smoothing"]),
+                                  clock_nodes=int(at["clock_nodes"]),
+                                  outliers=bool(at["outliers"]))
     chain, run = run_emcee(log_post, posterior_matrix(idata.posterior, len(data.series)),
                            seconds, 10, seed)
     half = chain[chain.shape[0] // 2:]
@@ -229,7 +317,7 @@ def emcee_run(post_nc: Path, seconds: float, seed: int = 0) -> dict:
 
 
 def emcee_direct(seconds: float, seed: int = 0) -> dict:
-    """NUTS vs emcee side by side on one synthetic series (6 parameters), both measured.
+    """NUTS vs emcee side by side on one synthetic series (9 parameters), both measured.
 
     NUTS: the calibration pipeline in this process (4 chains × 1000 + 1000, compilation
     included in its wall time). emcee: the same log posterior in NumPy/SciPy (solve_ivp BDF),
@@ -247,7 +335,9 @@ def emcee_direct(seconds: float, seed: int = 0) -> dict:
     nuts_wall = time.perf_counter() - t0
     nuts_ess = float(cal.numbers["min_ess_bulk"])
     data, priors = cal.data, cal.priors
-    names, log_post = numpy_model(data, priors, cal.result.cfg.n_nodes, cal.result.cfg.smoothing)
+    c = cal.result.cfg
+    names, log_post = numpy_model(data, priors, c.n_nodes, c.smoothing,
+                                  clock_nodes=c.clock_nodes, outliers=c.outliers)
     chain, run = run_emcee(log_post, posterior_matrix(cal.idata.posterior, 1), seconds, 30,
                            seed)
     chain = chain[run["steps"] // 3:]

@@ -14,8 +14,10 @@ truth, then makes raw ``samples.csv`` records the way a lab does:
 - the failure load scatters lognormally (log-sd 0.15) around the model.
 
 The records go through the same conversion (:func:`cembond_jax.data.convert_samples`) and
-the same calibration (:func:`cembond_jax.calibration.calibrate`, the CLI defaults unless
-``--warmup/--draws/--chains`` say otherwise) that a user runs. For each of ``i_T``, ``D``,
+the same calibration (:func:`cembond_jax.calibration.calibrate` on the raw records, as
+``cembond calibrate`` does with a campaign's ``samples.csv``; ``--tables``: on the
+replicate-mean tables instead; the CLI defaults unless ``--warmup/--draws/--chains`` say
+otherwise) that a user runs. For each of ``i_T``, ``D``,
 ``t_T`` (per series) and ``k`` the study records whether the 90 % interval of
 ``summary.csv`` covers the truth, and reports the fraction with its 95 % Clopper–Pearson
 band. All data here are SYNTHETIC.
@@ -116,6 +118,19 @@ def covers(summary, truth) -> dict:
     return out
 
 
+def zscores(summary, truth) -> dict:
+    """``(posterior mean − truth)/posterior sd`` of each parameter: a bias shows as z-scores
+    of one sign across campaigns, an interval too narrow as |z| large."""
+    rows = summary.set_index("parameter") if "parameter" in summary.columns else summary
+
+    def z(name, value):
+        return float((rows.loc[name, "mean"] - value) / rows.loc[name, "sd"])
+
+    return {"i_T": [z("i_T", truth["i_T"])], "k": [z("k", truth["k"])],
+            "D": [z(f"D_mm2_per_h[{s}]", v["D"]) for s, v in truth["series"].items()],
+            "t_T": [z(f"t_T_h[{s}]", v["t_T"]) for s, v in truth["series"].items()]}
+
+
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     from scipy import stats
 
@@ -123,6 +138,28 @@ def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     lo = 0.0 if k == 0 else float(stats.beta.ppf(a, k, n - k + 1))
     hi = 1.0 if k == n else float(stats.beta.ppf(1 - a, k + 1, n - k))
     return lo, hi
+
+
+def summarise(records, settings) -> dict:
+    """Coverage per parameter (with its 95 % Clopper–Pearson band) over ``records``."""
+    result = {"settings": settings, "synthetic": True, "coverage": {}}
+    for name in ("i_T", "D", "t_T", "k"):
+        hits = [h for r in records for h in r["covers"][name]]
+        k, n = sum(hits), len(hits)
+        z = [v for r in records for v in r.get("z", {}).get(name, [])]
+        result["coverage"][name] = {"covered": k, "of": n, "fraction": k / max(n, 1),
+                                    "band95": clopper_pearson(k, n),
+                                    "mean_z": float(np.mean(z)) if z else None,
+                                    "sd_z": float(np.std(z)) if z else None}
+    result["campaigns"] = records
+    return result
+
+
+def write_result(result, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    tmp = out / "lab_coverage.json.tmp"
+    tmp.write_text(json.dumps(result, indent=1, default=float) + "\n")
+    tmp.replace(out / "lab_coverage.json")
 
 
 def main(argv=None) -> None:
@@ -134,12 +171,21 @@ def main(argv=None) -> None:
     ap.add_argument("--draws", type=int, default=1000)
     ap.add_argument("--clock-sd", type=float, default=0.05)
     ap.add_argument("--broken", type=float, default=0.025)
+    ap.add_argument("--tables", action="store_true",
+                    help="calibrate on the replicate-mean tables instead of the raw records")
+    ap.add_argument("--clock-nodes", type=int, default=None,
+                    help="Gauss-Hermite nodes of the sample clocks (default: the CLI's)")
+    ap.add_argument("--no-outliers", action="store_true",
+                    help="without the outlier component of the strength likelihood")
     ap.add_argument("--out", default="inference/results/lab_coverage")
     args = ap.parse_args(argv)
+    model = {k: v for k, v in (("clock_nodes", args.clock_nodes),
+                               ("outliers", False if args.no_outliers else None))
+             if v is not None}
 
     import warnings
 
-    from cembond_jax.calibration import RunConfig, calibrate, configure_devices
+    from cembond_jax.calibration import RunConfig, calibrate, configure_devices, record_inputs
     from cembond_jax.data import convert_samples
 
     configure_devices(args.chains)
@@ -150,26 +196,26 @@ def main(argv=None) -> None:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             conv = convert_samples(table, mass_resolution_g=MASS_RES_G)
+            # what `cembond calibrate` does with a campaign's samples.csv (raw records)
+            ic, st, extra = (record_inputs(conv.ic, conv.strength, table,
+                                           mass_resolution_g=MASS_RES_G)
+                             if not args.tables else (conv.ic, conv.strength, {}))
             run = RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws,
-                            seed=seed % (2**31 - 1), progress_bar=False)
-            cal = calibrate(conv.ic, conv.strength, metadata={"R_mm": R_MM, "T_C": 20.0,
-                            "d_min_mm": 0.4, "d_max_mm": 0.8}, run=run)
+                            seed=seed % (2**31 - 1), progress_bar=False, **model)
+            cal = calibrate(ic, st, metadata={"R_mm": R_MM, "T_C": 20.0, "d_min_mm": 0.4,
+                                              "d_max_mm": 0.8, **extra}, run=run,
+                            predictive=False)
         rec = {"seed": seed, "truth": truth, "covers": covers(cal.summary, truth),
+               "z": zscores(cal.summary, truth),
+               "wall_s": cal.result.wall_s,
                **{k: cal.numbers[k] for k in ("divergences", "max_r_hat", "min_ess_bulk")}}
         records.append(rec)
+        write_result(summarise(records, vars(args)), Path(args.out))  # partial results
         print(f"campaign {i + 1}/{args.n}: {rec['covers']} "
               f"({time.perf_counter() - t0:.0f} s)", flush=True)
 
-    result = {"settings": vars(args), "synthetic": True, "coverage": {}}
-    for name in ("i_T", "D", "t_T", "k"):
-        hits = [h for r in records for h in r["covers"][name]]
-        k, n = sum(hits), len(hits)
-        result["coverage"][name] = {"covered": k, "of": n, "fraction": k / n,
-                                    "band95": clopper_pearson(k, n)}
-    result["campaigns"] = records
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "lab_coverage.json").write_text(json.dumps(result, indent=1, default=float) + "\n")
+    result = summarise(records, vars(args))
+    write_result(result, Path(args.out))
     for name, c in result["coverage"].items():
         print(f"{name}: {c['covered']}/{c['of']} = {c['fraction']:.2f} of the 90 % intervals "
               f"cover the truth (95 % band {c['band95'][0]:.2f}–{c['band95'][1]:.2f})")

@@ -1,21 +1,34 @@
 """Simulation-based calibration (Talts et al. 2018) of the calibration model.
 
-For each of ``--n`` data sets: draw θ from the prior, simulate one series of I_c(t) and
-strength data (the model's own noise, the bundled campaign's design: 13 drying times,
-5 I_c replicates, 2 strength samples per time), run the calibration's pipeline — the start
-search of the CLI (prior candidates scored, the best descended by Adam) and ``--chains``
-NUTS chains — and record the rank of each true parameter among ``--thin`` posterior draws
-thinned evenly from the pooled chains. If the inference is calibrated the ranks are
-uniform; a χ² test per parameter (``--bins`` bins) checks it. Per data set the truth, the
-ranks, R-hat, ESS and divergences are kept in ``sbc.json``.
+For each of ``--n`` data sets: draw θ from the prior (every global latent site of the
+model: the physical parameters, ``sigma_L_kPa``, ``sigma_log``, the clock spread
+``clock_sd`` and the outlier weight ``outlier_frac``), simulate one series of data from the
+model's own measurement model at θ (its prior predictive conditioned on θ, eqs. L1–L6 of
+docs/calibration.md: replicate means ``Ic_obs`` and their sample variances ``Ic_var_obs``
+of an I_c table of 13 drying times, 3 replicates per row; one joint ``[I_c, σ]`` record
+``samples_obs`` per strength sample, 2 per time, each on its own drying clock, with outliers
+and the censoring at I_c = 1), run the calibration's pipeline — the start search of the
+CLI (prior candidates scored, the best descended by Adam) and ``--chains`` NUTS chains —
+and record the rank of each true parameter among ``--thin`` posterior draws thinned evenly
+from the pooled chains. If the inference is calibrated the ranks are uniform; a χ² test
+per parameter (``--bins`` bins) checks it. Per data set the truth, the ranks, R-hat, ESS
+and divergences are kept in ``sbc.json``.
+
+The sd of one measured I_c is known (``sample_ic_sd = 0.01``, no ``sigma_Ic`` site) and the
+balance-resolution floor is 0, as in the design this study had before the lab likelihood
+(issue 16); ``--clock-nodes 1`` and ``--no-outliers`` switch the clock and the mixture off
+(``RunConfig.clock_nodes``, ``outliers``), which also removes their sites from θ.
 
 The whole pipeline is one jitted function of (key, observations, start candidates),
-compiled once (:mod:`cembond_jax.calibration._compiled`): about 1 s per data set.
+compiled once (:mod:`cembond_jax.calibration._compiled`): about 1 s per data set. The
+observations are drawn by one more jitted function, the model run with ``observe=False``
+under NumPyro's ``condition`` handler at θ.
 
 Usage::
 
     python inference/sbc.py [--n 200] [--chains 4] [--warmup 500] [--draws 500]
                             [--thin 99] [--bins 10] [--seed 0] [--out inference/results/sbc]
+                            [--clock-nodes 5] [--no-outliers]
 """
 
 from __future__ import annotations
@@ -28,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-PARAMS = ("i_T", "D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa", "sigma_log")
+OBS_SITES = ("Ic_obs", "Ic_var_obs", "samples_obs")
 TIMES = (0.25, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0)
 
 
@@ -43,11 +56,17 @@ def main() -> None:
     ap.add_argument("--dense-mass", action="store_true",
                     help="dense mass matrix (the CLI's default is diagonal)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--clock-nodes", type=int, default=None,
+                    help="Gauss-Hermite nodes of the sample clocks (1: no clock; default: "
+                    "the CLI's)")
+    ap.add_argument("--no-outliers", action="store_true",
+                    help="no outlier component in the strength likelihood (eq. L4)")
     ap.add_argument("--out", default="inference/results/sbc")
     args = ap.parse_args()
 
     import jax
     import jax.numpy as jnp
+    from numpyro import handlers
     from numpyro.diagnostics import effective_sample_size, split_gelman_rubin
     from scipy import stats
 
@@ -57,59 +76,72 @@ def main() -> None:
     # the sampler's internals this study reuses (one compiled sampler for every data set)
     from cembond_jax.calibration._compiled import compiled_sampler
     from cembond_jax.calibration._modes import flatten_draws, mode_weights, weighted_resample
-    from cembond_jax.calibration._priors import numpy_draws
+    from cembond_jax.calibration._priors import PER_SERIES, numpy_draws
     from cembond_jax.calibration._runner import start_candidates
 
     priors = cal.build_priors(None, 1.0)
     ic, st = cal.synthetic_tables(ic_times=TIMES, strength_times=TIMES, reps=2)
     data = cal.prepare_data(ic, st, sample_ic_sd=0.01, sample_ic="all")  # independent samples
-    ic_se = data.ic_sd  # known standard errors (0.01/√3)
     rng = np.random.default_rng(args.seed)
 
-    # the CLI's settings (RunConfig defaults: N = 32, exact path, 256 start candidates,
-    # the best max(2·chains, 8) descended for 300 steps) with this study's chain lengths
+    # the CLI's settings (RunConfig defaults: N = 32, exact path, 5 clock nodes, outliers,
+    # 256 start candidates, the best max(2·chains, 8) descended for 300 steps) with this
+    # study's chain lengths
+    extra = {} if args.clock_nodes is None else {"clock_nodes": args.clock_nodes}
     cfg = cal.RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws,
-                    dense_mass=args.dense_mass)
+                        dense_mass=args.dense_mass, outliers=not args.no_outliers, **extra)
     kw = cfg.model_kwargs()
-    fwd = jax.jit(lambda i_T, D, t_T, k: cal.forward(
-        i_T, D[None], t_T[None], k, jnp.asarray(data.times), R_mm=data.R_mm, **kw)[:2])
+    params = ["i_T", "D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa", "sigma_log"]
+    if data.infer_sigma_Ic:
+        params.insert(5, "sigma_Ic")
+    if cfg.clock_nodes > 1:
+        params.append("clock_sd")
+    if cfg.outliers:
+        params.append("outlier_frac")
+    S = len(data.series)  # 1
 
     model = functools.partial(cal.calibration_model, data, priors, **kw)
 
     def wrapped(obs):
         return model(obs=obs)
 
+    @jax.jit
+    def simulate(key, theta):
+        """The observed sites drawn from the model's measurement model at ``theta``."""
+        tr = handlers.trace(handlers.seed(handlers.condition(model, data=theta), key)
+                            ).get_trace(observe=False)
+        return {k: tr[k]["value"] for k in OBS_SITES if k in tr}
+
     run = compiled_sampler(wrapped, cfg)
-    ranks = {p: [] for p in PARAMS}
-    ranks_equal = {p: [] for p in PARAMS}
+    ranks = {p: [] for p in params}
+    ranks_equal = {p: [] for p in params}
     records, t0 = [], time.perf_counter()
     idx = np.linspace(0, args.chains * args.draws - 1, args.thin).astype(int)
     for i in range(args.n):
-        th = {p: float(numpy_draws(priors[p], (), rng)) for p in PARAMS}
-        I, r = fwd(th["i_T"], jnp.asarray(th["D_mm2_per_h"]), jnp.asarray(th["t_T_h"]), th["k"])
-        I, r = np.asarray(I)[0], np.asarray(r)[0]
-        obs = {
-            "Ic_obs": I[data.ic_tidx] + ic_se * rng.standard_normal(ic_se.size),
-            "Ic_sample_obs": I[data.st_tidx] + 0.01 * rng.standard_normal(data.st_tidx.size),
-            "sigma_obs": th["sigma_L_kPa"] * r[data.st_tidx]
-            * np.exp(th["sigma_log"] * rng.standard_normal(data.st_tidx.size)),
-        }
+        theta = {p: numpy_draws(priors[p], (S,) if p in PER_SERIES else (), rng)
+                 for p in params}
+        th = {p: float(np.ravel(v)[0]) for p, v in theta.items()}
+        key = jax.random.PRNGKey(args.seed * 100003 + i)
+        obs = simulate(jax.random.fold_in(key, 1), {p: jnp.asarray(v) for p, v in theta.items()})
+        # the [I_c, σ] records mark an unobserved I_c by NaN; the model's value by 0
+        # (sample_values): every record's I_c is observed here (sample_ic="all")
+        obs["samples_obs"] = jnp.nan_to_num(obs["samples_obs"], nan=0.0)
         cand = {k: jnp.asarray(v) for k, v in
-                start_candidates(data, priors, cfg.init_candidates, rng).items()}
-        out = run(jax.random.PRNGKey(args.seed * 100003 + i),
-                  {k: jnp.asarray(v) for k, v in obs.items()}, cand)
-        s = {p: np.asarray(out["samples"][p]).reshape(args.chains, args.draws) for p in PARAMS}
+                start_candidates(data, priors, cfg.init_candidates, rng, cfg).items()}
+        out = run(key, obs, cand)
+        s = {p: np.asarray(out["samples"][p]).reshape(args.chains, args.draws) for p in params}
         rec = {"truth": th, "rank": {}, "r_hat": {}, "ess_bulk": {},
                "divergences": int(np.asarray(out["diverging"]).sum()),
                "mean_steps": float(np.asarray(out["num_steps"]).mean()),
-               "chain_means": {p: s[p].mean(axis=1).tolist() for p in PARAMS},
+               "n_censored_Ic": int(np.sum(np.asarray(obs["samples_obs"])[:, 0] >= 1.0)),
+               "chain_means": {p: s[p].mean(axis=1).tolist() for p in params},
                "init_pe": np.asarray(out["init_pe"]).tolist()}
         modes = mode_weights(flatten_draws(out["z"]), np.asarray(out["potential_energy"]))
         w = modes.draw_weights(args.draws)
         rec["modes"] = {"n": modes.n_modes, "share": modes.share.tolist(),
                         "labels": modes.labels.tolist()}
         rec["rank_equal"] = {}
-        for p in PARAMS:
+        for p in params:
             x = s[p].reshape(-1)
             rk = int(np.sum(weighted_resample(x, w, args.thin, rng) < th[p]))
             ranks[p].append(rk)
@@ -131,6 +163,7 @@ def main() -> None:
         if args.chains > 1 else []
     result = {"n": args.n, "chains": args.chains, "dense_mass": args.dense_mass,
               "warmup": args.warmup, "draws": args.draws,
+              "clock_nodes": cfg.clock_nodes, "outliers": cfg.outliers,
               "thin": args.thin, "bins": args.bins, "seed": args.seed, "wall_s": wall,
               "datasets_with_divergences": int(sum(r["divergences"] > 0 for r in records)),
               "datasets_rhat_over_1.01": int(sum(x > 1.01 for x in rhat)),
@@ -144,12 +177,12 @@ def main() -> None:
 
     result["datasets_with_2+_modes"] = int(sum(r["modes"]["n"] > 1 for r in records))
     result["params_equal_chain_weights"] = {}
-    fig, axes = plt.subplots(2, len(PARAMS), figsize=(3 * len(PARAMS), 5.0), squeeze=False)
+    fig, axes = plt.subplots(2, len(params), figsize=(3 * len(params), 5.0), squeeze=False)
     rows = (("params", ranks, "mode-weighted"),
             ("params_equal_chain_weights", ranks_equal, "chains weighed equally"))
     lo, hi = stats.binom.ppf([0.005, 0.995], args.n, 1 / args.bins)
     for ax, (key, rks, label) in zip(axes, rows, strict=True):
-        for a, p in zip(ax, PARAMS, strict=True):
+        for a, p in zip(ax, params, strict=True):
             counts, _ = np.histogram(np.asarray(rks[p]), bins=args.bins, range=(0, L))
             chi2, pval = stats.chisquare(counts)
             result[key][p] = {"counts": counts.tolist(), "chi2": float(chi2),

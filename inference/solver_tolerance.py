@@ -27,14 +27,18 @@ import numpy as np
 
 os.environ.setdefault("EQX_ON_ERROR", "nan")
 
-PARAMS = ("i_T", "D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa", "sigma_log")
+PARAMS = ("i_T", "D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa", "sigma_Ic", "sigma_log",
+          "clock_sd", "outlier_frac")
+"""Every global site of the model (docs/calibration.md §1), compared where the run has it
+(``sigma_Ic`` unless a known ``sample_ic_sd`` fixes it, ``clock_sd`` with clock nodes > 1,
+``outlier_frac`` with outliers on; the per-series sites of the one series)."""
 
 
 def _stats(samples):
     from cembond_jax.calibration._arviz import az
 
     out = {}
-    for p in PARAMS:
+    for p in (p for p in PARAMS if p in samples):
         x = np.asarray(samples[p]).reshape(samples[p].shape[0], samples[p].shape[1], -1)[..., 0]
         out[p] = {"mean": float(x.mean()), "mcse": float(az().mcse(x, method="mean"))}
     return out
@@ -42,7 +46,7 @@ def _stats(samples):
 
 def _compare(a, b):
     rows = {}
-    for p in PARAMS:
+    for p in a:
         d = abs(a[p]["mean"] - b[p]["mean"])
         se = float(np.hypot(a[p]["mcse"], b[p]["mcse"]))
         # a tiny run (the smoke test) can have a zero MCSE: z is then infinite, not a crash

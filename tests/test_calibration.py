@@ -219,8 +219,10 @@ def test_diffrax_solver_runs_the_same_pipeline(tables):
     from cembond_jax.calibration._runner import RunConfig
 
     ic, st = tables
+    # one clock node: the smoke test of the path needs no clock spread, and the spread's
+    # nodes multiply the (slow) diffrax solves by five
     run = RunConfig(chains=1, warmup=15, draws=10, seed=2, init_candidates=8, init_steps=10,
-                    solver="diffrax", n_nodes=8)
+                    solver="diffrax", n_nodes=8, clock_nodes=1)
     cal = calibrate(ic, st, metadata={"d_min_mm": 0.5, "d_max_mm": 0.7, "synthetic": True},
                     config={"model": {"sample_ic": "all"}}, run=run)
     post = cal.idata.posterior
@@ -302,7 +304,7 @@ def test_cli_round_trip(tmp_path, tables, capsys):
     err = capsys.readouterr().err.splitlines()
     assert all(ln.startswith(("warning: ", "wrote ")) for ln in err), err  # one-line messages
     for f in ("posterior.nc", "summary.csv", "diagnostics.txt", "trace.png", "pair.png",
-              "fit_Ic.png", "fit_sigma.png", "run.json"):
+              "fit_Ic.png", "fit_sigma.png", "prior_predictive.png", "run.json"):
         assert (out / f).is_file(), f
     marker = json.loads((out / ".cembond-output.json").read_text())
     assert marker["command"] == "calibrate" and "posterior.nc" in marker["files"]

@@ -14,6 +14,7 @@ from .._lazy import lazy_exports
 
 _API = {
     "calibrate": "._calibrate",
+    "record_inputs": "._calibrate",
     "write_outputs": "._calibrate",
     "load_config": "._calibrate",
     "Calibration": "._calibrate",

@@ -44,7 +44,8 @@ CONFIG_CHECKS = {
         "chains", "warmup", "draws", "seed", "target_accept", "max_tree_depth", "dense_mass",
         "chain_method", "init_candidates", "init_steps")},
     "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law", "rtol",
-                                                "atol")}, **MODEL_CHECKS},
+                                                "atol", "clock_nodes", "outliers")},
+              **MODEL_CHECKS},
     "campaign": CAMPAIGN_CHECKS,
     "priors": None,
 }
@@ -156,6 +157,36 @@ def warn_disjoint(ic, strength) -> None:
             f"({', '.join(sorted(b))}) have no series in common: each series is then "
             "calibrated on one kind of data only; check the series names", DataWarning,
             stacklevel=3)
+
+
+def empty_ic():
+    """An I_c table without rows."""
+    from ..data import IcTable
+
+    e = np.zeros(0)
+    return IcTable(e, e, e, e, np.zeros(0, dtype=str))
+
+
+def record_inputs(ic, strength, samples, *, mass_resolution_g: float = 0.01,
+                  T_C: float = 20.0):
+    """The tables to calibrate on when raw sample records exist: ``(ic, strength, meta)``.
+
+    Raw records first (issue 16): when the strength table holds one row per raw sample,
+    each with its drying time and measured I_c (what :func:`~cembond_jax.data.
+    convert_samples` makes), the calibration uses those records and not the
+    replicate-mean I_c table made from the same weighings — nothing lost, nothing counted
+    twice. ``meta`` carries ``records`` and the per-series resolution floor
+    (:func:`~._model.resolution_floor`).
+    """
+    from ._model import resolution_floor
+
+    meta = {"ic_sd_floor": resolution_floor(samples, mass_resolution_g, T_C)}
+    per_sample = (len(strength) == len(samples) and bool(np.all(np.isfinite(strength.t_h)))
+                  and bool(np.all(np.isfinite(strength.I_c)))
+                  and bool(np.all(np.asarray(strength.n) == 1)))
+    if not per_sample:
+        return ic, strength, {**meta, "records": "tables"}
+    return empty_ic(), strength, {**meta, "records": "samples"}
 
 
 @dataclasses.dataclass

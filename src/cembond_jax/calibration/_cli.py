@@ -17,7 +17,6 @@ from .._errors import UserError
 def load_inputs(campaign, ic, strength, samples, config_path):
     """Read data and config (NumPy only): (ic, strength, metadata, config). Raises UserError."""
     from ._calibrate import load_config
-    from ._model import resolution_floor  # noqa: F401
 
     config = load_config(config_path) if config_path else {}
     n_opts = sum(x is not None for x in (campaign, samples)) + (ic is not None or
@@ -33,57 +32,38 @@ def load_inputs(campaign, ic, strength, samples, config_path):
         return (*_campaign_inputs(campaign), config)
     if samples is not None:
         T_C = config.get("campaign", {}).get("T_C")
+        from ._calibrate import record_inputs
+
         sm = dmod.read_samples(samples)
         conv = dmod.convert_samples(sm, T_C=T_C)
-        meta = {"ic_sd_floor": resolution_floor(sm, 0.01, 20.0 if T_C is None else T_C),
-                "records": "samples"}
-        return empty_ic(), conv.strength, meta, config
+        ict, st, meta = record_inputs(conv.ic, conv.strength, sm,
+                                      T_C=20.0 if T_C is None else T_C)
+        return ict, st, meta, config
     if strength is None:
         if ic is not None:
             raise UserError("--ic needs --strength: I_c(t) alone identifies only D/R^2 and "
                             "-ln(1-i_T)/t_T, not i_T and k (docs/calibration.md §4)")
         return (*_campaign_inputs(dmod.reference_campaign_path()), config)
     st = dmod.read_strength(strength)
+    from ._calibrate import empty_ic
+
     ict = dmod.read_ic(ic) if ic is not None else empty_ic()
     return ict, st, {}, config
 
 
-def empty_ic():
-    """An I_c table without rows."""
-    import numpy as np
-
-    from ..data import IcTable
-
-    e = np.zeros(0)
-    return IcTable(e, e, e, e, np.zeros(0, dtype=str))
-
-
 def _campaign_inputs(path):
-    """A campaign's tables. Raw records first (issue 16): with ``samples.csv`` the
-    calibration uses its per-sample records (each sample's time, I_c and strength, as
-    converted into the per-sample strength table) and not the replicate-mean I_c table
-    made from the same weighings, which would count every weighing twice."""
+    """A campaign's tables, raw records first (:func:`~._calibrate.record_inputs`)."""
     from ..data import read_campaign
-    from ._model import resolution_floor
+    from ._calibrate import record_inputs
 
     camp = read_campaign(path)
     meta = dict(camp.metadata)
-    if camp.samples is not None:
-        meta["ic_sd_floor"] = resolution_floor(
-            camp.samples, float(meta.get("mass_resolution_g", 0.01)), float(meta.get("T_C", 20)))
-        if _per_sample(camp.strength, camp.samples):
-            meta["records"] = "samples"
-            return empty_ic(), camp.strength, meta
-    return camp.ic, camp.strength, meta
-
-
-def _per_sample(strength, samples) -> bool:
-    """Whether the strength table holds one row per raw sample, each with its time and I_c."""
-    import numpy as np
-
-    return (len(strength) == len(samples) and bool(np.all(np.isfinite(strength.t_h)))
-            and bool(np.all(np.isfinite(strength.I_c)))
-            and bool(np.all(np.asarray(strength.n) == 1)))
+    if camp.samples is None:
+        return camp.ic, camp.strength, meta
+    ic, st, extra = record_inputs(camp.ic, camp.strength, camp.samples,
+                                  mass_resolution_g=float(meta.get("mass_resolution_g", 0.01)),
+                                  T_C=float(meta.get("T_C", 20)))
+    return ic, st, {**meta, **extra}
 
 
 @contextlib.contextmanager

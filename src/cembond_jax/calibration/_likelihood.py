@@ -5,11 +5,11 @@ Two NumPyro distributions, each with one implementation of its log-density that 
 sampler, the pointwise log-likelihood (LOO) and the tests share:
 
 * :class:`SampleRecords` — the joint density of one sample's measured ``I_c`` and strength
-  ``σ`` (eq. L3): the sample dried on its own clock, whose spread gives the clock moments
-  of its true ``(I_c, ln σ)`` by Gauss–Hermite quadrature over the log-clock (eq. L1),
-  matched by a bivariate Gaussian; the measured ``I_c`` is censored at 1 (the conversion
-  clips it there, eq. L2); ``ln σ`` is a two-component mixture, the load scatter and a
-  broad outlier component for samples that broke early (eq. L4).
+  ``σ`` (eq. L3): the sample dried on its own clock (eq. L1), integrated over in closed
+  form on the piecewise-linear curves between the clock nodes; the measured ``I_c`` is
+  censored at 1 (the conversion clips it there, eq. L2); ``ln σ`` is a two-component
+  mixture, the load scatter and a broad outlier component for samples that broke early
+  (eq. L4).
 * :class:`ReplicateVariance` — the sample variance ``s²`` of ``n`` replicates,
   ``(n − 1)s²/v ~ χ²ₙ₋₁`` (eq. L5), left-censored below the balance resolution, where
   replicates that rounded alike show ``s = 0``.
@@ -25,10 +25,10 @@ import numpyro.distributions as dist
 OUTLIER_SD_LOG = 1.0
 """sd of ln σ in the outlier component (eq. L4): a sample that broke at a tenth of its
 strength (ln 0.1 ≈ −2.3) is 2.3 sd out, against ~15 sd in the load scatter (~0.15)."""
-CLOCK_NODES = 3
-"""Gauss–Hermite nodes of the clock moments (eq. L1): exact for polynomials of degree 5
-in the log-clock; each node is one more evaluation of the curves at every measured time,
-so the cost of the likelihood grows with it (docs/calibration.md §1)."""
+CLOCK_NODES = 5
+"""Gauss–Hermite nodes of the clock (eq. L1): the curves are evaluated at this many clock
+values per measured time (the cost of the likelihood grows with it) and interpolated
+linearly between them (docs/calibration.md §1)."""
 SD_CENSOR_MIN = 1e-4
 """Smallest censoring threshold of a replicate sd (I_c units) when no resolution is known."""
 
@@ -43,23 +43,72 @@ def clock_nodes(n: int) -> tuple[np.ndarray, np.ndarray]:
     return x, w / w.sum()
 
 
+def _interp_lin(e, x, f):
+    """Piecewise-linear interpolation of ``f`` (…, K) given at nodes ``x`` (K,) at points
+    ``e`` (…, Q), extrapolated linearly beyond the end nodes."""
+    import jax.numpy as jnp
+
+    K = x.shape[0]
+    if K == 1:
+        return jnp.broadcast_to(f[..., :1], e.shape)
+    j = jnp.clip(jnp.searchsorted(jnp.asarray(x), e) - 1, 0, K - 2)  # segment index
+    x0, x1 = jnp.asarray(x)[j], jnp.asarray(x)[j + 1]
+    f0 = jnp.take_along_axis(f, j, axis=-1)
+    f1 = jnp.take_along_axis(f, j + 1, axis=-1)
+    return f0 + (f1 - f0) * (e - x0) / (x1 - x0)
+
+
+_FAR = 1e4
+"""Stand-in for ±∞ at the outer ends of the end segments (in units of the clock's sd):
+finite, so that the gradients of ``log Φ`` stay finite."""
+
+
+def _segments(f, x):
+    """Intercepts, slopes and bounds of the piecewise-linear curve through ``(x_k, f_k)``,
+    (…, K) → (…, K−1) each; the end segments run on to ∓∞ (linear extrapolation, as
+    :func:`_interp_lin`). ``K = 1`` gives one flat segment."""
+    import jax.numpy as jnp
+
+    K = x.shape[0]
+    if K == 1:
+        return f, jnp.zeros_like(f), jnp.array([-_FAR]), jnp.array([_FAR])
+    slope = (f[..., 1:] - f[..., :-1]) / (x[1:] - x[:-1])
+    icpt = f[..., :-1] - slope * x[:-1]
+    lo = jnp.concatenate([jnp.array([-_FAR]), x[1:-1]])
+    hi = jnp.concatenate([x[1:-1], jnp.array([_FAR])])
+    return icpt, slope, lo, hi
+
+
+def _log_ndtr_diff(a, b):
+    """``log(Φ(b) − Φ(a))`` for ``a < b``, accurate in both tails."""
+    import jax.numpy as jnp
+    from jax.scipy.special import log_ndtr
+
+    flip = a > 0.0  # Φ(b) − Φ(a) = Φ(−a) − Φ(−b)
+    lo, hi = jnp.where(flip, -b, a), jnp.where(flip, -a, b)
+    la, lb = log_ndtr(lo), log_ndtr(hi)
+    return lb + jnp.log1p(-jnp.exp(jnp.minimum(la - lb, -1e-300)))
+
+
 class SampleRecords(dist.Distribution):
     """Joint density of ``(I_c measured, σ measured)`` per sample (eqs. L1–L4).
 
-    The sample's true ``(I_c, ln σ)`` moves along its series curve with its clock; its
-    first two moments over the clock distribution come from Gauss–Hermite nodes (eq. L1),
-    and the pair is taken as bivariate Gaussian with those moments (moment matching): the
-    clock spread then correlates the two residuals and widens the strength scatter where
-    the curve is steep (regime 2), and the measured I_c pins the sample's clock
-    analytically, however precise it is. On top come the measurement noise of I_c
-    (``sd_I``) and the load scatter of ``ln σ`` (``sd_log``), the latter mixed with a
-    broad outlier component of weight ``outlier_frac`` (eq. L4); a measured ``I_c ≥ 1``
-    is censored (eq. L2).
+    The sample's true ``(I_c, ln σ)`` moves along its series curve with its clock
+    ε ~ N(0, 1) (eq. L1): the curves are known at the Gauss–Hermite nodes ``x_k`` of ε and
+    linear between them (and beyond the end nodes). On each segment the measured I_c and
+    ln σ are Gaussian and linear in ε, so the integral over the clock is a sum of closed
+    forms, one per segment and mixture component (eq. L3): exact for the curves so
+    interpolated, however sharply the measured I_c pins the clock. ``ln σ`` is a mixture
+    of the load scatter (``sd_log``) and a broad outlier component of weight
+    ``outlier_frac`` (eq. L4). A measured I_c of 1 is censored (the conversion clips it
+    there, eq. L2): it scores ``P(I_c,meas ≥ 1)``, with the clock then approximated as
+    Gaussian (truncated-normal moments) for the strength — the one approximation.
 
     Args:
         I_nodes: true index of each sample at each clock node, (n, K).
         log_mu_nodes: ``ln`` of its median strength at each node, (n, K).
-        weights: the Gauss–Hermite weights (K,), Σ = 1.
+        nodes: the clock nodes ``x_k`` (K,), ascending; ``weights``: their Gauss–Hermite
+            weights, Σ = 1 (used for the censored samples' moments).
         sd_I: sd of one measured I_c (n,): replicate noise and the balance resolution.
         sd_log: sd of ln σ in the load scatter (n,).
         outlier_frac: weight π of the outlier component (scalar; 0 switches it off).
@@ -70,15 +119,15 @@ class SampleRecords(dist.Distribution):
     """
 
     arg_constraints: dict = {}
-    pytree_data_fields = ("I_nodes", "log_mu_nodes", "weights", "sd_I", "sd_log",
+    pytree_data_fields = ("I_nodes", "log_mu_nodes", "nodes", "weights", "sd_I", "sd_log",
                           "outlier_frac", "has_I")
 
-    def __init__(self, I_nodes, log_mu_nodes, weights, sd_I, sd_log, outlier_frac, has_I,
-                 *, validate_args=None):
+    def __init__(self, I_nodes, log_mu_nodes, nodes, weights, sd_I, sd_log, outlier_frac,
+                 has_I, *, validate_args=None):
         import jax.numpy as jnp
 
         self.I_nodes, self.log_mu_nodes = jnp.asarray(I_nodes), jnp.asarray(log_mu_nodes)
-        self.weights = jnp.asarray(weights)
+        self.nodes, self.weights = jnp.asarray(nodes), jnp.asarray(weights)
         self.sd_I, self.sd_log = jnp.asarray(sd_I), jnp.asarray(sd_log)
         self.outlier_frac = jnp.asarray(outlier_frac)
         self.has_I = jnp.asarray(has_I, bool)
@@ -89,70 +138,98 @@ class SampleRecords(dist.Distribution):
     def support(self):
         return dist.constraints.real_vector
 
-    def moments(self):
-        """Clock moments (eq. L1): means of I and ln μ, their variances and covariance."""
-        w = self.weights
-        mI, my = self.I_nodes @ w, self.log_mu_nodes @ w
-        dI, dy = self.I_nodes - mI[..., None], self.log_mu_nodes - my[..., None]
-        return mI, my, (dI**2) @ w, (dy**2) @ w, (dI * dy) @ w
-
-    def _components(self, value):
-        """Log-density of each sample under the inlier and the outlier component."""
+    def censored_clock(self):
+        """``(ℓ, μ, v)`` of a censored measurement (``I_c,meas ≥ 1``): ``log P(I_c,meas ≥ 1)``
+        and the mean and variance of the clock given it, from the statistical
+        linearisation of I in ε over the nodes (exact when I is linear in ε)."""
         import jax.numpy as jnp
         from jax.scipy.special import log_ndtr
         from jax.scipy.stats import norm
 
+        w, x = self.weights, self.nodes
+        mI = self.I_nodes @ w
+        g = self.I_nodes @ (w * x)  # slope of I in ε (E[x²] = 1)
+        resid = jnp.maximum((self.I_nodes - mI[..., None]) ** 2 @ w - g**2, 0.0)
+        sd_tot = jnp.sqrt(g**2 + self.sd_I**2 + resid)
+        z = (1.0 - mI) / sd_tot
+        l_cens = log_ndtr(-z)
+        lam = jnp.exp(norm.logpdf(z) - l_cens)  # inverse Mills ratio
+        rho = g / sd_tot
+        return l_cens, rho * lam, jnp.maximum(1.0 - rho**2 * lam * (lam - z), 1e-6)
+
+    def _terms(self, value):
+        """log of the integral over each segment, per mixture component: (n, K−1) twice,
+        plus ``−ln σ`` (the Jacobian of the strength)."""
+        import jax.numpy as jnp
+        from jax.scipy.stats import norm
+
         I_obs, y = value[..., 0], jnp.log(value[..., 1])
-        mI, my, vI, vy, c = self.moments()
-        SII = vI + self.sd_I**2
-        censored = I_obs >= 1.0
+        censored = self.has_I & (I_obs >= 1.0)
+        use_I = (self.has_I & ~censored)[..., None]
+        l_c, mu_c, v_c = self.censored_clock()
+        # the clock's distribution before the strength: N(0, 1), or given the censoring
+        mu0 = jnp.where(censored, mu_c, 0.0)[..., None]
+        v0 = jnp.where(censored, v_c, 1.0)[..., None]
+        a, b, lo, hi = _segments(self.I_nodes, self.nodes)
+        c, d, _, _ = _segments(self.log_mu_nodes, self.nodes)
+        sI = self.sd_I[..., None]
+        I_o, y_o = I_obs[..., None], y[..., None]
 
-        def comp(sd_y):
-            Syy = vy + sd_y**2
-            ly = norm.logpdf(y, my, jnp.sqrt(Syy))
-            m_c = mI + c / Syy * (y - my)  # I given y
-            v_c = jnp.maximum(SII - c**2 / Syy, 1e-30)
-            l_I = jnp.where(censored, log_ndtr((m_c - 1.0) / jnp.sqrt(v_c)),
-                            norm.logpdf(jnp.where(censored, m_c, I_obs), m_c, jnp.sqrt(v_c)))
-            return ly + jnp.where(self.has_I, l_I, 0.0)
+        def component(s_y):
+            # ∫_lo^hi N(ε; μ0, v0) N(I; a + bε, s_I)^use_I N(y; c + dε, s_y) dε (closed form)
+            pI = jnp.where(use_I, (b / sI) ** 2, 0.0)
+            P = 1.0 / v0 + pI + (d / s_y) ** 2
+            m = (mu0 / v0 + jnp.where(use_I, b * (I_o - a) / sI**2, 0.0)
+                 + d * (y_o - c) / s_y**2) / P
+            logC = (norm.logpdf(m, mu0, jnp.sqrt(v0))
+                    + jnp.where(use_I, norm.logpdf(I_o, a + b * m, sI), 0.0)
+                    + norm.logpdf(y_o, c + d * m, s_y) + 0.5 * jnp.log(2.0 * jnp.pi / P))
+            r = jnp.sqrt(P)
+            return logC + _log_ndtr_diff((lo - m) * r, (hi - m) * r)
 
-        return comp(self.sd_log), comp(jnp.full_like(self.sd_log, OUTLIER_SD_LOG)), y
+        l_in = component(self.sd_log[..., None])
+        l_out = component(jnp.full_like(self.sd_log[..., None], OUTLIER_SD_LOG))
+        return jnp.where(censored, l_c, 0.0), l_in, l_out, y
+
+    def _components(self, value):
+        import jax.numpy as jnp
+        from jax.scipy.special import logsumexp
+
+        l0, l_in, l_out, y = self._terms(value)
+        pi = self.outlier_frac
+        return (l0 + jnp.log1p(-pi) + logsumexp(l_in, axis=-1),
+                l0 + jnp.log(pi) + logsumexp(l_out, axis=-1), y)
 
     def log_prob(self, value):
         import jax.numpy as jnp
 
-        l_in, l_out, y = self._components(value)
-        pi = self.outlier_frac
-        return jnp.logaddexp(jnp.log1p(-pi) + l_in, jnp.log(pi) + l_out) - y
+        a, b, y = self._components(value)
+        return jnp.logaddexp(a, b) - y
 
     def outlier_prob(self, value):
         """Probability (given the parameters) that each sample's strength comes from the
         outlier component."""
-        import jax
+        import jax.numpy as jnp
 
-        l_in, l_out, _ = self._components(value)
-        pi = self.outlier_frac
-        return jax.nn.sigmoid(jax.numpy.log(pi) + l_out - jax.numpy.log1p(-pi) - l_in)
+        a, b, _ = self._components(value)
+        return jnp.exp(b - jnp.logaddexp(a, b))
 
     def sample(self, key, sample_shape=()):
-        """Records of new samples from the same Gaussian moments: the outlier indicator, the
-        measured I_c clipped at 1 (as the conversion does; NaN where not observed)."""
+        """Records of new samples: a clock ε ~ N(0, 1), the outlier indicator, the measured
+        I_c clipped at 1 (as the conversion does; NaN where not observed)."""
         import jax
         import jax.numpy as jnp
 
         shape = tuple(sample_shape) + self.batch_shape
-        k_out, k_c, k_I, k_s = jax.random.split(key, 4)
-        mI, my, vI, vy, c = self.moments()
-        # the clock part: a 2x2 Cholesky factor of [[vI, c], [c, vy]]
-        l11 = jnp.sqrt(vI)
-        l21 = jnp.where(l11 > 0, c / jnp.where(l11 > 0, l11, 1.0), 0.0)
-        l22 = jnp.sqrt(jnp.maximum(vy - l21**2, 0.0))
-        z1, z2 = jax.random.normal(k_c, (2,) + shape)
+        k_e, k_out, k_I, k_s = jax.random.split(key, 4)
+        e = jax.random.normal(k_e, shape)[..., None]
+        full = shape + self.I_nodes.shape[-1:]
+        I_t = _interp_lin(e, self.nodes, jnp.broadcast_to(self.I_nodes, full))[..., 0]
+        y_t = _interp_lin(e, self.nodes, jnp.broadcast_to(self.log_mu_nodes, full))[..., 0]
         out = jax.random.bernoulli(k_out, self.outlier_frac, shape)
-        I_m = jnp.minimum(mI + l11 * z1 + self.sd_I * jax.random.normal(k_I, shape), 1.0)
+        I_m = jnp.minimum(I_t + self.sd_I * jax.random.normal(k_I, shape), 1.0)
         I_m = jnp.where(self.has_I, I_m, jnp.nan)
-        y = (my + l21 * z1 + l22 * z2
-             + jnp.where(out, OUTLIER_SD_LOG, self.sd_log) * jax.random.normal(k_s, shape))
+        y = y_t + jnp.where(out, OUTLIER_SD_LOG, self.sd_log) * jax.random.normal(k_s, shape)
         return jnp.stack([I_m, jnp.exp(y)], axis=-1)
 
 

@@ -26,6 +26,8 @@ from .._errors import UserError
 from ..data import IcTable, StrengthTable
 
 DEFAULT_N_NODES = 32
+TAU_MAX = 3.0
+"""Largest clock log-sd the model evaluates (eq. L1); a proposal beyond it is rejected."""
 CURVE_J0_ROOT_SQ = 5.78
 """``j₁² ≈ 5.7832`` (the first root of ``J₀`` squared, the slowest continuum decay rate),
 rounded as it always was: :func:`curve_grid` needs only its scale ``R²/(j₁² D)``, and the
@@ -330,7 +332,11 @@ def calibration_model(
     # ---- the series curves at every needed time on every clock node (eq. L1)
     x, w = gauss_hermite(K)
     T = data.times.size
-    tk = (jnp.asarray(data.times)[:, None] * jnp.exp(tau * jnp.asarray(x))[None, :]).ravel()
+    # τ beyond TAU_MAX (prior density < e^-400) is rejected below; the clamp keeps every
+    # clock time finite (an infinite τ made NaN times that diffrax refuses as unordered)
+    tau_ok = jnp.isfinite(tau) & (tau <= TAU_MAX)
+    tau_c = jnp.where(tau_ok, tau, 0.0)
+    tk = (jnp.asarray(data.times)[:, None] * jnp.exp(tau_c * jnp.asarray(x))[None, :]).ravel()
     order = jnp.argsort(tk)  # diffrax saves at ascending times
     kw = dict(R_mm=data.R_mm, n_nodes=n_nodes, smoothing=smoothing, solver=solver,
               solver_opts=solver_opts, law=law)
@@ -338,7 +344,7 @@ def calibration_model(
     inv = jnp.argsort(order)
     I_all = I_f[:, inv].reshape(S, T, K)
     ratio_all = r_f[:, inv].reshape(S, T, K)
-    ok_all = jnp.all(ok) & jnp.all(jnp.isfinite(I_all)) & jnp.all(jnp.isfinite(ratio_all))
+    ok_all = jnp.all(ok) & jnp.all(jnp.isfinite(I_all)) & jnp.all(jnp.isfinite(ratio_all)) & tau_ok
     # A failed solve (diffrax only) rejects the proposal instead of crashing the run.
     numpyro.factor("solver_ok", jnp.where(ok_all, 0.0, -jnp.inf))
     I_all = jnp.where(ok_all, I_all, 0.5)
@@ -395,7 +401,7 @@ def calibration_model(
     with numpyro.plate("strength_obs", n_st):
         numpyro.sample(
             "samples_obs",
-            SampleRecords(I_s, log_mu, w, jnp.sqrt(sd2[s_] + floor2[s_]),
+            SampleRecords(I_s, log_mu, x, w, jnp.sqrt(sd2[s_] + floor2[s_]),
                           sigma_log / jnp.sqrt(jnp.asarray(data.st_n)), pi, has_I),
             obs=jnp.asarray(o["samples_obs"]) if observe else None,
         )

@@ -212,6 +212,71 @@ def residual_figure(idata):
     return fig
 
 
+def prior_predictive_figure(cal, n_draws: int = 200, seed: int = 0):
+    """What the priors imply before the data (issue 16): I_c(t) and σ(t) of every series
+    under ``n_draws`` joint draws of the priors (:data:`~._priors` table, the same
+    distributions the model samples), 50/90 % bands and five single draws, with the data
+    on top."""
+    import jax
+    import jax.numpy as jnp
+
+    from ._model import forward
+    from ._priors import numpy_draws
+
+    plt = _plt()
+    data, pri = cal.data, cal.priors
+    rc = cal.attrs.get("run_config", {})
+    rng = np.random.default_rng(seed)
+    S = len(data.series)
+    th = {"i_T": numpy_draws(pri["i_T"], (n_draws,), rng),
+          "k": numpy_draws(pri["k"], (n_draws,), rng),
+          "D": numpy_draws(pri["D_mm2_per_h"], (n_draws, S), rng),
+          "t_T": numpy_draws(pri["t_T_h"], (n_draws, S), rng)}
+    kpa = data.unit == "kPa"
+    sL = numpy_draws(pri["sigma_L_kPa"], (n_draws,), rng) if kpa else np.ones(n_draws)
+    t_max = max(float(np.nanmax(np.concatenate([data.ic_t, data.st_t[data.st_has_t],
+                                                [1.0]]))), 1.0)
+    t = jnp.linspace(0.0, 1.05 * t_max, 100)
+    kw = dict(R_mm=data.R_mm, n_nodes=int(rc.get("n_nodes", 32)),
+              smoothing=float(rc.get("smoothing", 0.002)), solver="exact",
+              law=str(rc.get("law", "field")))
+    I, r, _, ok = jax.jit(jax.vmap(lambda a, b, c, d: forward(a, b, c, d, t, **kw)))(
+        *(jnp.asarray(th[k]) for k in ("i_T", "D", "t_T", "k")))
+    I, sig = np.asarray(I), np.asarray(r) * sL[:, None, None]
+    good = np.asarray(ok).all(axis=1) & np.isfinite(I).all(axis=(1, 2))
+    I, sig = I[good], sig[good]
+    fig, axes = plt.subplots(2, S, figsize=(3.2 * S, 5.6), squeeze=False)
+    tt = np.asarray(t)
+    for s, name in enumerate(data.series):
+        for row, (y, lab) in enumerate(((I[:, s], "I_c"),
+                                        (sig[:, s], "sigma (kPa)" if kpa else "sigma/sigma_L"))):
+            a = axes[row][s]
+            q = np.percentile(y, [5, 25, 50, 75, 95], axis=0)
+            a.fill_between(tt, q[0], q[4], alpha=0.2, color="C2", label="prior 90 %")
+            a.fill_between(tt, q[1], q[3], alpha=0.4, color="C2", label="prior 50 %")
+            for j in range(min(5, y.shape[0])):
+                a.plot(tt, y[j], lw=0.6, color="C2", alpha=0.8)
+            if row == 0:
+                m = data.ic_series == s
+                a.plot(data.ic_t[m], data.ic_obs[m], "o", ms=3, color="k", label="data")
+                rec = np.zeros(data.st_sigma.size, bool)
+                rec[data.st_ic_rows] = True
+                rec &= (data.st_series == s) & data.st_has_t
+                a.plot(data.st_t[rec], data.st_ic_obs[rec], ".", ms=2, color="k", alpha=0.5)
+            else:
+                m = (data.st_series == s) & data.st_has_t
+                a.plot(data.st_t[m], data.st_sigma[m], ".", ms=2, color="k", alpha=0.5)
+                a.set_yscale("log")
+            a.set_title(name, fontsize=9)
+            a.set_xlabel("t (h)")
+            a.set_ylabel(lab)
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(f"prior predictive: {int(good.sum())} joint draws of the priors, "
+                 "before the data")
+    fig.tight_layout()
+    return fig
+
+
 def calibration_figures(cal, out_dir) -> None:
     from pathlib import Path
 
@@ -223,6 +288,7 @@ def calibration_figures(cal, out_dir) -> None:
     figs["fit_sigma.png"] = f2
     if any(v.startswith("rank_") for v in cal.idata.constant_data.data_vars):
         figs["fit_residuals.png"] = residual_figure(cal.idata)
+    figs["prior_predictive.png"] = prior_predictive_figure(cal)
     synthetic = cal.idata.posterior.attrs.get("synthetic", False)
     for name, fig in figs.items():
         label_synthetic(fig, synthetic)

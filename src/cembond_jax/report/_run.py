@@ -23,6 +23,10 @@ FIGURES = {  # file -> caption, in report order
                      "samples",
     "trace.png": "traces of the scalar parameters (one colour per chain)",
     "pair.png": "pair plot (red: divergent transitions)",
+    "fit_residuals.png": "posterior predictive PIT of every observation by time and series "
+                         "(uniform under the model)",
+    "prior_predictive.png": "what the priors imply before the data: I_c(t) and strength, "
+                            "50/90 % bands and single draws, data on top",
 }
 
 

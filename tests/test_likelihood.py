@@ -1,0 +1,220 @@
+"""The measurement model of the calibration, one component at a time (issue 16; eqs. L1–L6
+of docs/calibration.md §1), each against an independent computation: SciPy's χ²,
+a direct numerical integral of the censored density, SciPy's bivariate normal, and two
+small calibrations on SYNTHETIC data with known per-sample clocks and a planted outlier
+(those two are marked slow: ``pytest -m slow tests/test_likelihood.py``)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate, stats
+
+from cembond_jax.calibration._likelihood import (
+    OUTLIER_SD_LOG,
+    ReplicateVariance,
+    SampleRecords,
+    clock_nodes,
+)
+
+
+def _records(I_nodes, y_nodes, sd_I, sd_log, pi, has_I=True, K=5):
+    x, w = clock_nodes(K)
+    n = np.shape(I_nodes)[0]
+    return SampleRecords(np.asarray(I_nodes, float), np.asarray(y_nodes, float), x, w,
+                         np.full(n, sd_I), np.full(n, sd_log), pi, np.full(n, has_I))
+
+
+def _direct(d, j, val, pi, has_I=True):
+    """The record's density by direct quadrature over the clock ε (eq. L3 before any
+    approximation): ∫ φ(ε) p(I_c | ε) p(σ | ε) dε, the curves interpolated between the
+    nodes as the model defines them."""
+    x = np.asarray(d.nodes)
+    I_n, y_n = np.asarray(d.I_nodes[j]), np.asarray(d.log_mu_nodes[j])
+    sI, sy = float(d.sd_I[j]), float(d.sd_log[j])
+    I_obs, yv = val[0], math.log(val[1])
+
+    def lin(e, f):
+        k = int(np.clip(np.searchsorted(x, e) - 1, 0, x.size - 2))
+        return f[k] + (f[k + 1] - f[k]) * (e - x[k]) / (x[k + 1] - x[k])
+
+    def f(e):
+        if not has_I:
+            pI = 1.0
+        elif I_obs >= 1.0:
+            pI = stats.norm.sf(1.0, lin(e, I_n), sI)
+        else:
+            pI = stats.norm.pdf(I_obs, lin(e, I_n), sI)
+        m = lin(e, y_n)
+        py = (1 - pi) * stats.norm.pdf(yv, m, sy) + pi * stats.norm.pdf(yv, m, OUTLIER_SD_LOG)
+        return stats.norm.pdf(e) * pI * py
+
+    return integrate.quad(f, -9, 9, points=list(x), limit=400, epsabs=0, epsrel=1e-10)[0]
+
+
+def test_replicate_variance_is_scipy_chi2():
+    n = np.array([3.0, 4.0, 5.0, 5.0])
+    v = np.array([1e-4, 4e-5, 2e-4, 1e-4])
+    thr = np.full(4, 1e-3)
+    s2 = np.array([2e-4, 1e-5, 3e-4, 4e-7])  # the last one below thr² = 1e-6: censored
+    got = np.asarray(ReplicateVariance(n, v, thr).log_prob(s2))
+    k = n - 1
+    exact = stats.chi2.logpdf(k * s2 / v, k) + np.log(k / v)  # density of s², Jacobian k/v
+    np.testing.assert_allclose(got[:3], exact[:3], rtol=1e-10)
+    np.testing.assert_allclose(got[3], stats.chi2.logcdf(k[3] * thr[3] ** 2 / v[3], k[3]),
+                               rtol=1e-10)
+
+
+def test_replicate_variance_draws_follow_chi2():
+    import jax
+
+    d = ReplicateVariance(np.full(20000, 4.0), np.full(20000, 2e-4), np.full(20000, 1e-6))
+    s2 = np.asarray(d.sample(jax.random.PRNGKey(0)))
+    assert stats.kstest(3 * s2 / 2e-4, stats.chi2(3).cdf).pvalue > 1e-3
+
+
+def test_linear_curves_give_scipys_bivariate_normal():
+    """I_c = a + bε and ln σ = c + dε (straight curves): the measured pair is bivariate
+    normal, ``[I, ln σ] ~ N([a, c], [[b² + s_I², bd], [bd, d² + s_y²]])`` — checked
+    against SciPy for a sample whose I_c pins its clock, and with no I_c observed."""
+    x, _ = clock_nodes(5)
+    a, b, c, dd, s_I, s_y = 0.55, 0.03, math.log(3.0), 0.4, 0.004, 0.12
+    d = _records(np.stack([a + b * x] * 2), np.stack([c + dd * x] * 2), s_I, s_y, 0.0,
+                 has_I=True)
+    d.has_I = np.array([True, False])
+    val = np.array([[0.58, 3.9], [0.0, 2.2]])
+    got = np.asarray(d.log_prob(val))
+    cov = [[b**2 + s_I**2, b * dd], [b * dd, dd**2 + s_y**2]]
+    ref0 = stats.multivariate_normal([a, c], cov).logpdf([0.58, math.log(3.9)])
+    ref1 = stats.norm.logpdf(math.log(2.2), c, math.hypot(dd, s_y))
+    np.testing.assert_allclose(got, [ref0 - math.log(3.9), ref1 - math.log(2.2)],
+                               rtol=1e-9)
+    assert clock_nodes(1)[0].tolist() == [0.0]
+
+
+@pytest.mark.parametrize("pi", [0.0, 0.07])
+def test_sample_records_match_the_direct_integral(pi):
+    """The closed form vs direct quadrature over the clock: a sample in the steep regime
+    whose measured I_c pins its clock (where fixed nodes fail), one at the onset kink
+    where the clock's conditional is skewed, one without a measured I_c."""
+    x, w = clock_nodes(5)
+    I = np.stack([0.5 + 0.03 * x, 0.85 + 0.02 * x - 0.002 * x**2, 0.7 + 0.03 * x])
+    y = np.stack([np.log(3.0) + 0.4 * x, np.log(2.0) + 0.5 * np.maximum(x, 0.0),
+                  np.log(5.0) + 0.3 * x])
+    has = np.array([True, True, False])
+    d = SampleRecords(I, y, x, w, np.full(3, 0.006), np.full(3, 0.15), pi, has)
+    val = np.array([[0.52, 3.4], [0.86, 2.3], [0.0, 4.1]])
+    got = np.asarray(d.log_prob(val))
+    for j in range(3):
+        ref = math.log(_direct(d, j, val[j], pi, has_I=bool(has[j])) / val[j, 1])
+        assert got[j] == pytest.approx(ref, abs=1e-7), (j, got[j], ref)
+
+
+def test_censored_term_is_the_integral_above_one():
+    """A measured I_c of 1 (clipped by the conversion) scores P(I_c,meas ≥ 1) and the
+    strength given it: its I_c part is exact for I_c linear in the clock, and the whole
+    matches the direct integral over the clock."""
+    x, _ = clock_nodes(5)
+    a, b, s_I = 0.985, 0.01, 0.009
+    d = _records((a + b * x)[None], (np.log(30.0) + 0.1 * x)[None], s_I, 0.15, 0.05)
+    l_I = float(np.asarray(d.censored_clock()[0])[0])
+    p_cens = integrate.quad(lambda e: stats.norm.pdf(e) * stats.norm.sf(1.0, a + b * e, s_I),
+                            -9, 9, epsabs=0, epsrel=1e-12)[0]
+    assert l_I == pytest.approx(math.log(p_cens), rel=1e-9)
+    val = np.array([1.0, 28.0])
+    got = float(d.log_prob(val[None])[0])
+    assert got == pytest.approx(math.log(_direct(d, 0, val, 0.05) / 28.0), abs=0.01)
+    # and it is not the density just below 1: censoring changes the value
+    assert abs(got - float(d.log_prob(np.array([[0.999999, 28.0]]))[0])) > 0.1
+
+
+def test_outlier_probability_is_the_mixture_responsibility():
+    x, _ = clock_nodes(5)
+    I = np.stack([0.6 + 0.02 * x] * 2)
+    y = np.stack([np.log(5.0) + 0.3 * x] * 2)
+    d = _records(I, y, 0.006, 0.12, 0.03)
+    p = np.asarray(d.outlier_prob(np.array([[0.6, 5.1], [0.6, 0.8]])))  # the second broke
+    assert p[0] < 0.05 and p[1] > 0.95
+
+
+def test_sample_records_draws_follow_the_density():
+    """Predictive draws (a clock, the noise, clipping at 1) have the density's moments."""
+    import jax
+
+    x, _ = clock_nodes(5)
+    n = 40000
+    I = np.broadcast_to(0.6 + 0.03 * x, (n, 5))
+    y = np.broadcast_to(np.log(4.0) + 0.3 * x, (n, 5))
+    v = np.asarray(_records(I, y, 0.006, 0.12, 0.0).sample(jax.random.PRNGKey(1)))
+    assert np.mean(v[:, 0]) == pytest.approx(0.6, abs=1e-3)
+    assert np.std(v[:, 0]) == pytest.approx(math.hypot(0.03, 0.006), rel=0.02)
+    assert np.corrcoef(v[:, 0], np.log(v[:, 1]))[0, 1] == pytest.approx(
+        0.03 * 0.3 / math.hypot(0.03, 0.006) / math.hypot(0.3, 0.12), rel=0.03)
+
+
+# --------------------------------------------------------------------------- calibrations
+
+CLOCK_SD, K_TRUE = 0.10, 40.0
+TRUE = {"i_T": 0.9, "D": 25.0, "t_T": 8.0}
+TIMES = (1.0, 2.0, 4.0, 6.0, 7.0, 8.0, 9.0, 10.0, 12.0, 15.0)
+
+
+def _clock_campaign(seed=11, reps=5):
+    """SYNTHETIC samples of one series, each on its own clock (log-sd CLOCK_SD), I_c
+    measured with sd 0.005 and clipped at 1, strength ratios with load scatter 0.1."""
+    from cembond_jax import Params, simulate
+    from cembond_jax.data import IcTable, StrengthTable
+
+    rng = np.random.default_rng(seed)
+    t = np.repeat(TIMES, reps)
+    clock = np.exp(CLOCK_SD * rng.standard_normal(t.size))
+    sim = simulate(Params(i_T=TRUE["i_T"], D=TRUE["D"], t_T=TRUE["t_T"], k=K_TRUE, R=12.5),
+                   t / clock)
+    I = np.minimum(np.asarray(sim.I_c) + 0.005 * rng.standard_normal(t.size), 1.0)
+    sig = np.asarray(sim.sigma_ratio) * np.exp(0.1 * rng.standard_normal(t.size))
+    ser = np.full(t.size, "s1")
+    e = np.zeros(0)
+    st = StrengthTable(I_c=I, sigma=sig, unit="ratio", sigma_sd=np.full(t.size, np.nan),
+                       t_h=t, n=np.ones(t.size, np.int64), series=ser, source="synthetic")
+    return IcTable(e, e, e, e, np.zeros(0, dtype=str)), st
+
+
+@pytest.fixture(scope="module")
+def fits():
+    import dataclasses
+
+    from cembond_jax.calibration import RunConfig, calibrate
+
+    ic, st = _clock_campaign()
+    # the planted outlier: a sample in regime 2 that broke at a fifth of its strength
+    j = int(np.flatnonzero(np.asarray(st.t_h) == 12.0)[0])
+    sig = np.asarray(st.sigma).copy()
+    sig[j] *= 0.2
+    planted = dataclasses.replace(st, sigma=sig)
+    run = RunConfig(chains=2, warmup=300, draws=300, seed=4, init_candidates=64,
+                    progress_bar=False)
+    meta = {"synthetic": True}
+    return {"clean": calibrate(ic, st, metadata=meta, run=run),
+            "planted": calibrate(ic, planted, metadata=meta, run=run), "row": j}
+
+
+@pytest.mark.slow  # two calibrations, ~2 min on 2 cores
+def test_per_sample_clocks_recover_a_known_spread(fits):
+    s = fits["clean"].summary.set_index("parameter") if "parameter" in \
+        fits["clean"].summary.columns else fits["clean"].summary
+    lo, hi = s.loc["clock_sd", "hdi_5%"], s.loc["clock_sd", "hdi_95%"]
+    assert lo <= CLOCK_SD <= hi, (lo, hi)
+    assert lo > 0.03  # the spread is found, not just allowed
+    assert fits["clean"].numbers["divergences"] == 0
+
+
+@pytest.mark.slow
+def test_a_planted_outlier_is_listed_and_barely_moves_k(fits):
+    post = {n: fits[n].idata.posterior["k"].values.ravel() for n in ("clean", "planted")}
+    shift = abs(post["planted"].mean() - post["clean"].mean())
+    assert shift < 0.5 * post["clean"].std(), (shift, post["clean"].std())
+    p = fits["planted"].idata.constant_data["outlier_prob"].values
+    assert p[fits["row"]] > 0.5 and np.sum(p > 0.5) <= 2
+    assert f"strength row {fits['row'] + 1}:" in fits["planted"].diagnostics
