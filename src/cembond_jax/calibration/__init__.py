@@ -5,7 +5,8 @@ returns a :class:`Calibration` (ArviZ InferenceData, summary, diagnostics);
 ``write_outputs`` writes posterior.nc, summary.csv, diagnostics.txt and figures.
 ``read_posterior`` is the one reader of ``posterior.nc`` (predict and design use it);
 ``load_posterior`` + ``time_bands`` / ``sigma_vs_ic_band`` / ``profile_bands`` give
-prediction bands. Submodules load on first use (NumPyro and ArviZ are heavy).
+prediction bands; ``compare_runs`` / ``pointwise_loglik`` compare runs on the same data
+(PSIS-LOO, grouped K-fold). Submodules load on first use (NumPyro and ArviZ are heavy).
 """
 
 from __future__ import annotations
@@ -37,6 +38,12 @@ _API = {
     "profile_bands": "._predict",
     "write_predictions": "._predict",
     "synthetic_tables": "._synthetic",
+    "pointwise_loglik": "._compare",
+    "kfold_pointwise": "._compare",
+    "compare_runs": "._compare",
+    "write_comparison": "._compare",
+    "Comparison": "._compare",
+    "Pointwise": "._compare",
 }
 
 __getattr__, __dir__, __all__ = lazy_exports(__name__, _API, globals())

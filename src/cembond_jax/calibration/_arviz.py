@@ -424,3 +424,58 @@ def diagnostics_text(idata, summary, *, wall_s: float, chain_method: str, cfg) -
         )
     lines += warn or ["OK: no warnings (R-hat <= 1.01, ESS >= 400, no divergences)."]
     return "\n".join(lines) + "\n", nums
+
+
+# --------------------------------------------------------------------- model comparison
+LOO_VAR, LOO_DIM = "unit_loglik", "obs_unit"
+"""The one pointwise log-likelihood variable LOO sees (dim ``obs_unit``: the I_c table rows,
+then the strength samples; docs/calibration.md, "Model comparison", eq. MC1)."""
+
+
+def relative_eff(idata) -> float:
+    """The relative efficiency ``az.loo`` would use for this run's raw chains (1 for one
+    chain, else the mean ESS of every posterior variable over the number of draws), for a
+    log-likelihood whose draws no longer carry the chains (resampled by mode weight)."""
+    arviz = az()
+    post = idata.posterior
+    if post.sizes["chain"] == 1:
+        return 1.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ess = arviz.ess(post, method="mean")
+    vals = np.hstack([np.ravel(ess[v].values) for v in ess.data_vars])
+    return float(vals.mean() / (post.sizes["chain"] * post.sizes["draw"]))
+
+
+def psis_loo(loglik: np.ndarray, *, reff: float):
+    """PSIS-LOO (``az.loo``, pointwise) of a ``(chain, draw, unit)`` log-likelihood."""
+    arviz = az()
+    ll = np.asarray(loglik, float)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ds = arviz.dict_to_dataset({LOO_VAR: ll}, dims={LOO_VAR: [LOO_DIM]},
+                                   coords={LOO_DIM: np.arange(ll.shape[-1])})
+        idata = arviz.InferenceData(log_likelihood=ds)
+        return arviz.loo(idata, pointwise=True, var_name=LOO_VAR, reff=reff)
+
+
+def kfold_elpd(loo, elpd_i: np.ndarray, lppd: float):
+    """The ELPDData of ``loo`` with its pointwise values replaced by K-fold ones
+    (``elpd_i``), so that ``az.compare`` weighs and differences them like LOO values;
+    ``p_loo`` becomes ``lppd − elpd`` and the Pareto k̂ stay PSIS's (a diagnostic only)."""
+    e = loo.copy()
+    elpd_i = np.asarray(elpd_i, float)
+    e["elpd_loo"] = float(elpd_i.sum())
+    e["se"] = float(np.sqrt(elpd_i.size * np.var(elpd_i)))
+    e["p_loo"] = float(lppd - elpd_i.sum())
+    e["loo_i"] = loo["loo_i"].copy(data=elpd_i)
+    e["warning"] = False
+    return e
+
+
+def compare_elpd(elpds: dict):
+    """``az.compare`` (stacking weights) of precomputed ELPDData, by model name."""
+    arviz = az()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return arviz.compare(elpds, ic="loo", method="stacking", scale="log")

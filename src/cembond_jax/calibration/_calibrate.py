@@ -7,6 +7,8 @@ TOML config (all sections optional; unknown sections or keys are errors)::
                 init_candidates
     [model]     n_nodes, smoothing, solver ("exact" | "diffrax"), law ("field" |
                 "front": the strength law, cembond_jax.STRENGTH_LAWS), rtol, atol,
+                clock_nodes (Gauss–Hermite nodes of the sample clocks, 1: none),
+                outliers (true/false: the outlier component of the strength),
                 sample_ic_sd (sd of one strength sample's measured I_c),
                 ic_sd_floor (floor of the I_c standard errors; default from the balance
                 resolution of the campaign's samples),
@@ -44,7 +46,8 @@ CONFIG_CHECKS = {
         "chains", "warmup", "draws", "seed", "target_accept", "max_tree_depth", "dense_mass",
         "chain_method", "init_candidates", "init_steps")},
     "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law", "rtol",
-                                                "atol")}, **MODEL_CHECKS},
+                                                "atol", "clock_nodes", "outliers")},
+              **MODEL_CHECKS},
     "campaign": CAMPAIGN_CHECKS,
     "priors": None,
 }
@@ -182,6 +185,27 @@ def _versions() -> dict:
     return out
 
 
+def model_inputs(ic, strength, *, metadata: dict | None = None, config: dict | None = None):
+    """The model's data and priors from the tables, the campaign metadata and the config:
+    ``(ModelData, priors, metadata with the config's [campaign], σ_L prior centre or None)``.
+
+    The one place that turns a run's inputs into what the model sees, so that a later
+    recompute (:func:`~._compare.pointwise_loglik`) sees exactly what the calibration saw.
+    """
+    config = dict(config or {})
+    check_config(config)
+    meta = {**(metadata or {}), **config.get("campaign", {})}
+    center = sigma_L_center(meta) if strength.unit == "kPa" else None
+    priors = build_priors(config.get("priors"), center)
+    warn_disjoint(ic, strength)
+    mcfg = config.get("model", {})
+    floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
+    data = prepare_data(ic, strength, R_mm=float(meta.get("R_mm", 12.5)),
+                        sample_ic_sd=mcfg.get("sample_ic_sd"), ic_sd_floor=floor,
+                        sample_ic=mcfg.get("sample_ic", "auto"))
+    return data, priors, meta, center
+
+
 def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None = None,
               run: RunConfig | None = None, predictive: bool = True) -> Calibration:
     """Calibrate the model on I_c(t) and strength tables; returns posterior + diagnostics.
@@ -205,17 +229,10 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     from ._runner import run_nuts
 
     config = dict(config or {})
-    check_config(config)
-    meta = {**(metadata or {}), **config.get("campaign", {})}
+    data, priors, meta, center = model_inputs(ic, strength, metadata=metadata, config=config)
     run = run or run_config(config)
-    center = sigma_L_center(meta) if strength.unit == "kPa" else None
-    priors = build_priors(config.get("priors"), center)
-    warn_disjoint(ic, strength)
     mcfg = config.get("model", {})
     floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
-    data = prepare_data(ic, strength, R_mm=float(meta.get("R_mm", 12.5)),
-                        sample_ic_sd=mcfg.get("sample_ic_sd"), ic_sd_floor=floor,
-                        sample_ic=mcfg.get("sample_ic", "auto"))
     res = run_nuts(data, priors, run)
 
     flat = {k: v.reshape((-1,) + v.shape[2:]) for k, v in res.samples.items()}

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import sys
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
@@ -118,6 +119,21 @@ def input_checksums(paths) -> dict:
     return out
 
 
+INPUT_OPTIONS = ("campaign", "ic", "strength", "samples", "config")
+"""The data options of ``cembond calibrate``, recorded in run.json (``inputs``) so that the
+run's data can be read again (``cembond compare``)."""
+
+
+def recorded_inputs(**paths) -> dict:
+    """run.json's ``inputs``: each data option's absolute path (None when not given) and the
+    working folder the checksums' relative paths refer to."""
+    import os
+
+    out = {k: (None if paths.get(k) is None else os.path.abspath(paths[k]))
+           for k in INPUT_OPTIONS}
+    return {**out, "cwd": os.getcwd()}
+
+
 def calibrate_cmd(
     campaign: str = typer.Option(None, "--campaign", help="Campaign folder (campaign.toml)."),
     ic: str = typer.Option(None, "--ic", help="I_c(t) CSV (ic_time format)."),
@@ -178,6 +194,8 @@ def calibrate_cmd(
     cal.attrs["data_warnings"] = data_warnings
     cal.attrs["input_checksums"] = input_checksums(
         [p for p in inputs if p is not None] + list(meta.get("files", {}).values()))
+    cal.attrs["inputs"] = recorded_inputs(campaign=campaign, ic=ic, strength=strength,
+                                          samples=samples, config=config)
     write_outputs(cal, out_dir, figures=figures, plan=plan, save_predictive=save_predictive)
     n = cal.numbers
     print(
@@ -227,6 +245,74 @@ def predict_cmd(
     print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
 
 
+def compare_cmd(
+    runs: Annotated[list[str], typer.Argument(
+        metavar="RUN...", help="calibrate output folders (at least 2), on the same data.")],
+    out: str = typer.Option(..., "--out", help="Output CSV (one row per model); the figure "
+                            "goes beside it with the suffix .png."),
+    kfold: str = typer.Option("auto", "--kfold", help="Grouped K-fold by series (one "
+                              "calibration per series and run): auto (when some PSIS Pareto "
+                              "k is above ArviZ's threshold) | never | always."),
+    names: str = typer.Option(None, "--names", help="Model names, comma-separated (default: "
+                              "the run folders' names)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the mode-weight resampling and the "
+                             "K-fold prior draws."),
+    figures: bool = typer.Option(True, "--figures/--no-figures", help="Write the figure."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files that "
+                                   "cembond did not write."),
+) -> None:
+    """Compare calibrations of the same data by PSIS-LOO (or K-fold by series) elpd.
+
+    elpd, se, delta elpd, se(delta), stacking weights and Pareto k counts
+    (docs/calibration.md, "Model comparison").
+
+    Writes OUT (name,elpd,se,d_elpd,d_se,weight,p_loo,n_units,k_le_0.5,k_0.5_0.7,k_0.7_1,
+    k_gt_1,good_k,k_high,method,loglik,run) and OUT with the suffix .png; prints one line
+    per model.
+    """
+    import os
+
+    os.environ.setdefault("EQX_ON_ERROR", "nan")
+    from .._outputs import OutputPlan
+    from ._compare import KFOLD_MODES
+
+    if kfold not in KFOLD_MODES:
+        raise UserError(f"--kfold must be one of {', '.join(KFOLD_MODES)}, got {kfold!r}")
+    if len(runs) < 2:
+        raise UserError(f"compare needs at least 2 runs, got {len(runs)}")
+    plan = OutputPlan("compare", overwrite=overwrite, inputs=runs)
+    out_p = plan.file(out, "--out")
+    if figures:
+        plan.file(out_p.with_suffix(".png"), "--out (figure)", suffixes=(".png",))
+    if kfold != "never":  # refits: parallel chains need their CPU devices before JAX starts
+        from ._runner import configure_devices
+
+        configure_devices(_max_chains(runs))
+    from ._compare import compare_runs, comparison_lines, write_comparison
+
+    cmp = compare_runs(runs, names=None if names is None else
+                       [n.strip() for n in names.split(",")], kfold=kfold, seed=seed,
+                       log=lambda m: print(m, file=sys.stderr))
+    paths = write_comparison(cmp, out_p, figure=figures, plan=plan)
+    for line in comparison_lines(cmp):
+        print(line)
+    print(f"method: {cmp.note}" + (" (SYNTHETIC data)" if cmp.synthetic else ""),
+          file=sys.stderr)
+    print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
+
+
+def _max_chains(runs) -> int:
+    """The most chains any of the runs used (run.json; 1 when unreadable)."""
+    import json
+
+    n = 1
+    for r in runs:
+        with contextlib.suppress(OSError, ValueError, TypeError, AttributeError):
+            n = max(n, int(json.loads((Path(r) / "run.json").read_text())["chains"]))
+    return n
+
+
 def register(app: typer.Typer) -> None:
     app.command("calibrate")(calibrate_cmd)
     app.command("predict")(predict_cmd)
+    app.command("compare")(compare_cmd)
