@@ -42,6 +42,28 @@ def test_one_draw_band_is_simulate(law):
     np.testing.assert_allclose(prof["r_mm"], sim.r, rtol=1e-14)
 
 
+H_S = np.array([1.5, 4.0])  # the flux law's h per series (mm/h)
+
+
+@pytest.mark.parametrize("law", sorted(STRENGTH_LAWS))
+def test_one_draw_band_is_simulate_under_the_flux_law(law):
+    """The same for a flux-law posterior (``surface = "flux"``, ``h`` per series, no t_T)."""
+    from cembond_jax.kinetics import FluxSurface
+
+    params = cj.Params(np.array([I_T]), D_S[None], None, np.array([K]), R)
+    settings = RunSettings(series=("a", "b"), R_mm=R, n_nodes=N, law=law, surface="flux")
+    post = Posterior(params, None, None, settings, {}, h=H_S[None])
+    bands, prof = time_bands(post, T_H), profile_bands(post, [6.0])
+    for s in range(2):
+        p = cj.Params(I_T, D_S[s], None, K, R)
+        sim = cj.simulate(p, T_H, n_nodes=N, law=law, surface=FluxSurface(H_S[s]))
+        for q, v in {"I_c": sim.I_c, "sigma_ratio": sim.sigma_ratio, "r_T_mm": sim.r_T}.items():
+            np.testing.assert_allclose(bands[q][:, s], np.broadcast_to(v, (7, T_H.size)),
+                                       rtol=1e-12, atol=1e-14, err_msg=f"{law} {q}")
+        sim = cj.simulate(p, [6.0], n_nodes=N, law=law, surface=FluxSurface(H_S[s]))
+        np.testing.assert_allclose(prof["i_c"][3, s], sim.field, rtol=1e-12, atol=1e-14)
+
+
 def test_laws_differ():
     """The law name is threaded: field (S1) and front (S2) give different curves."""
     a = time_bands(_one_draw("field"), T_H)["sigma_ratio"]

@@ -14,12 +14,13 @@ import warnings
 import numpy as np
 
 SUMMARY_COLUMNS = ("mean", "sd", "hdi_5%", "hdi_95%", "r_hat", "ess_bulk", "ess_tail")
-PARAM_ORDER = ("i_T", "D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa", "sigma_Ic", "sigma_log",
-               "clock_sd", "outlier_frac", "I_c_true")
+PARAM_ORDER = ("i_T", "D_mm2_per_h", "t_T_h", "h_mm_per_h", "k", "sigma_L_kPa", "sigma_Ic",
+               "sigma_log", "clock_sd", "outlier_frac", "I_c_true")
 
 DIMS = {
     "D_mm2_per_h": ["series"],
     "t_T_h": ["series"],
+    "h_mm_per_h": ["series"],
     "sigma_Ic": ["series"],
     "I_c_true": ["latent_obs"],
     "Ic_obs": ["ic_obs"],

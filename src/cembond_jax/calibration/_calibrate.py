@@ -6,7 +6,9 @@ TOML config (all sections optional; unknown sections or keys are errors)::
                 chain_method ("auto" | "parallel" | "vectorized" | "sequential"),
                 init_candidates
     [model]     n_nodes, smoothing, solver ("exact" | "diffrax"), law ("field" |
-                "front": the strength law, cembond_jax.STRENGTH_LAWS), rtol, atol,
+                "front": the strength law, cembond_jax.STRENGTH_LAWS), surface
+                ("dirichlet" | "flux": the surface law, eq. K2 with t_T_h or eq. K8 with
+                h_mm_per_h), rtol, atol,
                 sample_ic_sd (sd of one strength sample's measured I_c),
                 ic_sd_floor (floor of the I_c standard errors; default from the balance
                 resolution of the campaign's samples),
@@ -43,8 +45,8 @@ CONFIG_CHECKS = {
     "sampler": {k: FIELD_CHECKS[k] for k in (
         "chains", "warmup", "draws", "seed", "target_accept", "max_tree_depth", "dense_mass",
         "chain_method", "init_candidates", "init_steps")},
-    "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law", "rtol",
-                                                "atol")}, **MODEL_CHECKS},
+    "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law",
+                                                "surface", "rtol", "atol")}, **MODEL_CHECKS},
     "campaign": CAMPAIGN_CHECKS,
     "priors": None,
 }
@@ -99,7 +101,8 @@ def check_config(cfg: dict, where: str = "config") -> None:
 
 
 _OPTION = {"chains": "--chains", "warmup": "--warmup", "draws": "--draws", "seed": "--seed",
-           "solver": "--solver", "law": "--law", "chain_method": "--chain-method"}
+           "solver": "--solver", "law": "--law", "surface": "--surface",
+           "chain_method": "--chain-method"}
 
 
 def run_config(cfg: dict, **overrides) -> RunConfig:
@@ -209,7 +212,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     meta = {**(metadata or {}), **config.get("campaign", {})}
     run = run or run_config(config)
     center = sigma_L_center(meta) if strength.unit == "kPa" else None
-    priors = build_priors(config.get("priors"), center)
+    priors = build_priors(config.get("priors"), center, run.surface)
     warn_disjoint(ic, strength)
     mcfg = config.get("model", {})
     floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
@@ -240,6 +243,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
         "smoothing": float(run.smoothing),
         "solver": run.solver,
         "law": run.law,
+        "surface": run.surface,
         "seed": run.seed,
         "chains": run.chains,
         "warmup": run.warmup,

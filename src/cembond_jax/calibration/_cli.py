@@ -132,6 +132,9 @@ def calibrate_cmd(
     solver: str = typer.Option(None, "--solver", help="exact (default) | diffrax"),
     law: str = typer.Option(None, "--law", help="Strength law: field (default, the exact "
                             "field average) | front (the paper's front law)."),
+    surface: str = typer.Option(None, "--surface", help="Surface law: dirichlet (default, "
+                                "the paper's law, per-series t_T_h) | flux (the flux law, "
+                                "per-series h_mm_per_h; the onset follows)."),
     chain_method: str = typer.Option(None, "--chain-method",
                                      help="auto | parallel | vectorized | sequential"),
     figures: bool = typer.Option(True, "--figures/--no-figures", help="Write figures."),
@@ -144,7 +147,8 @@ def calibrate_cmd(
                                    "folder even if files in it changed (never a folder "
                                    "cembond did not write)."),
 ) -> None:
-    """Bayesian calibration (NUTS) of i_T, D, t_T, k (and sigma_L) on drying + strength data.
+    """Bayesian calibration (NUTS) of i_T, D, t_T (or h, --surface flux), k (and sigma_L) on
+    drying + strength data.
 
     With no data option it calibrates the bundled synthetic reference campaign. Writes
     posterior.nc (ArviZ), summary.csv, diagnostics.txt, run.json and figures into --out.
@@ -165,7 +169,7 @@ def calibrate_cmd(
     with _recorded_warnings() as data_warnings:
         ic_t, st_t, meta, cfg = load_inputs(campaign, ic, strength, samples, config)
         rc = run_config(cfg, chains=chains, warmup=warmup, draws=draws, seed=seed,
-                        solver=solver, law=law, chain_method=chain_method)
+                        solver=solver, law=law, surface=surface, chain_method=chain_method)
         # JAX's CPU device count must be set before the backend starts (first computation).
         from ._runner import configure_devices
 

@@ -3,8 +3,10 @@
 Sites (docs/calibration.md §1):
 
 * ``i_T``, ``k`` and (strength in kPa) ``sigma_L_kPa`` are shared by all series (same brine,
-  same bond law, same grains); ``D_mm2_per_h``, ``t_T_h`` and ``sigma_Ic`` (the replicate
-  noise of one measured I_c, above the balance resolution) live on the ``series`` plate.
+  same bond law, same grains); ``D_mm2_per_h``, the surface site (``t_T_h`` under the
+  paper's law, ``h_mm_per_h`` under the flux law: :data:`SURFACE_SITES`) and ``sigma_Ic``
+  (the replicate noise of one measured I_c, above the balance resolution) live on the
+  ``series`` plate.
 * ``clock_sd``: log-sd of the sample-to-sample drying clock (eq. L1), integrated out by
   Gauss–Hermite quadrature; ``sigma_log``: the lognormal load scatter of the strength;
   ``outlier_frac``: the weight of the outlier component (eq. L4).
@@ -31,6 +33,10 @@ CURVE_J0_ROOT_SQ = 5.78
 rounded as it always was: :func:`curve_grid` needs only its scale ``R²/(j₁² D)``, and the
 rounded value keeps the grid, hence the likelihood, unchanged."""
 GRID = 128  # times of the per-series I_c → σ curve used for samples of unknown drying time
+SURFACE_SITES = {"dirichlet": "t_T_h", "flux": "h_mm_per_h"}
+"""The surface laws the calibration takes (``RunConfig.surface``, ``--surface``) and the
+per-series site of each: the paper's prescribed surface (eq. K2, the onset time ``t_T``) or
+the flux law (eq. K8, the mass-transfer coefficient ``h``; the onset follows, eq. K10)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -216,46 +222,59 @@ def resolution_floor(samples, resolution_g: float, T_C: float = 20.0) -> dict:
 # --------------------------------------------------------------------------- forward model
 
 
-def forward(i_T, D, t_T, k, t_h, *, R_mm, n_nodes, smoothing, solver, solver_opts=None,
-            law="field"):
+def simulate_series(i_T, D, x, k, t_h, *, R_mm, surface="dirichlet", **options):
+    """One series' :func:`~cembond_jax.simulate` under a surface law of
+    :data:`SURFACE_SITES`: ``x`` is ``t_T`` (h) for ``"dirichlet"`` (eq. K2), ``h`` (mm/h)
+    for ``"flux"`` (eq. K8: ``FluxSurface(h)``, ``Params`` without ``t_T``)."""
+    from .._params import Params
+    from .._simulate import simulate
+
+    if surface == "flux":
+        from ..kinetics import FluxSurface
+
+        return simulate(Params(i_T=i_T, D=D, k=k, R=R_mm), t_h, surface=FluxSurface(x),
+                        **options)
+    return simulate(Params(i_T=i_T, D=D, t_T=x, k=k, R=R_mm), t_h, **options)
+
+
+def forward(i_T, D, x, k, t_h, *, R_mm, n_nodes, smoothing, solver, solver_opts=None,
+            law="field", surface="dirichlet"):
     """I_c, σ/σ_L and r_T of every series at times ``t_h``: arrays (S, T) and ok (S,).
 
-    ``D`` and ``t_T`` have one entry per series; ``i_T`` and ``k`` are shared; ``law`` and
-    ``solver`` are names of the registries (``STRENGTH_LAWS``, ``SOLVERS``). One
+    ``D`` and ``x`` have one entry per series: ``x`` is the surface parameter of
+    ``surface`` (``t_T`` in h for ``"dirichlet"``, ``h`` in mm/h for ``"flux"``,
+    :func:`simulate_series`); ``i_T`` and ``k`` are shared; ``law`` and ``solver`` are names
+    of the registries (``STRENGTH_LAWS``, ``SOLVERS``). One
     :func:`~cembond_jax.simulate` per series: the calibration, predict and their tests share
     it. Differentiable; jit/vmap friendly.
     """
     import jax
 
-    from .._params import Params
-    from .._simulate import simulate
-
     opts = dict(solver_opts or {})
 
-    def one(D_s, tT_s):
-        sim = simulate(
-            Params(i_T=i_T, D=D_s, t_T=tT_s, k=k, R=R_mm),
-            t_h,
-            n_nodes=n_nodes,
-            solver=solver,
-            law=law,
-            smoothing=smoothing,
-            **opts,
-        )
+    def one(D_s, x_s):
+        sim = simulate_series(i_T, D_s, x_s, k, t_h, R_mm=R_mm, surface=surface,
+                              n_nodes=n_nodes, solver=solver, law=law, smoothing=smoothing,
+                              **opts)
         return sim.I_c, sim.sigma_ratio, sim.r_T, sim.ok
 
-    return jax.vmap(one)(D, t_T)
+    return jax.vmap(one)(D, x)
 
 
-def curve_grid(i_T, D, t_T, R_mm):
+def curve_grid(i_T, D, x, R_mm, surface="dirichlet"):
     """A time grid per series (S, GRID) spanning the whole I_c rise (to I_c ≈ 1): the slowest
-    diffusion time ``R²/(j₁² D)`` plus the surface time ``1/β`` (β of eq. K2)."""
+    diffusion time ``R²/(j₁² D)`` plus the surface time: ``1/β`` (β of eq. K2, ``x = t_T``)
+    for the paper's law, ``R/h`` for the flux law (``x = h``; the slowest Robin mode decays
+    at ``2Bi·D/R² = 2h/R`` for small Bi, eq. M7)."""
     import jax.numpy as jnp
 
     from .._params import Params
 
-    beta = Params(i_T=i_T, D=D, t_T=t_T).beta
-    tau = R_mm**2 / (CURVE_J0_ROOT_SQ * D) + 1.0 / beta
+    if surface == "flux":
+        t_surface = R_mm / x
+    else:
+        t_surface = 1.0 / Params(i_T=i_T, D=D, t_T=x).beta
+    tau = R_mm**2 / (CURVE_J0_ROOT_SQ * D) + t_surface
     g = jnp.geomspace(1e-3, 40.0, GRID)
     return tau[:, None] * g[None, :]
 
@@ -269,6 +288,7 @@ def calibration_model(
     solver: str = "exact",
     solver_opts: dict | None = None,
     law: str = "field",
+    surface: str = "dirichlet",
     clock_nodes: int | None = None,
     outliers: bool = True,
     observe: bool = True,
@@ -287,6 +307,9 @@ def calibration_model(
     * a replicate-mean row of an I_c table is Gaussian around the clock-averaged curve with
       the variance of its replicates over n plus the resolution floor, and its sample sd is
       data, not truth (:class:`~._likelihood.ReplicateVariance`).
+
+    ``surface`` (a key of :data:`SURFACE_SITES`) picks the surface law and its per-series
+    site: ``t_T_h`` (eq. K2) or ``h_mm_per_h`` (eq. K8); the rest of the model is the same.
 
     Errors in variables: when a strength sample's drying time is unknown, a latent true
     index ``I_c_true ~ U(0, 1)`` carries it along its series' parametric curve
@@ -312,7 +335,8 @@ def calibration_model(
     i_T = numpyro.sample("i_T", numpyro_dist(priors["i_T"]))
     with numpyro.plate("series", S):
         D = numpyro.sample("D_mm2_per_h", numpyro_dist(priors["D_mm2_per_h"]))
-        t_T = numpyro.sample("t_T_h", numpyro_dist(priors["t_T_h"]))
+        site = SURFACE_SITES[surface]  # t_T_h or h_mm_per_h
+        x_surf = numpyro.sample(site, numpyro_dist(priors[site]))
         if data.infer_sigma_Ic:
             sigma_Ic = numpyro.sample("sigma_Ic", numpyro_dist(priors["sigma_Ic"]))
         else:
@@ -333,8 +357,8 @@ def calibration_model(
     tk = (jnp.asarray(data.times)[:, None] * jnp.exp(tau * jnp.asarray(x))[None, :]).ravel()
     order = jnp.argsort(tk)  # diffrax saves at ascending times
     kw = dict(R_mm=data.R_mm, n_nodes=n_nodes, smoothing=smoothing, solver=solver,
-              solver_opts=solver_opts, law=law)
-    I_f, r_f, _, ok = forward(i_T, D, t_T, k, tk[order], **kw)
+              solver_opts=solver_opts, law=law, surface=surface)
+    I_f, r_f, _, ok = forward(i_T, D, x_surf, k, tk[order], **kw)
     inv = jnp.argsort(order)
     I_all = I_f[:, inv].reshape(S, T, K)
     ratio_all = r_f[:, inv].reshape(S, T, K)
@@ -374,10 +398,10 @@ def calibration_model(
         L = data.latent_rows.size
         with numpyro.plate("latent_obs", L):
             I_true = numpyro.sample("I_c_true", dist.Uniform(0.0, 1.0))
-        tg = curve_grid(i_T, D, t_T, data.R_mm)
+        tg = curve_grid(i_T, D, x_surf, data.R_mm, surface)
         Ig, rg, _, okg = jax.vmap(
-            lambda tt, Ds, ts: forward(i_T, Ds[None], ts[None], k, tt, **kw),
-        )(tg, D, t_T)
+            lambda tt, Ds, xs: forward(i_T, Ds[None], xs[None], k, tt, **kw),
+        )(tg, D, x_surf)
         Ig, rg = Ig[:, 0], rg[:, 0]
         okg = jnp.all(okg) & jnp.all(jnp.isfinite(Ig)) & jnp.all(jnp.isfinite(rg))
         numpyro.factor("solver_ok_grid", jnp.where(okg, 0.0, -jnp.inf))

@@ -1,9 +1,10 @@
 """The one reader of a calibration's ``posterior.nc`` (predict, design and figures use it).
 
 ``posterior.nc`` is ArviZ InferenceData. Its ``posterior`` group holds ``i_T``, ``k``,
-``D_mm2_per_h`` and ``t_T_h`` (the last two on the ``series`` dim) and optionally
-``sigma_L_kPa``; ``sample_stats.mode_weight`` weighs the draws when the chains found several
-modes (eq. W2); the attrs hold the run's settings (grid, smoothing, law, solver, R, drying
+``D_mm2_per_h`` and the surface site (``t_T_h`` under the paper's law, ``h_mm_per_h`` under
+the flux law; these two on the ``series`` dim) and optionally ``sigma_L_kPa``;
+``sample_stats.mode_weight`` weighs the draws when the chains found several modes (eq. W2);
+the attrs hold the run's settings (grid, smoothing, law, surface, solver, R, drying
 conditions). :func:`read_posterior` returns all of it as a :class:`Posterior`: the
 parameters as a :class:`~cembond_jax.Params` pytree of arrays and the settings as a
 :class:`RunSettings`, so that every consumer evaluates the model the calibration fitted.
@@ -20,9 +21,9 @@ import numpy as np
 
 from .._errors import UserError
 from .._params import Params
-from ._model import DEFAULT_N_NODES
+from ._model import DEFAULT_N_NODES, SURFACE_SITES
 
-REQUIRED = ("i_T", "D_mm2_per_h", "t_T_h", "k")
+REQUIRED = ("i_T", "D_mm2_per_h", "k")  # and the surface site of SURFACE_SITES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,6 +35,7 @@ class RunSettings:
         R_mm: sample radius; T_C, RH: reference drying conditions (°C, fraction).
         n_nodes: MOL cells; smoothing: Heaviside width (eq. B2).
         law, solver: names of ``STRENGTH_LAWS`` and ``SOLVERS``.
+        surface: a key of ``SURFACE_SITES`` (``"dirichlet"``: older files).
         synthetic: calibrated on synthetic data (labelled in every output).
     """
 
@@ -46,6 +48,7 @@ class RunSettings:
     law: str = "field"
     solver: str = "exact"
     synthetic: bool = False
+    surface: str = "dirichlet"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,8 +56,9 @@ class Posterior:
     """Flattened posterior draws (chains × draws) with the run's settings.
 
     Attributes:
-        params: :class:`Params` of arrays: ``i_T``, ``k`` (n,), ``D``, ``t_T`` (n, S),
-            ``R`` the radius (float).
+        params: :class:`Params` of arrays: ``i_T``, ``k`` (n,), ``D``, ``t_T`` (n, S;
+            ``None`` under the flux law), ``R`` the radius (float).
+        h: the flux law's mass-transfer coefficient (n, S) in mm/h, or ``None``.
         sigma_L: capillary strength σ^Y_L per draw (n,) in kPa, or ``None`` (ratio data).
         weights: normalised draw weights (n,) when several modes were found, else ``None``.
         settings: :class:`RunSettings`.
@@ -66,6 +70,7 @@ class Posterior:
     weights: np.ndarray | None
     settings: RunSettings
     attrs: dict
+    h: np.ndarray | None = None
 
     # views used by the prediction code
     i_T = property(lambda self: self.params.i_T)
@@ -77,6 +82,13 @@ class Posterior:
     n_nodes = property(lambda self: self.settings.n_nodes)
     smoothing = property(lambda self: self.settings.smoothing)
     law = property(lambda self: self.settings.law)
+    surface = property(lambda self: self.settings.surface)
+
+    @property
+    def surface_values(self) -> np.ndarray:
+        """The per-series surface parameter (n, S) of :func:`~._model.forward`: ``t_T``
+        (h) under the paper's law, ``h`` (mm/h) under the flux law."""
+        return self.h if self.surface == "flux" else self.params.t_T
 
     @property
     def n(self) -> int:
@@ -89,9 +101,11 @@ class Posterior:
         w = None if self.weights is None else self.weights[idx] / self.weights[idx].sum()
         return dataclasses.replace(
             self,
-            params=Params(p.i_T[idx], p.D[idx], p.t_T[idx], p.k[idx], p.R),
+            params=Params(p.i_T[idx], p.D[idx], None if p.t_T is None else p.t_T[idx],
+                          p.k[idx], p.R),
             sigma_L=None if self.sigma_L is None else self.sigma_L[idx],
             weights=w,
+            h=None if self.h is None else self.h[idx],
         )
 
     def resampled(self) -> Posterior:
@@ -141,7 +155,18 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
     if not hasattr(idata, "posterior"):
         raise UserError(f"{source}: no posterior group")
     post = idata.posterior
-    missing = [v for v in REQUIRED if v not in post.data_vars]
+    attrs = dict(getattr(post, "attrs", {}))
+    for k, v in dict(getattr(idata, "attrs", {}) or {}).items():
+        attrs.setdefault(k, v)
+    run = decode_attr(attrs.get("run_config", {}))
+    run = run if isinstance(run, dict) else {}
+    surface = str(attrs.get("surface", run.get("surface", "dirichlet")))
+    if surface not in SURFACE_SITES:
+        raise UserError(f"{source}: unknown surface {surface!r} (known: "
+                        f"{', '.join(SURFACE_SITES)})")
+    site = SURFACE_SITES[surface]
+    required = REQUIRED[:2] + (site,) + REQUIRED[2:]
+    missing = [v for v in required if v not in post.data_vars]
     if missing:
         raise UserError(f"{source}: posterior lacks variable(s) {', '.join(missing)} "
                         "(not a cembond calibration)")
@@ -157,13 +182,13 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
             raise UserError(f"{source}: variable {name} has non-finite draws")
         return x
 
-    x = {v: flat(v) for v in REQUIRED + ("sigma_L_kPa",) if v in post.data_vars}
+    x = {v: flat(v) for v in required + ("sigma_L_kPa",) if v in post.data_vars}
     if x["i_T"].size == 0:
         raise UserError(f"{source}: posterior has no draws")
     for v in ("i_T", "k", "sigma_L_kPa"):
         if v in x and x[v].ndim != 1:
             raise UserError(f"{source}: variable {v} must not be per series")
-    for v in ("D_mm2_per_h", "t_T_h"):
+    for v in ("D_mm2_per_h", site):
         if x[v].ndim == 1:  # a one-series file without the series dim
             x[v] = x[v][:, None]
     from ._arviz import draw_weights
@@ -171,11 +196,6 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
     w = draw_weights(idata)
     if w is not None and w.size != x["i_T"].size:
         raise UserError(f"{source}: sample_stats.mode_weight does not match the draws")
-    attrs = dict(getattr(post, "attrs", {}))
-    for k, v in dict(getattr(idata, "attrs", {}) or {}).items():
-        attrs.setdefault(k, v)
-    run = decode_attr(attrs.get("run_config", {}))
-    run = run if isinstance(run, dict) else {}
     S = x["D_mm2_per_h"].shape[1]
     if "series" in post["D_mm2_per_h"].dims:
         series = tuple(str(s) for s in post["D_mm2_per_h"].coords["series"].values)
@@ -192,9 +212,10 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
         law=str(run.get("law", "field")),
         solver=str(attrs.get("solver", run.get("solver", "exact"))),
         synthetic=bool(np.asarray(attrs.get("synthetic", False)).ravel()[0]),
+        surface=surface,
     )
-    params = Params(i_T=x["i_T"], D=x["D_mm2_per_h"], t_T=x["t_T_h"], k=x["k"], R=R_mm)
-    return Posterior(params, x.get("sigma_L_kPa"), w, settings, attrs)
+    params = Params(i_T=x["i_T"], D=x["D_mm2_per_h"], t_T=x.get("t_T_h"), k=x["k"], R=R_mm)
+    return Posterior(params, x.get("sigma_L_kPa"), w, settings, attrs, h=x.get("h_mm_per_h"))
 
 
 def read_posterior(path: str | os.PathLike) -> Posterior:

@@ -30,12 +30,13 @@ def load_posterior(path) -> Posterior:
     """Read ``posterior.nc`` (:func:`read_posterior`) for predictions (resampled draws).
 
     Predictions always use the exact path (same model, ~µs per curve) on the calibration's
-    grid, smoothing and strength law.
+    grid, smoothing, strength law and surface law.
     """
     return read_posterior(path).resampled()
 
 
-def _curves_fn(n_nodes: int, smoothing: float, R_mm: float, law: str, batch: int):
+def _curves_fn(n_nodes: int, smoothing: float, R_mm: float, law: str, surface: str,
+               batch: int):
     """jit-compiled: draws → I_c, ratio, r_T (n, S, T), by the calibration's :func:`forward`
     (one ``simulate`` per series), ``batch`` draws at a time (the fields, n × S × T × (N + 1),
     are never all in memory)."""
@@ -44,15 +45,16 @@ def _curves_fn(n_nodes: int, smoothing: float, R_mm: float, law: str, batch: int
     from ._model import forward
 
     def one(args, t):
-        i_T, D, t_T, k = args  # D, t_T: (S,)
-        I, ratio, rT, _ = forward(i_T, D, t_T, k, t, R_mm=R_mm, n_nodes=n_nodes,
-                                  smoothing=smoothing, solver="exact", law=law)
+        i_T, D, x, k = args  # D, x (t_T or h): (S,)
+        I, ratio, rT, _ = forward(i_T, D, x, k, t, R_mm=R_mm, n_nodes=n_nodes,
+                                  smoothing=smoothing, solver="exact", law=law,
+                                  surface=surface)
         return I, ratio, rT
 
     @jax.jit
-    def run(i_T, D, t_T, k, t):
+    def run(i_T, D, x, k, t):
         m = max(1, batch // D.shape[1])
-        return jax.lax.map(lambda a: one(a, t), (i_T, D, t_T, k), batch_size=min(m, i_T.shape[0]))
+        return jax.lax.map(lambda a: one(a, t), (i_T, D, x, k), batch_size=min(m, i_T.shape[0]))
 
     return run
 
@@ -64,12 +66,12 @@ def curves(post: PosteriorDraws, t_h, *, batch: int = 500):
     """Model curves of every draw and series at ``t_h``: I_c, ratio, r_T as NumPy (n, S, T)."""
     import jax.numpy as jnp
 
-    key = (post.n_nodes, post.smoothing, post.R_mm, post.law, batch)
+    key = (post.n_nodes, post.smoothing, post.R_mm, post.law, post.surface, batch)
     fn = _CACHE.get(key)
     if fn is None:
         fn = _CACHE[key] = _curves_fn(*key)
     t = jnp.asarray(np.atleast_1d(np.asarray(t_h, float)))
-    out = fn(jnp.asarray(post.i_T), jnp.asarray(post.D), jnp.asarray(post.t_T),
+    out = fn(jnp.asarray(post.i_T), jnp.asarray(post.D), jnp.asarray(post.surface_values),
              jnp.asarray(post.k), t)
     return tuple(np.asarray(o) for o in out)
 
@@ -139,11 +141,11 @@ def sigma_vs_ic_band(post: PosteriorDraws, ic_grid=None, *, n_draws: int | None 
 
     ic_grid = np.linspace(0.0, 0.99, 100) if ic_grid is None else np.asarray(ic_grid, float)
     sel = slice(None) if n_draws is None else slice(0, n_draws)
-    i_T, D, t_T, k = post.i_T[sel], post.D[sel], post.t_T[sel], post.k[sel]
+    i_T, D, x, k = post.i_T[sel], post.D[sel], post.surface_values[sel], post.k[sel]
     n, S = D.shape
     # one time grid per (draw, series); the forward runs per draw on an (S, G) grid
-    tg = np.asarray(jax.vmap(lambda a, b, c: curve_grid(a, b, c, post.R_mm))(
-        jnp.asarray(i_T), jnp.asarray(D), jnp.asarray(t_T)))  # (n, S, G)
+    tg = np.asarray(jax.vmap(lambda a, b, c: curve_grid(a, b, c, post.R_mm, post.surface))(
+        jnp.asarray(i_T), jnp.asarray(D), jnp.asarray(x)))  # (n, S, G)
     from ._model import forward
 
     def one(args):
@@ -152,13 +154,13 @@ def sigma_vs_ic_band(post: PosteriorDraws, ic_grid=None, *, n_draws: int | None 
         def per_series(bs, cs, ts):
             I, r, _, _ = forward(a, bs[None], cs[None], d, ts, R_mm=post.R_mm,
                                  n_nodes=post.n_nodes, smoothing=post.smoothing, solver="exact",
-                                 law=post.law)
+                                 law=post.law, surface=post.surface)
             return jnp.interp(jnp.asarray(ic_grid), I[0], r[0], right=jnp.nan)
 
         return jax.vmap(per_series)(b, c, tt)
 
     ratio = jax.jit(lambda *a: jax.lax.map(one, a, batch_size=500))(
-        jnp.asarray(i_T), jnp.asarray(D), jnp.asarray(t_T), jnp.asarray(k), jnp.asarray(tg))
+        jnp.asarray(i_T), jnp.asarray(D), jnp.asarray(x), jnp.asarray(k), jnp.asarray(tg))
     ratio = np.asarray(ratio)
     out = {"I_c": ic_grid, "sigma_ratio": quantiles(ratio)}
     if post.sigma_L is not None:
@@ -171,19 +173,18 @@ def profile_bands(post: PosteriorDraws, times) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from .._params import Params
-    from .._simulate import simulate
+    from ._model import simulate_series
 
     t = check_times(times)
 
     def one(args, tt):
         a, b, c, d = args
-        return jax.vmap(lambda bs, cs: simulate(
-            Params(a, bs, cs, d, post.R_mm), tt, n_nodes=post.n_nodes,
+        return jax.vmap(lambda bs, cs: simulate_series(
+            a, bs, cs, d, tt, R_mm=post.R_mm, surface=post.surface, n_nodes=post.n_nodes,
             smoothing=post.smoothing, law=post.law).field)(b, c)
 
     fields = jax.jit(lambda tt, *x: jax.lax.map(lambda a: one(a, tt), x, batch_size=500))
-    args = tuple(jnp.asarray(x) for x in (post.i_T, post.D, post.t_T, post.k))
+    args = tuple(jnp.asarray(x) for x in (post.i_T, post.D, post.surface_values, post.k))
     per_time = post.n * len(post.series) * (post.n_nodes + 1)
     q = [quantiles(np.asarray(fields(jnp.asarray(c), *args))[:, :, :n])
          for c, n in _time_chunks(t, per_time)]

@@ -50,18 +50,34 @@ def _fmt(v) -> str:
 
 
 # Parameter names as they appear in the posterior (the design engineer reads these).
-PHYSICAL = ("i_T", "D_mm2_per_h", "t_T_h", "k")
-PER_SERIES = ("D_mm2_per_h", "t_T_h", "sigma_Ic")
+PHYSICAL = ("i_T", "D_mm2_per_h", "t_T_h", "h_mm_per_h", "k")
+PER_SERIES = ("D_mm2_per_h", "t_T_h", "h_mm_per_h", "sigma_Ic")
+SURFACE_PRIORS = {
+    "t_T_h": Prior("lognormal", {"median": 5.0, "sd_log": 1.0, "low": 0.1, "high": 100.0},
+                   "h", "surface reaches i_T; drying window 0.25 – 18 h"),
+    "h_mm_per_h": Prior(
+        "lognormal", {"median": 2.0, "sd_log": 1.0, "low": 0.05, "high": 50.0}, "mm/h",
+        "flux law (eq. K8): onsets of 4 – 15 h (K10) need h ≈ 1 – 5 mm/h at i_T = 0.9 for "
+        "D 3.6 – 36 mm²/h, R = 12.5 mm (0.7 – 8 over i_T 0.8 – 0.95); 90 % in 0.4 – 10; "
+        "bounds 0.05 – 50 (onsets ≈ 0.02 – 1000 h)"),
+}
+"""The per-series surface prior of each surface law (``_model.SURFACE_SITES``): ``t_T_h``
+for the paper's law, ``h_mm_per_h`` for the flux law; a table holds one of them."""
 
 
-def default_priors(sigma_L_center_kPa: float | None = None) -> dict[str, Prior]:
+def default_priors(sigma_L_center_kPa: float | None = None,
+                   surface: str = "dirichlet") -> dict[str, Prior]:
     """The default priors table (docs/calibration.md §2 reproduces it).
 
     Args:
         sigma_L_center_kPa: micromechanical σ^Y_L of the campaign's grains (eq. U3), the
             median of the ``sigma_L_kPa`` prior; ``None`` uses 1 kPa with a wider spread
             (physics-notes §5: 0.6 – 2 kPa).
+        surface: ``"dirichlet"`` (the table has ``t_T_h``) or ``"flux"`` (``h_mm_per_h``).
     """
+    from ._model import SURFACE_SITES
+
+    site = SURFACE_SITES[surface]
     if sigma_L_center_kPa is None:
         sl = Prior("lognormal", {"median": 1.0, "sd_log": 1.0, "low": 0.01, "high": 100.0},
                    "kPa", "no grain data: centred on 1 kPa (physics-notes §5)")
@@ -76,8 +92,7 @@ def default_priors(sigma_L_center_kPa: float | None = None) -> dict[str, Prior]:
         "D_mm2_per_h": Prior(
             "lognormal", {"median": 12.0, "sd_log": 1.0, "low": 0.36, "high": 360.0}, "mm^2/h",
             "physics-notes §5: 3.6 – 36 mm²/h; bounds 10x wider"),
-        "t_T_h": Prior("lognormal", {"median": 5.0, "sd_log": 1.0, "low": 0.1, "high": 100.0},
-                       "h", "surface reaches i_T; drying window 0.25 – 18 h"),
+        site: SURFACE_PRIORS[site],
         "k": Prior("lognormal", {"median": 35.0, "sd_log": 0.5, "low": 1.0, "high": 300.0}, "-",
                    "effective f_S/f_L: the paper's 30–40x rises need k ≳ 35 "
                    "(physics-notes §2.4; 90 % in 15–80)"),
@@ -154,10 +169,18 @@ def _check_prior(name: str, spec: dict, default: Prior | None) -> Prior:
     return Prior(dist, args, default.unit if default else "", "from config")
 
 
-def build_priors(overrides: dict | None, sigma_L_center_kPa: float | None = None) -> dict:
-    """The default table with the TOML ``[priors]`` overrides applied (checked)."""
-    table = default_priors(sigma_L_center_kPa)
+def build_priors(overrides: dict | None, sigma_L_center_kPa: float | None = None,
+                 surface: str = "dirichlet") -> dict:
+    """The default table of ``surface`` with the TOML ``[priors]`` overrides applied
+    (checked; a prior of the other surface law's site is an error)."""
+    from ._model import SURFACE_SITES
+
+    table = default_priors(sigma_L_center_kPa, surface)
     for name, spec in (overrides or {}).items():
+        if name in SURFACE_PRIORS and name not in table:
+            law = next(k for k, v in SURFACE_SITES.items() if v == name)
+            raise UserError(f"config [priors.{name}] is for surface {law}; this run has "
+                            f"surface {surface} (its site is {SURFACE_SITES[surface]})")
         if name not in table:
             raise UserError(
                 f"config [priors]: unknown parameter {name!r} (known: {', '.join(table)})"

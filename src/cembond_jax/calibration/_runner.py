@@ -20,7 +20,7 @@ from ..kinetics import SOLVERS
 from ..strength import STRENGTH_LAWS
 from ._compiled import descender, pick_starts
 from ._likelihood import CLOCK_NODES
-from ._model import DEFAULT_N_NODES, ModelData, calibration_model
+from ._model import DEFAULT_N_NODES, SURFACE_SITES, ModelData, calibration_model
 
 CHAIN_METHODS = ("auto", "parallel", "vectorized", "sequential")
 
@@ -69,6 +69,7 @@ FIELD_CHECKS = {
     "smoothing": real_in(0.0, 0.1, hi_open=True),
     "solver": (_OneOf(SOLVERS), _OneOf(SOLVERS)),
     "law": (_OneOf(STRENGTH_LAWS), _OneOf(STRENGTH_LAWS)),
+    "surface": (_OneOf(SURFACE_SITES), _OneOf(SURFACE_SITES)),
     "rtol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
     "atol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
     "clock_nodes": _int(1, 21),
@@ -101,6 +102,7 @@ class RunConfig:
     smoothing: float = 0.002
     solver: str = "exact"
     law: str = "field"  # a name of strength.STRENGTH_LAWS
+    surface: str = "dirichlet"  # a key of _model.SURFACE_SITES: "dirichlet" | "flux"
     rtol: float = 1e-7
     atol: float = 1e-10
     clock_nodes: int = CLOCK_NODES  # Gauss–Hermite nodes of the sample clocks (1: none)
@@ -131,7 +133,8 @@ class RunConfig:
 
     def model_kwargs(self) -> dict:
         kw = dict(n_nodes=self.n_nodes, smoothing=float(self.smoothing), solver=self.solver,
-                  law=self.law, clock_nodes=self.clock_nodes, outliers=self.outliers)
+                  law=self.law, surface=self.surface, clock_nodes=self.clock_nodes,
+                  outliers=self.outliers)
         if self.solver == "diffrax":
             kw["solver_opts"] = {"rtol": float(self.rtol), "atol": float(self.atol),
                                  "adjoint": "forward"}
@@ -254,7 +257,7 @@ def _log(msg: str) -> None:
 
 def _latent_sites(data: ModelData, cfg: RunConfig | None = None) -> list[str]:
     cfg = cfg or RunConfig()
-    names = ["i_T", "D_mm2_per_h", "t_T_h", "k"]
+    names = ["i_T", "D_mm2_per_h", SURFACE_SITES[cfg.surface], "k"]
     if data.unit == "kPa":
         names.append("sigma_L_kPa")
     if data.infer_sigma_Ic:

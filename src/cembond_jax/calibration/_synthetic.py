@@ -19,6 +19,7 @@ def synthetic_tables(
     i_T: float = 0.9,
     D: dict | float = 17.0,
     t_T: dict | float = 9.0,
+    h: dict | float | None = None,
     k: float = 20.0,
     sigma_L_kPa: float | None = 1.0,
     R_mm: float = 12.5,
@@ -38,21 +39,27 @@ def synthetic_tables(
     ``D`` and ``t_T`` may be dicts ``{series: value}`` for several series. The I_c rows are
     means of 3 replicates (sd known when ``ic_known_sd``); strength rows are single samples
     (``reps`` per time) with lognormal scatter; in kPa when ``sigma_L_kPa`` is given.
+
+    With ``h`` (mm/h, a number or a dict like ``D``) the tables follow the flux surface law
+    (eq. K8, ``FluxSurface(h)``; ``t_T`` is then not used: the onset follows from the model)
+    with the same noise model.
     """
-    from .._params import Params
-    from .._simulate import simulate
+    from ._model import simulate_series
 
     rng = np.random.default_rng(seed)
     if not isinstance(D, dict):
         D = {"s1": D}
     if not isinstance(t_T, dict):
         t_T = dict.fromkeys(D, t_T)
+    surface, x = ("dirichlet", t_T) if h is None else ("flux", h)
+    if not isinstance(x, dict):
+        x = dict.fromkeys(D, x)
     rows_ic, rows_st = [], []
     for name in D:
         t_ic = np.asarray(ic_times, float)
         t_st = np.repeat(np.asarray(strength_times, float), reps)
-        sim = simulate(Params(i_T, D[name], t_T[name], k, R_mm), np.concatenate([t_ic, t_st]),
-                       n_nodes=n_nodes)
+        sim = simulate_series(i_T, D[name], x[name], k, np.concatenate([t_ic, t_st]),
+                              R_mm=R_mm, surface=surface, n_nodes=n_nodes)
         I = np.asarray(sim.I_c)
         r = np.asarray(sim.sigma_ratio)
         n_rep = 3

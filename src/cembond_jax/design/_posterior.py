@@ -51,7 +51,17 @@ def select_draws(
     post: Posterior, *, series: str | None = None, n_draws: int = 64, seed: int = 0,
     source: str = "posterior",
 ) -> PosteriorDraws:
-    """Pick ``n_draws`` draws (without replacement when possible, seeded) of one series."""
+    """Pick ``n_draws`` draws (without replacement when possible, seeded) of one series.
+
+    Raises:
+        UserError: a flux-law posterior (design needs the schedule form of the flux law,
+            docs/model.md eq. K10's note, which is not built yet).
+    """
+    if post.settings.surface != "dirichlet":
+        raise UserError(f"{source}: design cannot use a posterior calibrated with surface "
+                        f"{post.settings.surface!r}: the schedule form of the flux law (h "
+                        "following T, RH and flow) is not built yet; calibrate with "
+                        "--surface dirichlet")
     j = post.series_index(series, source)
     rng = np.random.default_rng(seed)
     idx = rng.choice(post.n, size=n_draws, replace=n_draws > post.n, p=post.weights)
