@@ -1,7 +1,9 @@
 """The flux (Robin) surface law in calibrate, predict and design (issue 10 item 4).
 
 One tiny CLI calibration with ``--surface flux`` on a synthetic campaign generated with the
-flux law (compiled once for the module); the error paths stop before any compilation.
+flux law (compiled once for the module; its tests are ``slow``: about 70–90 s on two
+shared cores); the model's log density, the error paths and the defaults are checked
+without sampling.
 """
 
 import json
@@ -41,13 +43,15 @@ def _write_inputs(folder, tables, config=""):
 def flux_run(tmp_path_factory, flux_tables):
     base = tmp_path_factory.mktemp("flux_run")
     out = base / "run"
-    rc = main(["calibrate", *_write_inputs(base, flux_tables), "--surface", "flux",
-               "--chains", "2", "--warmup", "100", "--draws", "100", "--seed", "1",
-               "--no-figures", "--out", str(out)])
+    # one chain, no clock spread (clock_nodes = 1): the surface law is what is tested here
+    rc = main(["calibrate", *_write_inputs(base, flux_tables, "clock_nodes = 1\n"),
+               "--surface", "flux", "--chains", "1", "--warmup", "150", "--draws", "100",
+               "--seed", "1", "--no-figures", "--out", str(out)])
     assert rc == 0
     return out
 
 
+@pytest.mark.slow
 def test_flux_calibration_recovers_h(flux_run):
     from cembond_jax.calibration import read_posterior
 
@@ -60,6 +64,7 @@ def test_flux_calibration_recovers_h(flux_run):
     assert lo < TRUTH["D"] < hi, (lo, hi)
 
 
+@pytest.mark.slow
 def test_flux_run_records_its_surface(flux_run):
     from cembond_jax.calibration import read_posterior
     from cembond_jax.calibration._arviz import from_netcdf
@@ -78,6 +83,7 @@ def test_flux_run_records_its_surface(flux_run):
     assert "h_mm_per_h" in (flux_run / "report.html").read_text()  # the report reads it too
 
 
+@pytest.mark.slow
 def test_predict_on_a_flux_posterior_reproduces_the_curve(flux_run, tmp_path):
     from cembond_jax.calibration import read_posterior, time_bands
 
@@ -102,6 +108,7 @@ def test_predict_on_a_flux_posterior_reproduces_the_curve(flux_run, tmp_path):
     assert (tmp_path / "pred_profiles.csv").is_file()
 
 
+@pytest.mark.slow
 def test_design_refuses_a_flux_posterior(flux_run, tmp_path, capsys):
     from cembond_jax.design import load_posterior
 
@@ -112,6 +119,53 @@ def test_design_refuses_a_flux_posterior(flux_run, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "not built yet" in err[0], err
     assert not (tmp_path / "d.json").exists()
+
+
+@pytest.mark.slow
+def test_compare_recomputes_a_flux_run(flux_run):
+    """``cembond compare``'s recompute (the run saved no log-likelihood) evaluates the run's
+    surface law: its priors and its site, finite for every unit and draw."""
+    from cembond_jax.calibration._compare import pointwise_loglik, read_run_folder, run_model
+
+    data, priors, kw, run = run_model(read_run_folder(flux_run))
+    assert run.surface == "flux" and kw["surface"] == "flux"
+    assert "h_mm_per_h" in priors and "t_T_h" not in priors
+    pw = pointwise_loglik(flux_run, recompute=True)
+    assert pw.source == "recomputed" and pw.values.shape == (1, 100, len(pw.series))
+    assert np.all(np.isfinite(pw.values))
+
+
+def test_flux_model_log_density_peaks_near_the_true_h(flux_tables):
+    """``calibration_model(surface="flux")`` samples ``h_mm_per_h`` (not ``t_T_h``) and its
+    log density on the flux-law data is highest near the generating h, with a finite
+    gradient (no sampling)."""
+    import jax
+    import jax.numpy as jnp
+    from numpyro.infer.util import log_density
+
+    from cembond_jax.calibration import build_priors
+    from cembond_jax.calibration._model import calibration_model, prepare_data
+
+    data = prepare_data(*flux_tables, sample_ic="all")
+    pri = build_priors(None, 1.0, "flux")
+    kw = dict(surface="flux", clock_nodes=1, outliers=False)
+
+    def lp(h):
+        p = {"i_T": TRUTH["i_T"], "D_mm2_per_h": jnp.array([TRUTH["D"]]),
+             "h_mm_per_h": jnp.reshape(h, (1,)), "k": TRUTH["k"],
+             "sigma_L_kPa": TRUTH["sigma_L_kPa"], "sigma_Ic": jnp.array([0.01]),
+             "sigma_log": 0.1}
+        val, trace = log_density(calibration_model, (data, pri), kw, p)
+        assert "h_mm_per_h" in trace and "t_T_h" not in trace
+        return val
+
+    f = jax.jit(jax.value_and_grad(lp))
+    vals = {h: f(jnp.asarray(h)) for h in (0.5, 1.0, TRUTH["h"], 4.0, 8.0)}
+    best = vals[TRUTH["h"]][0]
+    assert np.isfinite(best) and np.isfinite(vals[TRUTH["h"]][1])
+    for h, (v, _) in vals.items():
+        if h != TRUTH["h"]:
+            assert v < best - 5.0, (h, float(v), float(best))
 
 
 @pytest.mark.parametrize("extra, config, match", [

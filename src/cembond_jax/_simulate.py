@@ -8,6 +8,8 @@ from ._errors import UserError
 from ._jax import jax, jnp
 from ._params import Params
 from .kinetics import (
+    ConstantDiffusion,
+    DiffusionLaw,
     FluxSurface,
     SurfaceLaw,
     front_position,
@@ -51,6 +53,7 @@ def simulate(
     law: str = "field",
     smoothing: float = DEFAULT_SMOOTHING,
     surface: SurfaceLaw | None = None,
+    diffusion: DiffusionLaw | None = None,
     **solver_options,
 ) -> Simulation:
     """Simulate drying and strength gain at times ``t_h`` (hours).
@@ -68,6 +71,9 @@ def simulate(
             law, eq. K2), or a :class:`~cembond_jax.kinetics.FluxSurface` (the flux/Robin
             law, eq. K8; ``params`` then have no ``t_T``: the front law's onset index is
             the model's own, eq. K10).
+        diffusion: a :class:`~cembond_jax.kinetics.DiffusionLaw` (default constant ``D``,
+            eq. K1); :class:`~cembond_jax.kinetics.CloggingDiffusion` (eq. K11, with
+            ``D₀ = params.D``) needs ``solver="diffrax"`` and takes either surface law.
         **solver_options: passed to :func:`solve_diffrax` (``rtol``, ``atol``, ``adjoint``…).
 
     Examples:
@@ -80,6 +86,13 @@ def simulate(
     strength = strength_law(law)
     if solver == "exact" and solver_options:
         raise UserError(f"solver options {', '.join(solver_options)} need solver='diffrax'")
+    if isinstance(diffusion, ConstantDiffusion):
+        diffusion = None
+    if diffusion is not None:
+        if solver == "exact":
+            raise UserError(f"diffusion law {type(diffusion).__name__} has no exact solution: "
+                            "pass solver='diffrax'")
+        solver_options["diffusion"] = diffusion
     op = radial_operator() if n_nodes is None else radial_operator(n_nodes)
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
     if isinstance(surface, FluxSurface):

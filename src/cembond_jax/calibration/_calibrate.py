@@ -9,6 +9,8 @@ TOML config (all sections optional; unknown sections or keys are errors)::
                 "front": the strength law, cembond_jax.STRENGTH_LAWS), surface
                 ("dirichlet" | "flux": the surface law, eq. K2 with t_T_h or eq. K8 with
                 h_mm_per_h), rtol, atol,
+                clock_nodes (Gauss–Hermite nodes of the sample clocks, 1: none),
+                outliers (true/false: the outlier component of the strength),
                 sample_ic_sd (sd of one strength sample's measured I_c),
                 ic_sd_floor (floor of the I_c standard errors; default from the balance
                 resolution of the campaign's samples),
@@ -46,7 +48,9 @@ CONFIG_CHECKS = {
         "chains", "warmup", "draws", "seed", "target_accept", "max_tree_depth", "dense_mass",
         "chain_method", "init_candidates", "init_steps")},
     "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law",
-                                                "surface", "rtol", "atol")}, **MODEL_CHECKS},
+                                                "surface", "rtol", "atol", "clock_nodes",
+                                                "outliers")},
+              **MODEL_CHECKS},
     "campaign": CAMPAIGN_CHECKS,
     "priors": None,
 }
@@ -161,6 +165,36 @@ def warn_disjoint(ic, strength) -> None:
             stacklevel=3)
 
 
+def empty_ic():
+    """An I_c table without rows."""
+    from ..data import IcTable
+
+    e = np.zeros(0)
+    return IcTable(e, e, e, e, np.zeros(0, dtype=str))
+
+
+def record_inputs(ic, strength, samples, *, mass_resolution_g: float = 0.01,
+                  T_C: float = 20.0):
+    """The tables to calibrate on when raw sample records exist: ``(ic, strength, meta)``.
+
+    Raw records first (issue 16): when the strength table holds one row per raw sample,
+    each with its drying time and measured I_c (what :func:`~cembond_jax.data.
+    convert_samples` makes), the calibration uses those records and not the
+    replicate-mean I_c table made from the same weighings — nothing lost, nothing counted
+    twice. ``meta`` carries ``records`` and the per-series resolution floor
+    (:func:`~._model.resolution_floor`).
+    """
+    from ._model import resolution_floor
+
+    meta = {"ic_sd_floor": resolution_floor(samples, mass_resolution_g, T_C)}
+    per_sample = (len(strength) == len(samples) and bool(np.all(np.isfinite(strength.t_h)))
+                  and bool(np.all(np.isfinite(strength.I_c)))
+                  and bool(np.all(np.asarray(strength.n) == 1)))
+    if not per_sample:
+        return ic, strength, {**meta, "records": "tables"}
+    return empty_ic(), strength, {**meta, "records": "samples"}
+
+
 @dataclasses.dataclass
 class Calibration:
     idata: object
@@ -183,6 +217,33 @@ def _versions() -> dict:
         except md.PackageNotFoundError:  # pragma: no cover
             out[pkg] = "unknown"
     return out
+
+
+def model_inputs(ic, strength, *, metadata: dict | None = None, config: dict | None = None,
+                 surface: str | None = None):
+    """The model's data and priors from the tables, the campaign metadata and the config:
+    ``(ModelData, priors, metadata with the config's [campaign], σ_L prior centre or None)``.
+
+    ``surface`` (a key of :data:`~._model.SURFACE_SITES`; default the config's ``[model]
+    surface``, else ``"dirichlet"``) picks the per-series surface prior (``t_T_h`` or
+    ``h_mm_per_h``); pass the run's ``RunConfig.surface`` when an option overrode it.
+
+    The one place that turns a run's inputs into what the model sees, so that a later
+    recompute (:func:`~._compare.pointwise_loglik`) sees exactly what the calibration saw.
+    """
+    config = dict(config or {})
+    check_config(config)
+    meta = {**(metadata or {}), **config.get("campaign", {})}
+    center = sigma_L_center(meta) if strength.unit == "kPa" else None
+    mcfg = config.get("model", {})
+    surface = surface or mcfg.get("surface", "dirichlet")
+    priors = build_priors(config.get("priors"), center, surface)
+    warn_disjoint(ic, strength)
+    floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
+    data = prepare_data(ic, strength, R_mm=float(meta.get("R_mm", 12.5)),
+                        sample_ic_sd=mcfg.get("sample_ic_sd"), ic_sd_floor=floor,
+                        sample_ic=mcfg.get("sample_ic", "auto"))
+    return data, priors, meta, center
 
 
 def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None = None,
@@ -208,17 +269,11 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     from ._runner import run_nuts
 
     config = dict(config or {})
-    check_config(config)
-    meta = {**(metadata or {}), **config.get("campaign", {})}
     run = run or run_config(config)
-    center = sigma_L_center(meta) if strength.unit == "kPa" else None
-    priors = build_priors(config.get("priors"), center, run.surface)
-    warn_disjoint(ic, strength)
+    data, priors, meta, center = model_inputs(ic, strength, metadata=metadata, config=config,
+                                              surface=run.surface)
     mcfg = config.get("model", {})
     floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
-    data = prepare_data(ic, strength, R_mm=float(meta.get("R_mm", 12.5)),
-                        sample_ic_sd=mcfg.get("sample_ic_sd"), ic_sd_floor=floor,
-                        sample_ic=mcfg.get("sample_ic", "auto"))
     res = run_nuts(data, priors, run)
 
     flat = {k: v.reshape((-1,) + v.shape[2:]) for k, v in res.samples.items()}

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import sys
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
@@ -17,7 +18,6 @@ from .._errors import UserError
 def load_inputs(campaign, ic, strength, samples, config_path):
     """Read data and config (NumPy only): (ic, strength, metadata, config). Raises UserError."""
     from ._calibrate import load_config
-    from ._model import resolution_floor  # noqa: F401
 
     config = load_config(config_path) if config_path else {}
     n_opts = sum(x is not None for x in (campaign, samples)) + (ic is not None or
@@ -33,57 +33,38 @@ def load_inputs(campaign, ic, strength, samples, config_path):
         return (*_campaign_inputs(campaign), config)
     if samples is not None:
         T_C = config.get("campaign", {}).get("T_C")
+        from ._calibrate import record_inputs
+
         sm = dmod.read_samples(samples)
         conv = dmod.convert_samples(sm, T_C=T_C)
-        meta = {"ic_sd_floor": resolution_floor(sm, 0.01, 20.0 if T_C is None else T_C),
-                "records": "samples"}
-        return empty_ic(), conv.strength, meta, config
+        ict, st, meta = record_inputs(conv.ic, conv.strength, sm,
+                                      T_C=20.0 if T_C is None else T_C)
+        return ict, st, meta, config
     if strength is None:
         if ic is not None:
             raise UserError("--ic needs --strength: I_c(t) alone identifies only D/R^2 and "
                             "-ln(1-i_T)/t_T, not i_T and k (docs/calibration.md §4)")
         return (*_campaign_inputs(dmod.reference_campaign_path()), config)
     st = dmod.read_strength(strength)
+    from ._calibrate import empty_ic
+
     ict = dmod.read_ic(ic) if ic is not None else empty_ic()
     return ict, st, {}, config
 
 
-def empty_ic():
-    """An I_c table without rows."""
-    import numpy as np
-
-    from ..data import IcTable
-
-    e = np.zeros(0)
-    return IcTable(e, e, e, e, np.zeros(0, dtype=str))
-
-
 def _campaign_inputs(path):
-    """A campaign's tables. Raw records first (issue 16): with ``samples.csv`` the
-    calibration uses its per-sample records (each sample's time, I_c and strength, as
-    converted into the per-sample strength table) and not the replicate-mean I_c table
-    made from the same weighings, which would count every weighing twice."""
+    """A campaign's tables, raw records first (:func:`~._calibrate.record_inputs`)."""
     from ..data import read_campaign
-    from ._model import resolution_floor
+    from ._calibrate import record_inputs
 
     camp = read_campaign(path)
     meta = dict(camp.metadata)
-    if camp.samples is not None:
-        meta["ic_sd_floor"] = resolution_floor(
-            camp.samples, float(meta.get("mass_resolution_g", 0.01)), float(meta.get("T_C", 20)))
-        if _per_sample(camp.strength, camp.samples):
-            meta["records"] = "samples"
-            return empty_ic(), camp.strength, meta
-    return camp.ic, camp.strength, meta
-
-
-def _per_sample(strength, samples) -> bool:
-    """Whether the strength table holds one row per raw sample, each with its time and I_c."""
-    import numpy as np
-
-    return (len(strength) == len(samples) and bool(np.all(np.isfinite(strength.t_h)))
-            and bool(np.all(np.isfinite(strength.I_c)))
-            and bool(np.all(np.asarray(strength.n) == 1)))
+    if camp.samples is None:
+        return camp.ic, camp.strength, meta
+    ic, st, extra = record_inputs(camp.ic, camp.strength, camp.samples,
+                                  mass_resolution_g=float(meta.get("mass_resolution_g", 0.01)),
+                                  T_C=float(meta.get("T_C", 20)))
+    return ic, st, {**meta, **extra}
 
 
 @contextlib.contextmanager
@@ -116,6 +97,21 @@ def input_checksums(paths) -> dict:
             if f.is_file():
                 out[str(f)] = sha256_file(f)
     return out
+
+
+INPUT_OPTIONS = ("campaign", "ic", "strength", "samples", "config")
+"""The data options of ``cembond calibrate``, recorded in run.json (``inputs``) so that the
+run's data can be read again (``cembond compare``)."""
+
+
+def recorded_inputs(**paths) -> dict:
+    """run.json's ``inputs``: each data option's absolute path (None when not given) and the
+    working folder the checksums' relative paths refer to."""
+    import os
+
+    out = {k: (None if paths.get(k) is None else os.path.abspath(paths[k]))
+           for k in INPUT_OPTIONS}
+    return {**out, "cwd": os.getcwd()}
 
 
 def calibrate_cmd(
@@ -182,6 +178,8 @@ def calibrate_cmd(
     cal.attrs["data_warnings"] = data_warnings
     cal.attrs["input_checksums"] = input_checksums(
         [p for p in inputs if p is not None] + list(meta.get("files", {}).values()))
+    cal.attrs["inputs"] = recorded_inputs(campaign=campaign, ic=ic, strength=strength,
+                                          samples=samples, config=config)
     write_outputs(cal, out_dir, figures=figures, plan=plan, save_predictive=save_predictive)
     n = cal.numbers
     print(
@@ -231,6 +229,74 @@ def predict_cmd(
     print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
 
 
+def compare_cmd(
+    runs: Annotated[list[str], typer.Argument(
+        metavar="RUN...", help="calibrate output folders (at least 2), on the same data.")],
+    out: str = typer.Option(..., "--out", help="Output CSV (one row per model); the figure "
+                            "goes beside it with the suffix .png."),
+    kfold: str = typer.Option("auto", "--kfold", help="Grouped K-fold by series (one "
+                              "calibration per series and run): auto (when some PSIS Pareto "
+                              "k is above ArviZ's threshold) | never | always."),
+    names: str = typer.Option(None, "--names", help="Model names, comma-separated (default: "
+                              "the run folders' names)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the mode-weight resampling and the "
+                             "K-fold prior draws."),
+    figures: bool = typer.Option(True, "--figures/--no-figures", help="Write the figure."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files that "
+                                   "cembond did not write."),
+) -> None:
+    """Compare calibrations of the same data by PSIS-LOO (or K-fold by series) elpd.
+
+    elpd, se, delta elpd, se(delta), stacking weights and Pareto k counts
+    (docs/calibration.md, "Model comparison").
+
+    Writes OUT (name,elpd,se,d_elpd,d_se,weight,p_loo,n_units,k_le_0.5,k_0.5_0.7,k_0.7_1,
+    k_gt_1,good_k,k_high,method,loglik,run) and OUT with the suffix .png; prints one line
+    per model.
+    """
+    import os
+
+    os.environ.setdefault("EQX_ON_ERROR", "nan")
+    from .._outputs import OutputPlan
+    from ._compare import KFOLD_MODES
+
+    if kfold not in KFOLD_MODES:
+        raise UserError(f"--kfold must be one of {', '.join(KFOLD_MODES)}, got {kfold!r}")
+    if len(runs) < 2:
+        raise UserError(f"compare needs at least 2 runs, got {len(runs)}")
+    plan = OutputPlan("compare", overwrite=overwrite, inputs=runs)
+    out_p = plan.file(out, "--out")
+    if figures:
+        plan.file(out_p.with_suffix(".png"), "--out (figure)", suffixes=(".png",))
+    if kfold != "never":  # refits: parallel chains need their CPU devices before JAX starts
+        from ._runner import configure_devices
+
+        configure_devices(_max_chains(runs))
+    from ._compare import compare_runs, comparison_lines, write_comparison
+
+    cmp = compare_runs(runs, names=None if names is None else
+                       [n.strip() for n in names.split(",")], kfold=kfold, seed=seed,
+                       log=lambda m: print(m, file=sys.stderr))
+    paths = write_comparison(cmp, out_p, figure=figures, plan=plan)
+    for line in comparison_lines(cmp):
+        print(line)
+    print(f"method: {cmp.note}" + (" (SYNTHETIC data)" if cmp.synthetic else ""),
+          file=sys.stderr)
+    print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
+
+
+def _max_chains(runs) -> int:
+    """The most chains any of the runs used (run.json; 1 when unreadable)."""
+    import json
+
+    n = 1
+    for r in runs:
+        with contextlib.suppress(OSError, ValueError, TypeError, AttributeError):
+            n = max(n, int(json.loads((Path(r) / "run.json").read_text())["chains"]))
+    return n
+
+
 def register(app: typer.Typer) -> None:
     app.command("calibrate")(calibrate_cmd)
     app.command("predict")(predict_cmd)
+    app.command("compare")(compare_cmd)

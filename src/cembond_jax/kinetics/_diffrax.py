@@ -25,6 +25,7 @@ from .._errors import UserError
 from .._jax import jnp
 from .._params import Params
 from ._boundary import ExponentialSurface, SurfaceLaw
+from ._clogging import ConstantDiffusion, DiffusionLaw, RobinClosure, mol_clogging
 from ._operator import RadialOperator, radial_operator
 from ._solution import KineticsSolution
 
@@ -68,24 +69,41 @@ def solve_diffrax(
     op: RadialOperator | None = None,
     *,
     surface: SurfaceLaw | None = None,
+    diffusion: DiffusionLaw | None = None,
     **options,
 ) -> KineticsSolution:
     """Integrate the MOL kinetics with an implicit adaptive solver (Kvaerno5 + PID).
 
-    ``params`` give the time scale ``R²/D`` and the default surface law (the paper's,
-    :class:`ExponentialSurface` with ``params.beta``); ``options`` are those of
-    :func:`mol_diffrax`, which does the work. A :class:`FluxSurface` (eq. M6) goes to
-    ``solve_flux_diffrax`` instead.
+    ``params`` give the time scale ``R²/D`` (``R²/D₀`` for a diffusion law) and the default
+    surface law (the paper's, :class:`ExponentialSurface` with ``params.beta``).
+
+    * constant ``D`` (``diffusion`` ``None`` or :class:`ConstantDiffusion`): a prescribed
+      surface by :func:`mol_diffrax` (eq. M2), a :class:`FluxSurface` by
+      ``solve_flux_diffrax`` (eq. M6);
+    * any other :class:`DiffusionLaw` (pore clogging, eq. K11): the nonlinear system M8 by
+      :func:`mol_clogging`, with either surface law (a :class:`FluxSurface` closed by
+      ``RobinClosure``).
+
+    ``options`` are those of the function that does the work. Under the flux law the
+    solution carries ``t_onset`` and ``I_onset`` (eq. K10).
     """
     from ._flux import FluxSurface
 
-    if isinstance(surface, FluxSurface):  # the Robin system: its own vector field
+    constant = diffusion is None or isinstance(diffusion, ConstantDiffusion)
+    if isinstance(surface, FluxSurface) and constant:  # the Robin system: its own vector field
         from ._flux_diffrax import solve_flux_diffrax
 
         return solve_flux_diffrax(params, t_h, op, surface, **options)
-    surface = ExponentialSurface(params.beta) if surface is None else surface
-    sol = mol_diffrax(surface, t_h, params.time_scale, op, **options)
-    return KineticsSolution(t=sol.t, I_c=sol.I_c, field=sol.field, r=sol.r * params.R, ok=sol.ok)
+    if isinstance(surface, FluxSurface):
+        surface = RobinClosure.of(params, surface)
+    elif surface is None:
+        surface = ExponentialSurface(params.beta)
+    if constant:
+        sol = mol_diffrax(surface, t_h, params.time_scale, op, **options)
+    else:
+        sol = mol_clogging(surface, t_h, params.time_scale, diffusion, op, **options)
+    return KineticsSolution(t=sol.t, I_c=sol.I_c, field=sol.field, r=sol.r * params.R, ok=sol.ok,
+                            t_onset=sol.t_onset, I_onset=sol.I_onset)
 
 
 def mol_diffrax(

@@ -135,6 +135,33 @@ def robin_field(biot, s, op: RadialOperator) -> jax.Array:
     return robin_modes(biot, op).field(s)
 
 
+def dense_onset(surface, level, s1, iters: int = 60):
+    """Eq. K10 on a solver's dense output: ``surface(s_T) = level``, clipped to ``[0, s1]``.
+
+    ``surface(s)`` is the interpolated surface value ``u_N`` (any time unit: ``s_T`` comes
+    in the unit of ``s1``); it starts below ``level``. Bisection, then one Newton step whose
+    derivative is taken through the implicit function theorem, so ``s_T`` is
+    differentiable; ``s1`` (and a zero derivative) when the surface has not reached
+    ``level`` by ``s1``. The diffrax paths of the flux law (``solve_flux_diffrax``, and
+    ``mol_clogging`` with a :class:`FluxSurface`) both use it.
+    """
+
+    def body(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        above = surface(mid) >= level
+        return jnp.where(above, lo, mid), jnp.where(above, mid, hi)
+
+    lo, hi = jax.lax.stop_gradient(
+        jax.lax.fori_loop(0, iters, body, (jnp.zeros_like(s1), s1))
+    )
+    s_b = 0.5 * (lo + hi)
+    reached = jax.lax.stop_gradient(surface(s1) >= level)
+    val, slope = jax.jvp(surface, (s_b,), (jnp.ones_like(s_b),))
+    safe = jnp.where(reached, jax.lax.stop_gradient(slope), 1.0)
+    return jnp.where(reached, s_b - (val - level) / safe, s1)
+
+
 def _check_params(params: Params) -> None:
     if params.t_T is not None:
         raise UserError(

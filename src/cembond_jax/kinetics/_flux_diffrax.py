@@ -9,8 +9,9 @@ The same MOL system as the exact propagator, ``du/ds = M⁻¹ K_Bi u + M⁻¹ Bi
 * ``"modal"`` (default) integrates ``c = P⁻¹u`` in the eigenbasis of eq. M7:
   ``dc/ds = −μ ⊙ c + Bi P_{N,·}`` (``P⁻¹ = PᵀM``), a diagonal Jacobian.
 
-The onset (eq. K10) is found on the solver's dense output: bisection on the interpolated
-surface value, then one Newton step through the implicit function theorem.
+The onset (eq. K10) is found on the solver's dense output (:func:`dense_onset`): bisection
+on the interpolated surface value, then one Newton step through the implicit function
+theorem.
 """
 
 from __future__ import annotations
@@ -18,10 +19,10 @@ from __future__ import annotations
 import diffrax
 
 from .._errors import UserError
-from .._jax import jax, jnp
+from .._jax import jnp
 from .._params import Params
 from ._diffrax import _modal_solver
-from ._flux import FluxSurface, _check_params, robin_matrix, robin_modes
+from ._flux import FluxSurface, _check_params, dense_onset, robin_matrix, robin_modes
 from ._operator import RadialOperator, radial_operator
 from ._solution import KineticsSolution
 
@@ -101,33 +102,11 @@ def solve_flux_diffrax(
     )
     ok = sol.result == diffrax.RESULTS.successful
     field = jnp.where(ok, sol.ys @ to_nodes.T, jnp.nan)
-    s_T, I_T = _dense_onset(sol, to_nodes, op.weights, params.i_T, s1, onset_iters)
+    s_T = dense_onset(lambda s: to_nodes[-1] @ sol.evaluate(s), params.i_T, s1, onset_iters)
+    I_T = op.weights @ (to_nodes @ sol.evaluate(s_T))
     return KineticsSolution(
         t=t, I_c=field @ op.weights, field=field, r=op.rho * params.R, ok=ok,
         t_onset=jnp.where(ok, s_T * params.time_scale, jnp.nan),
         I_onset=jnp.where(ok, I_T, jnp.nan),
     )
 
-
-def _dense_onset(sol, to_nodes, weights, level, s1, iters):
-    """Eq. K10 on the dense output: ``u_N(s_T) = level`` (clipped to ``[0, s1]``)."""
-    row = to_nodes[-1]
-
-    def surface(s):
-        return row @ sol.evaluate(s)
-
-    def body(_, lohi):
-        lo, hi = lohi
-        mid = 0.5 * (lo + hi)
-        above = surface(mid) >= level
-        return jnp.where(above, lo, mid), jnp.where(above, mid, hi)
-
-    lo, hi = jax.lax.stop_gradient(
-        jax.lax.fori_loop(0, iters, body, (jnp.zeros_like(s1), s1))
-    )
-    s_b = 0.5 * (lo + hi)
-    reached = jax.lax.stop_gradient(surface(s1) >= level)
-    val, slope = jax.jvp(surface, (s_b,), (jnp.ones_like(s_b),))
-    safe = jnp.where(reached, jax.lax.stop_gradient(slope), 1.0)
-    s_T = jnp.where(reached, s_b - (val - level) / safe, s1)
-    return s_T, weights @ (to_nodes @ sol.evaluate(s_T))
