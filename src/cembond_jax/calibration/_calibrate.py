@@ -6,7 +6,9 @@ TOML config (all sections optional; unknown sections or keys are errors)::
                 chain_method ("auto" | "parallel" | "vectorized" | "sequential"),
                 init_candidates
     [model]     n_nodes, smoothing, solver ("exact" | "diffrax"), law ("field" |
-                "front": the strength law, cembond_jax.STRENGTH_LAWS), rtol, atol,
+                "front": the strength law, cembond_jax.STRENGTH_LAWS), surface
+                ("dirichlet" | "flux": the surface law, eq. K2 with t_T_h or eq. K8 with
+                h_mm_per_h), rtol, atol,
                 clock_nodes (Gauss–Hermite nodes of the sample clocks, 1: none),
                 outliers (true/false: the outlier component of the strength),
                 sample_ic_sd (sd of one strength sample's measured I_c),
@@ -45,8 +47,9 @@ CONFIG_CHECKS = {
     "sampler": {k: FIELD_CHECKS[k] for k in (
         "chains", "warmup", "draws", "seed", "target_accept", "max_tree_depth", "dense_mass",
         "chain_method", "init_candidates", "init_steps")},
-    "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law", "rtol",
-                                                "atol", "clock_nodes", "outliers")},
+    "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law",
+                                                "surface", "rtol", "atol", "clock_nodes",
+                                                "outliers")},
               **MODEL_CHECKS},
     "campaign": CAMPAIGN_CHECKS,
     "priors": None,
@@ -102,7 +105,8 @@ def check_config(cfg: dict, where: str = "config") -> None:
 
 
 _OPTION = {"chains": "--chains", "warmup": "--warmup", "draws": "--draws", "seed": "--seed",
-           "solver": "--solver", "law": "--law", "chain_method": "--chain-method"}
+           "solver": "--solver", "law": "--law", "surface": "--surface",
+           "chain_method": "--chain-method"}
 
 
 def run_config(cfg: dict, **overrides) -> RunConfig:
@@ -215,9 +219,14 @@ def _versions() -> dict:
     return out
 
 
-def model_inputs(ic, strength, *, metadata: dict | None = None, config: dict | None = None):
+def model_inputs(ic, strength, *, metadata: dict | None = None, config: dict | None = None,
+                 surface: str | None = None):
     """The model's data and priors from the tables, the campaign metadata and the config:
     ``(ModelData, priors, metadata with the config's [campaign], σ_L prior centre or None)``.
+
+    ``surface`` (a key of :data:`~._model.SURFACE_SITES`; default the config's ``[model]
+    surface``, else ``"dirichlet"``) picks the per-series surface prior (``t_T_h`` or
+    ``h_mm_per_h``); pass the run's ``RunConfig.surface`` when an option overrode it.
 
     The one place that turns a run's inputs into what the model sees, so that a later
     recompute (:func:`~._compare.pointwise_loglik`) sees exactly what the calibration saw.
@@ -226,9 +235,10 @@ def model_inputs(ic, strength, *, metadata: dict | None = None, config: dict | N
     check_config(config)
     meta = {**(metadata or {}), **config.get("campaign", {})}
     center = sigma_L_center(meta) if strength.unit == "kPa" else None
-    priors = build_priors(config.get("priors"), center)
-    warn_disjoint(ic, strength)
     mcfg = config.get("model", {})
+    surface = surface or mcfg.get("surface", "dirichlet")
+    priors = build_priors(config.get("priors"), center, surface)
+    warn_disjoint(ic, strength)
     floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
     data = prepare_data(ic, strength, R_mm=float(meta.get("R_mm", 12.5)),
                         sample_ic_sd=mcfg.get("sample_ic_sd"), ic_sd_floor=floor,
@@ -259,8 +269,9 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     from ._runner import run_nuts
 
     config = dict(config or {})
-    data, priors, meta, center = model_inputs(ic, strength, metadata=metadata, config=config)
     run = run or run_config(config)
+    data, priors, meta, center = model_inputs(ic, strength, metadata=metadata, config=config,
+                                              surface=run.surface)
     mcfg = config.get("model", {})
     floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
     res = run_nuts(data, priors, run)
@@ -287,6 +298,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
         "smoothing": float(run.smoothing),
         "solver": run.solver,
         "law": run.law,
+        "surface": run.surface,
         "seed": run.seed,
         "chains": run.chains,
         "warmup": run.warmup,

@@ -196,13 +196,14 @@ def run_model(rf: RunFolder, inputs=None):
     from ._runner import RunConfig
 
     ic, strength, meta, cfg = run_inputs(rf) if inputs is None else inputs
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DataWarning)
-        data, priors, _, _ = model_inputs(ic, strength, metadata=meta, config=cfg)
     rc = rf.run.get("run_config", decode_attr(rf.idata.posterior.attrs.get("run_config", "{}")))
     fields = {f.name for f in dataclasses.fields(RunConfig)}
     run = RunConfig(**{**{k: v for k, v in dict(rc).items() if k in fields},
                        "progress_bar": False})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DataWarning)
+        data, priors, _, _ = model_inputs(ic, strength, metadata=meta, config=cfg,
+                                          surface=run.surface)
     return data, priors, run.model_kwargs(), run
 
 

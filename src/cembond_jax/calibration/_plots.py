@@ -220,18 +220,19 @@ def prior_predictive_figure(cal, n_draws: int = 200, seed: int = 0):
     import jax
     import jax.numpy as jnp
 
-    from ._model import forward
+    from ._model import SURFACE_SITES, forward
     from ._priors import numpy_draws
 
     plt = _plt()
     data, pri = cal.data, cal.priors
     rc = cal.attrs.get("run_config", {})
+    surface = str(rc.get("surface", "dirichlet"))
     rng = np.random.default_rng(seed)
     S = len(data.series)
     th = {"i_T": numpy_draws(pri["i_T"], (n_draws,), rng),
           "k": numpy_draws(pri["k"], (n_draws,), rng),
           "D": numpy_draws(pri["D_mm2_per_h"], (n_draws, S), rng),
-          "t_T": numpy_draws(pri["t_T_h"], (n_draws, S), rng)}
+          "x": numpy_draws(pri[SURFACE_SITES[surface]], (n_draws, S), rng)}  # t_T or h
     kpa = data.unit == "kPa"
     sL = numpy_draws(pri["sigma_L_kPa"], (n_draws,), rng) if kpa else np.ones(n_draws)
     t_max = max(float(np.nanmax(np.concatenate([data.ic_t, data.st_t[data.st_has_t],
@@ -239,9 +240,9 @@ def prior_predictive_figure(cal, n_draws: int = 200, seed: int = 0):
     t = jnp.linspace(0.0, 1.05 * t_max, 100)
     kw = dict(R_mm=data.R_mm, n_nodes=int(rc.get("n_nodes", 32)),
               smoothing=float(rc.get("smoothing", 0.002)), solver="exact",
-              law=str(rc.get("law", "field")))
+              law=str(rc.get("law", "field")), surface=surface)
     I, r, _, ok = jax.jit(jax.vmap(lambda a, b, c, d: forward(a, b, c, d, t, **kw)))(
-        *(jnp.asarray(th[k]) for k in ("i_T", "D", "t_T", "k")))
+        *(jnp.asarray(th[k]) for k in ("i_T", "D", "x", "k")))
     I, sig = np.asarray(I), np.asarray(r) * sL[:, None, None]
     good = np.asarray(ok).all(axis=1) & np.isfinite(I).all(axis=(1, 2))
     I, sig = I[good], sig[good]
