@@ -212,6 +212,7 @@ def test_summary_weighs_modes_by_mass(recovery):
     assert s.loc["k", "r_hat"] == pytest.approx(recovery.summary.loc["k", "r_hat"])
 
 
+@pytest.mark.slow  # four diffrax compilations: 70 s quiet, over 200 s under load
 def test_diffrax_solver_runs_the_same_pipeline(tables):
     """``--solver diffrax``: start search (vectorised diffrax, forward-mode gradients), NUTS
     (forward mode, sequential chain), outputs; a smoke test of the path, tiny chains."""

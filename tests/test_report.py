@@ -17,7 +17,8 @@ from cembond_jax.report import misfit_rows, provenance, sampler_verdicts
 from cembond_jax.report._checks import outside_share
 
 SECTIONS = ("data", "priors", "parameters", "sampler", "fit", "misfit", "bands", "provenance")
-FIGURES = ("fig-priors", "fig-trace", "fig-pair", "fig-fit_Ic", "fig-fit_sigma", "fig-bands")
+FIGURES = ("fig-priors", "fig-trace", "fig-pair", "fig-fit_Ic", "fig-fit_sigma", "fig-bands",
+           "fig-fit_residuals", "fig-prior_predictive")
 
 
 @pytest.fixture(scope="module")
