@@ -100,6 +100,20 @@ def subsample(post, n_draws: int, seed: int = 0):
     return post.take(sel)
 
 
+def _data_t_max(data) -> float:
+    """The latest drying time of the data (at least 1 h): the figures' time axes end past it."""
+    return max(float(np.nanmax(np.concatenate([data.ic_t, data.st_t[data.st_has_t],
+                                                [1.0]]))), 1.0)
+
+
+def _sample_ic_rows(data, s: int) -> np.ndarray:
+    """Mask of the strength samples of series ``s`` whose measured I_c is observed and whose
+    drying time is known (what the I_c(t) panels plot as samples)."""
+    rec = np.zeros(data.st_sigma.size, bool)
+    rec[data.st_ic_rows] = True
+    return rec & (data.st_series == s) & data.st_has_t
+
+
 def fit_figures(cal, n_draws: int = 400):
     """I_c(t) and σ(I_c) of every series: posterior median, 50/90 % bands, the data."""
     from ._predict import curves, draws_from_idata, quantiles, sigma_vs_ic_band
@@ -108,9 +122,7 @@ def fit_figures(cal, n_draws: int = 400):
     post = draws_from_idata(cal.idata)
     sub = subsample(post, n_draws)
     data = cal.data
-    t_max = max(float(np.nanmax(np.concatenate([data.ic_t, data.st_t[data.st_has_t], [1.0]]))),
-                1.0)
-    t = np.linspace(0.0, 1.05 * t_max, 120)
+    t = np.linspace(0.0, 1.05 * _data_t_max(data), 120)
     I, _, _ = curves(sub, t)
     qI = quantiles(I)
     sig = sigma_vs_ic_band(sub)
@@ -129,9 +141,7 @@ def fit_figures(cal, n_draws: int = 400):
             se = np.where(np.isfinite(data.ic_se[m]), data.ic_se[m], 0.0)
             a.errorbar(data.ic_t[m], data.ic_obs[m], yerr=se, fmt="o", ms=3, color="k",
                        label="replicate means")
-        rec = np.zeros(data.st_sigma.size, bool)
-        rec[data.st_ic_rows] = True
-        rec &= (data.st_series == s) & data.st_has_t
+        rec = _sample_ic_rows(data, s)
         if rec.any():
             a.plot(data.st_t[rec], data.st_ic_obs[rec], ".", ms=3, color="k", alpha=0.6,
                    label="samples")
@@ -235,9 +245,7 @@ def prior_predictive_figure(cal, n_draws: int = 200, seed: int = 0):
           "x": numpy_draws(pri[SURFACE_SITES[surface]], (n_draws, S), rng)}  # t_T or h
     kpa = data.unit == "kPa"
     sL = numpy_draws(pri["sigma_L_kPa"], (n_draws,), rng) if kpa else np.ones(n_draws)
-    t_max = max(float(np.nanmax(np.concatenate([data.ic_t, data.st_t[data.st_has_t],
-                                                [1.0]]))), 1.0)
-    t = jnp.linspace(0.0, 1.05 * t_max, 100)
+    t = jnp.linspace(0.0, 1.05 * _data_t_max(data), 100)
     kw = dict(R_mm=data.R_mm, n_nodes=int(rc.get("n_nodes", 32)),
               smoothing=float(rc.get("smoothing", 0.002)), solver="exact",
               law=str(rc.get("law", "field")), surface=surface)
@@ -260,9 +268,7 @@ def prior_predictive_figure(cal, n_draws: int = 200, seed: int = 0):
             if row == 0:
                 m = data.ic_series == s
                 a.plot(data.ic_t[m], data.ic_obs[m], "o", ms=3, color="k", label="data")
-                rec = np.zeros(data.st_sigma.size, bool)
-                rec[data.st_ic_rows] = True
-                rec &= (data.st_series == s) & data.st_has_t
+                rec = _sample_ic_rows(data, s)
                 a.plot(data.st_t[rec], data.st_ic_obs[rec], ".", ms=2, color="k", alpha=0.5)
             else:
                 m = (data.st_series == s) & data.st_has_t
