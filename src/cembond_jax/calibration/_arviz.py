@@ -14,14 +14,19 @@ import warnings
 import numpy as np
 
 SUMMARY_COLUMNS = ("mean", "sd", "hdi_5%", "hdi_95%", "r_hat", "ess_bulk", "ess_tail")
-PARAM_ORDER = ("i_T", "D_mm2_per_h", "t_T_h", "h_mm_per_h", "k", "sigma_L_kPa", "sigma_Ic",
-               "sigma_log", "clock_sd", "outlier_frac", "I_c_true")
+PARAM_ORDER = ("i_T", "D0_mm2_per_h", "t_T0_h", "gamma", "water_exp", "size_exp", "sd_log_D",
+               "sd_log_tT", "z_D", "z_tT", "D_mm2_per_h", "t_T_h", "h_mm_per_h", "k",
+               "sigma_L_kPa", "sigma_Ic", "sigma_log", "clock_sd", "outlier_frac", "I_c_true")
 
 DIMS = {
     "D_mm2_per_h": ["series"],
     "t_T_h": ["series"],
     "h_mm_per_h": ["series"],
     "sigma_Ic": ["series"],
+    "z_D": ["series"],
+    "z_tT": ["series"],
+    "D0_mm2_per_h": ["material"],
+    "t_T0_h": ["material"],
     "I_c_true": ["latent_obs"],
     "Ic_obs": ["ic_obs"],
     "Ic_var_obs": ["ic_var_obs"],
@@ -62,7 +67,9 @@ def hdi(x: np.ndarray, prob: float, axis: int = 0) -> tuple[np.ndarray, np.ndarr
 
 
 def coords_of(data) -> dict:
+    mats = {} if data.conditions is None else {"material": list(data.conditions.materials)}
     return {
+        **mats,
         "series": list(data.series),
         "ic_obs": np.arange(data.ic_obs.size),
         "strength_obs": np.arange(data.st_sigma.size),

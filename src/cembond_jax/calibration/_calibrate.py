@@ -16,7 +16,12 @@ TOML config (all sections optional; unknown sections or keys are errors)::
                 resolution of the campaign's samples),
                 sample_ic ("auto" | "all" | "none": which measured I_c of strength
                 samples are observed; "auto" avoids counting the weighings behind an
-                I_c table twice, see prepare_data)
+                I_c table twice, see prepare_data),
+                hierarchy ("independent" | "conditions": free D, t_T per series, or the
+                drying map of each series' conditions with series effects, eqs. H1-H3),
+                d_law (D's temperature law under "conditions": "vapour_pressure"
+                (default, eq. D8) | "vapour" | "drive" | "fixed"), size_exponent
+                (true: sample the exponent of R in eq. H2)
     [campaign]  R_mm, T_C, RH, d_min_mm, d_max_mm, z, phi, friction_deg, gamma, theta_deg
     [priors.<name>]  see cembond_jax.calibration._priors
 """
@@ -49,7 +54,8 @@ CONFIG_CHECKS = {
         "chain_method", "init_candidates", "init_steps")},
     "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law",
                                                 "surface", "rtol", "atol", "clock_nodes",
-                                                "outliers")},
+                                                "outliers", "hierarchy", "d_law",
+                                                "size_exponent")},
               **MODEL_CHECKS},
     "campaign": CAMPAIGN_CHECKS,
     "priors": None,
@@ -106,7 +112,7 @@ def check_config(cfg: dict, where: str = "config") -> None:
 
 _OPTION = {"chains": "--chains", "warmup": "--warmup", "draws": "--draws", "seed": "--seed",
            "solver": "--solver", "law": "--law", "surface": "--surface",
-           "chain_method": "--chain-method"}
+           "chain_method": "--chain-method", "hierarchy": "--hierarchy", "d_law": "--d-law"}
 
 
 def run_config(cfg: dict, **overrides) -> RunConfig:
@@ -220,13 +226,16 @@ def _versions() -> dict:
 
 
 def model_inputs(ic, strength, *, metadata: dict | None = None, config: dict | None = None,
-                 surface: str | None = None):
+                 surface: str | None = None, hierarchy: str | None = None):
     """The model's data and priors from the tables, the campaign metadata and the config:
     ``(ModelData, priors, metadata with the config's [campaign], σ_L prior centre or None)``.
 
     ``surface`` (a key of :data:`~._model.SURFACE_SITES`; default the config's ``[model]
     surface``, else ``"dirichlet"``) picks the per-series surface prior (``t_T_h`` or
     ``h_mm_per_h``); pass the run's ``RunConfig.surface`` when an option overrode it.
+    ``hierarchy`` likewise (default the config's ``[model] hierarchy``): under
+    ``"conditions"`` the data carry each series' conditions (``ModelData.conditions``,
+    from the campaign's ``[series.X]`` tables, ``data.series_conditions``).
 
     The one place that turns a run's inputs into what the model sees, so that a later
     recompute (:func:`~._compare.pointwise_loglik`) sees exactly what the calibration saw.
@@ -237,12 +246,20 @@ def model_inputs(ic, strength, *, metadata: dict | None = None, config: dict | N
     center = sigma_L_center(meta) if strength.unit == "kPa" else None
     mcfg = config.get("model", {})
     surface = surface or mcfg.get("surface", "dirichlet")
-    priors = build_priors(config.get("priors"), center, surface)
+    hierarchy = hierarchy or mcfg.get("hierarchy", "independent")
+    priors = build_priors(config.get("priors"), center, surface, hierarchy)
     warn_disjoint(ic, strength)
     floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
     data = prepare_data(ic, strength, R_mm=float(meta.get("R_mm", 12.5)),
                         sample_ic_sd=mcfg.get("sample_ic_sd"), ic_sd_floor=floor,
                         sample_ic=mcfg.get("sample_ic", "auto"))
+    if hierarchy == "conditions":
+        from ..data import series_conditions
+        from ._hierarchy import conditions_for
+
+        cond = conditions_for(data.series, series_conditions(meta, data.series),
+                              R_ref=data.R_mm, where=str(meta.get("name") or "campaign"))
+        data = dataclasses.replace(data, conditions=cond)
     return data, priors, meta, center
 
 
@@ -271,7 +288,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     config = dict(config or {})
     run = run or run_config(config)
     data, priors, meta, center = model_inputs(ic, strength, metadata=metadata, config=config,
-                                              surface=run.surface)
+                                              surface=run.surface, hierarchy=run.hierarchy)
     mcfg = config.get("model", {})
     floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
     res = run_nuts(data, priors, run)
@@ -299,6 +316,9 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
         "solver": run.solver,
         "law": run.law,
         "surface": run.surface,
+        "hierarchy": run.hierarchy,
+        **({"d_law": run.d_law, "size_exponent": run.size_exponent,
+            "conditions": data.conditions.to_dict()} if data.conditions is not None else {}),
         "seed": run.seed,
         "chains": run.chains,
         "warmup": run.warmup,

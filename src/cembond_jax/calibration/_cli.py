@@ -133,6 +133,12 @@ def calibrate_cmd(
                                 "per-series h_mm_per_h; the onset follows)."),
     chain_method: str = typer.Option(None, "--chain-method",
                                      help="auto | parallel | vectorized | sequential"),
+    hierarchy: str = typer.Option(None, "--hierarchy", help="independent (default: free D, "
+                                  "t_T per series) | conditions (D, t_T follow the drying "
+                                  "map of each series' conditions, with series effects)."),
+    d_law: str = typer.Option(None, "--d-law", help="D's temperature law under --hierarchy "
+                              "conditions: vapour_pressure (default) | vapour | drive | "
+                              "fixed."),
     figures: bool = typer.Option(True, "--figures/--no-figures", help="Write figures."),
     save_predictive: bool = typer.Option(
         False, "--save-predictive", help="Also store the pointwise log-likelihood (for "
@@ -165,7 +171,8 @@ def calibrate_cmd(
     with _recorded_warnings() as data_warnings:
         ic_t, st_t, meta, cfg = load_inputs(campaign, ic, strength, samples, config)
         rc = run_config(cfg, chains=chains, warmup=warmup, draws=draws, seed=seed,
-                        solver=solver, law=law, surface=surface, chain_method=chain_method)
+                        solver=solver, law=law, surface=surface, chain_method=chain_method,
+                        hierarchy=hierarchy, d_law=d_law)
         # JAX's CPU device count must be set before the backend starts (first computation).
         from ._runner import configure_devices
 
@@ -199,6 +206,16 @@ def predict_cmd(
                               help="Times (h): 'a,b,c' or an even grid 'start:stop:n'."),
     profile_times: str = typer.Option(None, "--profile-times",
                                       help="Times (h) of the profiles i_c(r)."),
+    condition: Annotated[list[str] | None, typer.Option(
+        "--condition", help="A new, undried series (conditions hierarchy only): "
+        "'T_C=30,RH=0.3,w_L=0.05,material=sand' (flow, R_mm and T_C, RH default to the "
+        "map's reference); repeat for several. Its bands include the between-series "
+        "spread.")] = None,
+    conditions: str = typer.Option(None, "--conditions", help="CSV of new series' "
+                                   "conditions, one per row (columns: T_C, RH, flow, w_L, "
+                                   "R_mm, material; missing columns default as for "
+                                   "--condition)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the new series' effects."),
     figures: bool = typer.Option(True, "--figures/--no-figures", help="Write figures."),
     out: str = typer.Option(..., "--out", help="Output CSV of the time bands."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files that "
@@ -225,8 +242,64 @@ def predict_cmd(
         plan.file(names["figure"], "--out (figure)", suffixes=(".png",))
 
     post = load_posterior(posterior)
+    if condition or conditions:
+        post = _new_series(post, condition or [], conditions, seed)
     paths = write_predictions(post, t, out_p, profile_times=pt, figures=figures, plan=plan)
     print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
+
+
+def _new_series(post, condition: list[str], csv_path, seed: int):
+    """The posterior of new series at the given conditions (eq. H4); warns for a condition
+    outside the calibrated range."""
+    import warnings
+
+    from .._errors import DataWarning
+    from ._hierarchy import (
+        new_series_posterior,
+        outside_calibrated,
+        parse_condition,
+        require_hierarchy,
+    )
+
+    hier = require_hierarchy(post)
+    ref = hier["reference"]
+    defaults = {"T_C": ref["T_C"], "RH": ref["RH"], "flow": 1.0, "R_mm": post.R_mm}
+    mats = hier["materials"]
+    rows = [parse_condition(c, defaults=defaults, materials=mats, where=f"--condition {c!r}")
+            for c in condition]
+    if csv_path is not None:
+        rows += _condition_rows(csv_path, defaults, mats)
+    from ._hierarchy import condition_label
+
+    for c in rows:
+        far = outside_calibrated(post, c)
+        if far:
+            warnings.warn(f"{condition_label(c)}: outside the calibrated conditions: "
+                          + ", ".join(far) + " (an extrapolation of the map)", DataWarning,
+                          stacklevel=2)
+    return new_series_posterior(post, rows, seed=seed)
+
+
+def _condition_rows(path, defaults: dict, materials) -> list[dict]:
+    """The rows of a conditions CSV (``#`` comment lines allowed), each checked."""
+    import csv
+
+    from ._hierarchy import check_condition
+
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"{path}: no such file")
+    lines = [ln for ln in p.read_text(encoding="utf-8").splitlines()
+             if ln.strip() and not ln.lstrip().startswith("#")]
+    reader = csv.DictReader(lines)
+    rows = []
+    for i, r in enumerate(reader, start=2):
+        row = {**defaults, **{k.strip(): (v or "").strip() for k, v in r.items()
+                              if k is not None}}
+        rows.append(check_condition(row, materials=materials, where=f"{path}: row {i}"))
+    if not rows:
+        raise UserError(f"{path}: no conditions")
+    return rows
 
 
 def compare_cmd(

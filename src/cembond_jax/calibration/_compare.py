@@ -203,7 +203,7 @@ def run_model(rf: RunFolder, inputs=None):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DataWarning)
         data, priors, _, _ = model_inputs(ic, strength, metadata=meta, config=cfg,
-                                          surface=run.surface)
+                                          surface=run.surface, hierarchy=run.hierarchy)
     return data, priors, run.model_kwargs(), run
 
 
@@ -399,8 +399,8 @@ def _heldout_draws(names, data, priors, fit, n_latent: int, rng) -> dict:
                         x[:, j] = got[:, kept.index(t)]
         elif name == "I_c_true":
             x = rng.uniform(size=(n, n_latent))
-        elif name in samp:
-            x = samp[name].reshape(n)
+        elif name in samp:  # shared (n,) or per material (n, M)
+            x = samp[name].reshape((n,) + samp[name].shape[2:])
         else:  # a shared site the refit's model does not have: its prior
             x = numpy_draws(priors[name], (n,), rng)
         out[name] = x

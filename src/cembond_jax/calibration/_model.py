@@ -68,6 +68,7 @@ class ModelData:
     latent_rows: np.ndarray  # strength rows with unknown t (need a latent true I_c)
     floor: np.ndarray  # (S,) balance-resolution sd of one measured I_c, per series
     sample_ic_sd: float | None  # known sd of one measured I_c; None: infer sigma_Ic
+    conditions: object = None  # _hierarchy.Conditions of the series (hierarchy "conditions")
 
     @property
     def infer_sigma_Ic(self) -> bool:
@@ -293,6 +294,9 @@ def calibration_model(
     surface: str = "dirichlet",
     clock_nodes: int | None = None,
     outliers: bool = True,
+    hierarchy: str = "independent",
+    d_law: str = "vapour_pressure",
+    size_exponent: bool = False,
     observe: bool = True,
     obs: dict | None = None,
 ):
@@ -312,6 +316,12 @@ def calibration_model(
 
     ``surface`` (a key of :data:`SURFACE_SITES`) picks the surface law and its per-series
     site: ``t_T_h`` (eq. K2) or ``h_mm_per_h`` (eq. K8); the rest of the model is the same.
+
+    ``hierarchy`` (:data:`~._hierarchy.HIERARCHIES`): ``"independent"`` samples each
+    series' ``D`` and surface parameter from its prior; ``"conditions"`` makes them follow
+    the drying map of the series' conditions (``data.conditions``) with calibrated
+    coefficients and series effects (:func:`~._hierarchy.hierarchy_sites`, eqs. H1–H3,
+    ``d_law`` the temperature law of ``D``, ``size_exponent`` the optional ``ρ``).
 
     Errors in variables: when a strength sample's drying time is unknown, a latent true
     index ``I_c_true ~ U(0, 1)`` carries it along its series' parametric curve
@@ -335,10 +345,17 @@ def calibration_model(
     o = {"Ic_obs": data.ic_obs, "Ic_var_obs": data.ic_row_sd[vr] ** 2,
          "samples_obs": sample_values(data), **(obs or {})}
     i_T = numpyro.sample("i_T", numpyro_dist(priors["i_T"]))
+    if hierarchy == "conditions":
+        from ._hierarchy import check_hierarchy, hierarchy_sites
+
+        check_hierarchy(hierarchy, surface)
+        D, x_surf = hierarchy_sites(data.conditions, priors, d_law=d_law,
+                                    size_exponent=size_exponent)
     with numpyro.plate("series", S):
-        D = numpyro.sample("D_mm2_per_h", numpyro_dist(priors["D_mm2_per_h"]))
-        site = SURFACE_SITES[surface]  # t_T_h or h_mm_per_h
-        x_surf = numpyro.sample(site, numpyro_dist(priors[site]))
+        if hierarchy != "conditions":
+            D = numpyro.sample("D_mm2_per_h", numpyro_dist(priors["D_mm2_per_h"]))
+            site = SURFACE_SITES[surface]  # t_T_h or h_mm_per_h
+            x_surf = numpyro.sample(site, numpyro_dist(priors[site]))
         if data.infer_sigma_Ic:
             sigma_Ic = numpyro.sample("sigma_Ic", numpyro_dist(priors["sigma_Ic"]))
         else:

@@ -63,6 +63,9 @@ class Posterior:
         weights: normalised draw weights (n,) when several modes were found, else ``None``.
         settings: :class:`RunSettings`.
         attrs: the raw attrs of the posterior group (then of the file).
+        hierarchy: under the conditions hierarchy (eqs. H1–H3), ``{"d_law", "materials",
+            "reference", "series": {name: conditions}, "draws": {site: (n,) or (n, M)}}``
+            (the map's coefficient draws); ``None`` for independent series.
     """
 
     params: Params
@@ -71,6 +74,7 @@ class Posterior:
     settings: RunSettings
     attrs: dict
     h: np.ndarray | None = None
+    hierarchy: dict | None = None
 
     # views used by the prediction code
     i_T = property(lambda self: self.params.i_T)
@@ -106,6 +110,9 @@ class Posterior:
             sigma_L=None if self.sigma_L is None else self.sigma_L[idx],
             weights=w,
             h=None if self.h is None else self.h[idx],
+            hierarchy=None if self.hierarchy is None else {
+                **self.hierarchy,
+                "draws": {k: v[idx] for k, v in self.hierarchy["draws"].items()}},
         )
 
     def resampled(self) -> Posterior:
@@ -215,7 +222,27 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
         surface=surface,
     )
     params = Params(i_T=x["i_T"], D=x["D_mm2_per_h"], t_T=x.get("t_T_h"), k=x["k"], R=R_mm)
-    return Posterior(params, x.get("sigma_L_kPa"), w, settings, attrs, h=x.get("h_mm_per_h"))
+    return Posterior(params, x.get("sigma_L_kPa"), w, settings, attrs, h=x.get("h_mm_per_h"),
+                     hierarchy=_hierarchy(post, attrs, source))
+
+
+def _hierarchy(post, attrs: dict, source: str) -> dict | None:
+    """The map's coefficient draws and conditions of a conditions-hierarchy posterior."""
+    if str(attrs.get("hierarchy", "independent")) != "conditions":
+        return None
+    from ._hierarchy import MAP_SITES
+
+    cond = decode_attr(attrs.get("conditions"))
+    if not isinstance(cond, dict) or not {"materials", "reference", "series"} <= set(cond):
+        raise UserError(f"{source}: a conditions-hierarchy posterior without its conditions")
+    draws = {}
+    for name in MAP_SITES:
+        if name in post.data_vars:
+            v = post[name]
+            extra = [d for d in v.dims if d not in ("chain", "draw")]
+            draws[name] = np.asarray(
+                v.stack(sample=("chain", "draw")).transpose("sample", *extra).values, float)
+    return {**cond, "d_law": str(attrs.get("d_law", "vapour_pressure")), "draws": draws}
 
 
 def read_posterior(path: str | os.PathLike) -> Posterior:

@@ -51,7 +51,7 @@ def _fmt(v) -> str:
 
 # Parameter names as they appear in the posterior (the design engineer reads these).
 PHYSICAL = ("i_T", "D_mm2_per_h", "t_T_h", "h_mm_per_h", "k")
-PER_SERIES = ("D_mm2_per_h", "t_T_h", "h_mm_per_h", "sigma_Ic")
+PER_SERIES = ("D_mm2_per_h", "t_T_h", "h_mm_per_h", "sigma_Ic", "z_D", "z_tT")
 SURFACE_PRIORS = {
     "t_T_h": Prior("lognormal", {"median": 5.0, "sd_log": 1.0, "low": 0.1, "high": 100.0},
                    "h", "surface reaches i_T; drying window 0.25 – 18 h"),
@@ -63,10 +63,40 @@ SURFACE_PRIORS = {
 }
 """The per-series surface prior of each surface law (``_model.SURFACE_SITES``): ``t_T_h``
 for the paper's law, ``h_mm_per_h`` for the flux law; a table holds one of them."""
+D_PRIOR = Prior("lognormal", {"median": 12.0, "sd_log": 1.0, "low": 0.36, "high": 360.0},
+                "mm^2/h", "physics-notes §5: 3.6 – 36 mm²/h; bounds 10x wider")
+PER_MATERIAL = ("D0_mm2_per_h", "t_T0_h")
+_Z = Prior("normal", {"mean": 0.0, "sd": 1.0, "low": -10.0, "high": 10.0}, "-",
+           "standardised series effect (non-centred, eq. H3)")
+HIERARCHY_PRIORS = {
+    "D0_mm2_per_h": dataclasses.replace(
+        D_PRIOR, note="per material: D at the map's reference (20 °C, 43 % RH, flow 1, "
+        "w_L = 5 %); the independent model's D prior"),
+    "t_T0_h": dataclasses.replace(
+        SURFACE_PRIORS["t_T_h"], note="per material: t_T at the map's reference; the "
+        "independent model's t_T prior"),
+    "gamma": Prior("lognormal", {"median": 1.0, "sd_log": 0.5, "low": 0.05, "high": 5.0}, "-",
+                   "drive exponent of eq. D6 (1: the isothermal flux; 90 % in 0.44–2.3)"),
+    "water_exp": Prior("normal", {"mean": 1.0, "sd": 1.0, "low": -3.0, "high": 5.0}, "-",
+                       "ω of eq. H1: t_T ∝ (w_L/w_ref)^ω, D ∝ (w_L/w_ref)^-ω (1: the drying "
+                       "clock runs in proportion to the initial water)"),
+    "size_exp": Prior("normal", {"mean": 0.0, "sd": 1.0, "low": -4.0, "high": 4.0}, "-",
+                      "ρ of eq. H2: D ∝ (R/R_ref)^ρ (0: R enters through s = Dt/R² only); "
+                      "sampled only with size_exponent = true"),
+    "sd_log_D": Prior("halfnormal", {"scale": 0.2}, "-",
+                      "between-series log-sd of D around the map (eq. H3)"),
+    "sd_log_tT": Prior("halfnormal", {"scale": 0.2}, "-",
+                       "between-series log-sd of t_T around the map (eq. H3)"),
+    "z_D": _Z,
+    "z_tT": _Z,
+}
+"""The priors of the conditions hierarchy (eqs. H1–H3), in place of the per-series
+``D_mm2_per_h`` and ``t_T_h`` of the independent model."""
 
 
 def default_priors(sigma_L_center_kPa: float | None = None,
-                   surface: str = "dirichlet") -> dict[str, Prior]:
+                   surface: str = "dirichlet",
+                   hierarchy: str = "independent") -> dict[str, Prior]:
     """The default priors table (docs/calibration.md §2 reproduces it).
 
     Args:
@@ -74,6 +104,8 @@ def default_priors(sigma_L_center_kPa: float | None = None,
             median of the ``sigma_L_kPa`` prior; ``None`` uses 1 kPa with a wider spread
             (physics-notes §5: 0.6 – 2 kPa).
         surface: ``"dirichlet"`` (the table has ``t_T_h``) or ``"flux"`` (``h_mm_per_h``).
+        hierarchy: ``"independent"`` or ``"conditions"`` (the map's coefficients and
+            series effects, :data:`HIERARCHY_PRIORS`, replace ``D_mm2_per_h`` and ``t_T_h``).
     """
     from ._model import SURFACE_SITES
 
@@ -85,13 +117,11 @@ def default_priors(sigma_L_center_kPa: float | None = None,
         c = float(sigma_L_center_kPa)
         sl = Prior("lognormal", {"median": c, "sd_log": 0.5, "low": c / 30.0, "high": c * 30.0},
                    "kPa", "centred on the micromechanical σY_L of the grains (eq. U3)")
-    return {
+    table = {
         "i_T": Prior("beta", {"a": 18.0, "b": 2.5}, "-",
                      "bond index at which a bond turns solid: onset near I_c ≈ 0.9 (paper "
                      "§3; 90 % in 0.74–0.96)"),
-        "D_mm2_per_h": Prior(
-            "lognormal", {"median": 12.0, "sd_log": 1.0, "low": 0.36, "high": 360.0}, "mm^2/h",
-            "physics-notes §5: 3.6 – 36 mm²/h; bounds 10x wider"),
+        "D_mm2_per_h": D_PRIOR,
         site: SURFACE_PRIORS[site],
         "k": Prior("lognormal", {"median": 35.0, "sd_log": 0.5, "low": 1.0, "high": 300.0}, "-",
                    "effective f_S/f_L: the paper's 30–40x rises need k ≳ 35 "
@@ -108,6 +138,11 @@ def default_priors(sigma_L_center_kPa: float | None = None,
                               "share of strength samples in the outlier component (eq. L4; "
                               "prior mean 5 %)"),
     }
+    if hierarchy == "conditions":
+        for name in ("D_mm2_per_h", site):
+            table.pop(name)
+        table = {"i_T": table.pop("i_T"), **HIERARCHY_PRIORS, **table}
+    return table
 
 
 def _check_prior(name: str, spec: dict, default: Prior | None) -> Prior:
@@ -148,7 +183,8 @@ def _check_prior(name: str, spec: dict, default: Prior | None) -> Prior:
     if dist in ("lognormal", "loguniform") and lo is not None and lo <= 0:
         raise UserError(f"config [priors.{name}].low must be > 0 for dist {dist!r}, got {lo:g}")
     # physical bounds the model cannot leave
-    phys = {"i_T": (0.0, 1.0), "k": (1.0, math.inf), "outlier_frac": (0.0, 1.0)}
+    phys = {"i_T": (0.0, 1.0), "k": (1.0, math.inf), "outlier_frac": (0.0, 1.0),
+            **{n: (-math.inf, math.inf) for n in ("water_exp", "size_exp", "z_D", "z_tT")}}
     plo, phi = phys.get(name, (0.0, math.inf))
     if dist == "beta" and name not in ("i_T", "outlier_frac"):
         raise UserError(f"config [priors.{name}]: dist 'beta' is only for i_T and outlier_frac")
@@ -170,14 +206,14 @@ def _check_prior(name: str, spec: dict, default: Prior | None) -> Prior:
 
 
 def build_priors(overrides: dict | None, sigma_L_center_kPa: float | None = None,
-                 surface: str = "dirichlet") -> dict:
-    """The default table of ``surface`` with the TOML ``[priors]`` overrides applied
-    (checked; a prior of the other surface law's site is an error)."""
+                 surface: str = "dirichlet", hierarchy: str = "independent") -> dict:
+    """The default table of ``surface`` and ``hierarchy`` with the TOML ``[priors]``
+    overrides applied (checked; a prior of the other surface law's site is an error)."""
     from ._model import SURFACE_SITES
 
-    table = default_priors(sigma_L_center_kPa, surface)
+    table = default_priors(sigma_L_center_kPa, surface, hierarchy)
     for name, spec in (overrides or {}).items():
-        if name in SURFACE_PRIORS and name not in table:
+        if name in SURFACE_PRIORS and name != SURFACE_SITES[surface]:
             law = next(k for k, v in SURFACE_SITES.items() if v == name)
             raise UserError(f"config [priors.{name}] is for surface {law}; this run has "
                             f"surface {surface} (its site is {SURFACE_SITES[surface]})")

@@ -17,8 +17,10 @@ import numpy as np
 from .._errors import UserError
 from ..data import in_range
 from ..kinetics import SOLVERS
+from ..physics import D_LAWS
 from ..strength import STRENGTH_LAWS
 from ._compiled import descender, pick_starts
+from ._hierarchy import HIERARCHIES, check_hierarchy, latent_names
 from ._likelihood import CLOCK_NODES
 from ._model import DEFAULT_N_NODES, SURFACE_SITES, ModelData, calibration_model
 
@@ -74,6 +76,9 @@ FIELD_CHECKS = {
     "atol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
     "clock_nodes": _int(1, 21),
     "outliers": ((lambda v: isinstance(v, bool)), "true or false"),
+    "hierarchy": _choice(*HIERARCHIES),
+    "d_law": _choice(*D_LAWS),
+    "size_exponent": ((lambda v: isinstance(v, bool)), "true or false"),
     "init_candidates": _int(1),
     "init_steps": _int(0),
     "progress_bar": ((lambda v: v is None or isinstance(v, bool)), "true, false or unset"),
@@ -107,6 +112,9 @@ class RunConfig:
     atol: float = 1e-10
     clock_nodes: int = CLOCK_NODES  # Gauss–Hermite nodes of the sample clocks (1: none)
     outliers: bool = True  # the outlier component of the strength likelihood (eq. L4)
+    hierarchy: str = "independent"  # _hierarchy.HIERARCHIES: "independent" | "conditions"
+    d_law: str = "vapour_pressure"  # D's temperature law under "conditions" (eqs. D7-D8)
+    size_exponent: bool = False  # sample ρ of eq. H2 (default: R only through s = Dt/R²)
     init_candidates: int = 256
     init_steps: int = 300
     progress_bar: bool | None = None  # None: sys.stderr.isatty()
@@ -122,6 +130,7 @@ class RunConfig:
             v = getattr(self, f.name)
             if not ok(v):
                 raise UserError(f"{f.name} must be {what}, got {v!r}")
+        check_hierarchy(self.hierarchy, self.surface)
         check_limit("chains", self.chains, "chains")
         check_limit("samples", self.warmup + self.draws, "warmup + draws")
         check_limit("n_nodes", self.n_nodes, "n_nodes")
@@ -135,6 +144,9 @@ class RunConfig:
         kw = dict(n_nodes=self.n_nodes, smoothing=float(self.smoothing), solver=self.solver,
                   law=self.law, surface=self.surface, clock_nodes=self.clock_nodes,
                   outliers=self.outliers)
+        if self.hierarchy != "independent":
+            kw.update(hierarchy=self.hierarchy, d_law=self.d_law,
+                      size_exponent=self.size_exponent)
         if self.solver == "diffrax":
             kw["solver_opts"] = {"rtol": float(self.rtol), "atol": float(self.atol),
                                  "adjoint": "forward"}
@@ -236,16 +248,18 @@ def start_candidates(data: ModelData, priors: dict, n: int, rng,
                      cfg: RunConfig | None = None) -> dict:
     """``n`` unconstrained start candidates per latent site: prior draws (NumPy, no
     compilation), and the measured I_c of each sample for its latent true index."""
-    from ._priors import PER_SERIES, numpy_draws
+    from ._priors import PER_MATERIAL, PER_SERIES, numpy_draws
 
     S = len(data.series)
+    M = len(data.conditions.materials) if data.conditions is not None else 0
     out = {}
     for name in _latent_sites(data, cfg):
         if name == "I_c_true":  # start near the measured I_c of each sample
             obs = np.clip(data.st_ic_obs[data.latent_rows], 0.02, 0.98)
             x = np.broadcast_to(obs, (n, obs.size)).copy()
         else:
-            x = numpy_draws(priors[name], (n, S) if name in PER_SERIES else (n,), rng)
+            shape = (n, S) if name in PER_SERIES else (n, M) if name in PER_MATERIAL else (n,)
+            x = numpy_draws(priors[name], shape, rng)
         out[name] = _unconstrain(name, priors, x)
     return out
 
@@ -257,7 +271,10 @@ def _log(msg: str) -> None:
 
 def _latent_sites(data: ModelData, cfg: RunConfig | None = None) -> list[str]:
     cfg = cfg or RunConfig()
-    names = ["i_T", "D_mm2_per_h", SURFACE_SITES[cfg.surface], "k"]
+    if cfg.hierarchy == "conditions":
+        names = ["i_T", *latent_names(cfg.size_exponent), "k"]
+    else:
+        names = ["i_T", "D_mm2_per_h", SURFACE_SITES[cfg.surface], "k"]
     if data.unit == "kPa":
         names.append("sigma_L_kPa")
     if data.infer_sigma_Ic:

@@ -46,7 +46,10 @@ _API = {
     "strength_kPa": "._convert",
     "read_campaign": "._campaign",
     "read_metadata": "._campaign",
+    "series_conditions": "._campaign",
+    "CONDITION_KEYS": "._campaign",
     "reference_campaign_path": "._campaign",
+    "conditions_campaign_path": "._campaign",
     "load_reference": "._campaign",
 }
 
@@ -55,10 +58,13 @@ __getattr__, __dir__, __all__ = lazy_exports(__name__, _API, globals())
 
 if TYPE_CHECKING:  # static tools see the explicit re-exports
     from .._errors import DataWarning as DataWarning
+    from ._campaign import CONDITION_KEYS as CONDITION_KEYS
+    from ._campaign import conditions_campaign_path as conditions_campaign_path
     from ._campaign import load_reference as load_reference
     from ._campaign import read_campaign as read_campaign
     from ._campaign import read_metadata as read_metadata
     from ._campaign import reference_campaign_path as reference_campaign_path
+    from ._campaign import series_conditions as series_conditions
     from ._convert import Conversion as Conversion
     from ._convert import convert_samples as convert_samples
     from ._convert import initial_water_g as initial_water_g

@@ -446,19 +446,20 @@ def _files_in(out: Path) -> list[str]:
     return sorted(p.name for p in out.iterdir()) if out.is_dir() else []
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m cembond_jax.data._make_reference", description=__doc__.split("\n\n")[0]
-    )
+def generator_cli(argv, *, prog: str, doc: str, seed: int, files, render) -> int:
+    """The command line of a campaign generator: ``--out DIR [--seed N]``, the folder
+    replaced atomically by ``render(seed)`` (file name → text) and refused when it holds
+    other files."""
+    ap = argparse.ArgumentParser(prog=prog, description=doc.split("\n\n")[0])
     ap.add_argument(
         "--out",
         required=True,
         type=Path,
         help="output folder (replaced as a whole; must hold only these files)",
     )
-    ap.add_argument("--seed", type=int, default=SEED, help=f"random seed (default {SEED})")
+    ap.add_argument("--seed", type=int, default=seed, help=f"random seed (default {seed})")
     args = ap.parse_args(argv)
-    extra = [f for f in _files_in(args.out) if f not in FILES]
+    extra = [f for f in _files_in(args.out) if f not in files]
     if extra:
         print(
             f"error: {args.out} holds other files ({', '.join(extra)}); refusing to replace it",
@@ -467,10 +468,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     texts = render(args.seed)
     with atomic_dir(args.out) as tmp:
-        for name in FILES:
+        for name in files:
             (tmp / name).write_bytes(texts[name].encode("utf-8"))
-    print(f"wrote {', '.join(FILES)} to {args.out}")
+    print(f"wrote {', '.join(files)} to {args.out}")
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return generator_cli(argv, prog="python -m cembond_jax.data._make_reference", doc=__doc__,
+                         seed=SEED, files=FILES, render=render)
 
 
 if __name__ == "__main__":

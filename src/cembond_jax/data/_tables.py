@@ -69,6 +69,20 @@ class Campaign:
     strength: StrengthTable
     samples: SampleTable | None = None  # the raw records, when the campaign has them
 
+    @property
+    def conditions(self) -> dict[str, dict]:
+        """The drying conditions of each series, ``{series: {T_C, RH, flow, R_mm,
+        height_mm, w_L, material}}`` (``[series.X]``, else the campaign level, else the
+        reference conditions: ``data._campaign.series_conditions``); the series are those
+        declared, then those of the tables."""
+        from ._campaign import series_conditions
+
+        names = list(self.metadata.get("series", {}) or {})
+        for s in list(self.ic.series) + list(self.strength.series):
+            if str(s) not in names:
+                names.append(str(s))
+        return series_conditions(self.metadata, names)
+
 
 @dataclasses.dataclass(frozen=True)
 class SampleTable:

@@ -78,6 +78,7 @@ CAMPAIGN_CHECKS = {
     "height_mm": (in_range(0.0, 1.0e4), "a height in (0, 10000] mm"),
     "T_C": (in_range(0.0, 100.0, lo_open=False), "a temperature in [0, 100] °C"),
     "RH": (in_range(0.0, 1.0, lo_open=False), "a fraction in [0, 1] (0.43 for 43 %)"),
+    "flow": (in_range(0.0, 100.0), "an air-flow factor in (0, 100] (1: the reference flow)"),
     "d_min_mm": (in_range(0.0, 100.0), "a grain size in (0, 100] mm"),
     "d_max_mm": (in_range(0.0, 100.0), "a grain size in (0, 100] mm"),
     "z": (in_range(1.0, 14.0, lo_open=False), "a coordination number in [1, 14]"),

@@ -23,7 +23,7 @@ M_W = 0.018015  # kg/mol, molar mass of water
 R_GAS = 8.314462618  # J/(mol K)
 KELVIN = 273.15
 
-D_LAWS = ("vapour", "drive", "fixed")
+D_LAWS = ("vapour", "vapour_pressure", "drive", "fixed")
 
 
 def p_sat_pa(T_C) -> jax.Array:
@@ -82,6 +82,27 @@ def drive_ratio(T_C, RH, flow=1.0, *, T_ref=20.0, RH_ref=0.43, flow_ref=1.0) -> 
     return evaporation_flux(T_C, RH, flow) / evaporation_flux(T_ref, RH_ref, flow_ref)
 
 
+def vapour_transport_ratio(T_C, *, T_ref=20.0) -> jax.Array:
+    """Vapour transport through drained pores relative to ``T_ref`` (eq. D8).
+
+    A water-vapour flux driven by a gradient of the saturation ``∇(p_v/p_sat)`` carries
+    ``D_v(T) M_w p_sat(T)/(R_gas T) · ∇(p_v/p_sat)`` (eqs. D1, D3; ideal gas), so the
+    effective diffusion coefficient of the pore water scales as ``D_v(T) p_sat(T)/T``:
+
+        ``f(T) = [D_v(T) p_sat(T)/T] / [D_v(T_ref) p_sat(T_ref)/T_ref]`` (T in K).
+
+    Examples:
+        >>> [round(float(vapour_transport_ratio(T)), 2) for T in (30.0, 40.0)]
+        [1.87, 3.33]
+    """
+    T = jnp.asarray(T_C, dtype=float)
+
+    def g(t):
+        return vapour_diffusivity(t) * p_sat_pa(t) / (t + KELVIN)
+
+    return g(T) / g(jnp.asarray(T_ref, dtype=float))
+
+
 def _concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
@@ -104,7 +125,8 @@ def check_drying(T_C, RH, flow=1.0) -> None:
             raise UserError(f"RH must be a fraction in [0, 1), got {h:g}")
         if not (math.isfinite(f) and f > 0.0):
             raise UserError(f"flow factor must be > 0, got {f:g}")
-        a_w = float(water_activity_nacl(T))
+        with jax.ensure_compile_time_eval():  # concrete inputs, also inside a jit trace
+            a_w = float(water_activity_nacl(T))
         if h >= a_w:
             raise UserError(
                 f"RH {h:.2f} ≥ water activity of saturated NaCl brine a_w({T:g} °C)={a_w:.3f}: "
@@ -124,6 +146,9 @@ class DryingMap(eqx.Module):
     - ``"vapour"`` (default): ``D = D_ref · D_v(T)/D_v(T_ref)``. Inside the sample water leaves
       by vapour diffusion through the drained pores, which RH and air flow outside do not
       change; only temperature does, through ``D_v``.
+    - ``"vapour_pressure"``: ``D = D_ref · [D_v(T) p_sat(T)/T] / [D_v(T_ref) p_sat(T_ref)/T_ref]``
+      (eq. D8, :func:`vapour_transport_ratio`): the vapour *flux* through the pores for a
+      given gradient of saturation, ×1.87 at 30 °C and ×3.33 at 40 °C relative to 20 °C.
     - ``"drive"``: ``D = D_ref · (J/J_ref)^γ``: everything speeds up together (``b = βR²/D``
       fixed), i.e. drying conditions only rescale time.
     - ``"fixed"``: ``D = D_ref``.
@@ -139,7 +164,7 @@ class DryingMap(eqx.Module):
         RH_ref: reference relative humidity (fraction).
         flow_ref: reference flow factor (1 = the calibration's air flow).
         sensitivity: exponent γ > 0 on the drive ratio.
-        d_law: ``"vapour"`` | ``"drive"`` | ``"fixed"``.
+        d_law: ``"vapour"`` | ``"vapour_pressure"`` | ``"drive"`` | ``"fixed"``.
     """
 
     T_ref: float = 20.0
@@ -167,6 +192,8 @@ class DryingMap(eqx.Module):
         """Factor on the diffusion coefficient D (eq. D7)."""
         if self.d_law == "vapour":
             return vapour_diffusivity(T_C) / vapour_diffusivity(self.T_ref)
+        if self.d_law == "vapour_pressure":
+            return vapour_transport_ratio(T_C, T_ref=self.T_ref)
         if self.d_law == "drive":
             return self.rate_factor(T_C, RH, flow)
         return jnp.ones_like(jnp.asarray(T_C, dtype=float))

@@ -45,7 +45,9 @@ def prior_posterior_figure(idata, priors: dict, synthetic: bool, n_prior: int = 
 
     plt = _plt()
     post = idata.posterior
-    names = [n for n in PARAM_ORDER if n in post.data_vars and n != "I_c_true"]
+    # the standardised series effects (eq. H3) are N(0, 1) a priori: their panels say little
+    names = [n for n in PARAM_ORDER if n in post.data_vars
+             and n not in ("I_c_true", "z_D", "z_tT")]
     idx = resample_index(idata)  # several modes: draws follow the mode weights (eq. W2)
 
     def flat(v):
@@ -57,9 +59,9 @@ def prior_posterior_figure(idata, priors: dict, synthetic: bool, n_prior: int = 
     first_per = next((n for n in names if "series" in post[n].dims), None)
     for a, name in zip(ax, names, strict=False):
         v = post[name]
-        per = "series" in v.dims
-        cols = ([(str(s), flat(v.sel(series=s))) for s in v.coords["series"].values]
-                if per else [("posterior", flat(v))])
+        dim = next((d for d in v.dims if d not in ("chain", "draw")), None)  # series, material
+        cols = ([(str(s), flat(v.sel({dim: s}))) for s in v.coords[dim].values]
+                if dim else [("posterior", flat(v))])
         pri = priors.get(name)
         allv = np.concatenate([c for _, c in cols])
         logx = name not in ("i_T",) and np.all(allv > 0)
