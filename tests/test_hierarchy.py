@@ -10,7 +10,6 @@ import math
 import os
 import subprocess
 import sys
-import tomllib
 
 import numpy as np
 import pytest
@@ -29,6 +28,11 @@ from cembond_jax.data import (
     series_conditions,
 )
 from cembond_jax.physics import DryingMap, vapour_transport_ratio
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
 
 # --------------------------------------------------------------------------- eq. D8
 

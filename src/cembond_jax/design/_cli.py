@@ -49,7 +49,8 @@ def design_cmd(
     seed: int = typer.Option(0, "--seed", help="Seed choosing the draws."),
     iters: int = typer.Option(400, "--iters", help="Optimiser step budget."),
     lr: float = typer.Option(0.1, "--lr", help="Adam step on the unconstrained variables."),
-    d_law: str = typer.Option("vapour", "--d-law", help="D vs conditions: vapour | drive | fixed"),
+    d_law: str = typer.Option("vapour", "--d-law",
+                              help="D vs conditions: vapour | vapour_pressure | drive | fixed"),
     sensitivity: float = typer.Option(
         1.0, "--sensitivity", help="Calibration exponent gamma on the drive ratio (eq. D6)."
     ),
