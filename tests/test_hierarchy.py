@@ -246,6 +246,23 @@ def test_bad_conditions_are_one_line_errors(text, match):
     assert "\n" not in str(e.value)
 
 
+def test_conditions_csv_rows_are_checked_and_named_by_line(tmp_path):
+    from cembond_jax.calibration._cli import _condition_rows
+
+    f = tmp_path / "c.csv"
+    f.write_text("# two new series\nT_C,RH,w_L,material\n30,0.3,0.05,sand\n"
+                 "25,0.9,0.05,glass\n")
+    d = {"T_C": 20.0, "RH": 0.43, "flow": 1.0, "R_mm": 12.5}
+    mats = ("Ventoux sand", "glass beads")
+    with pytest.raises(UserError, match=r"c.csv: line 4: RH 0.90 .* does not dry"):
+        _condition_rows(f, d, mats)
+    f.write_text("T_C,w_L,material\n30,0.05,sand\n25,0.07,glass\n")
+    rows = _condition_rows(f, d, mats)
+    assert [r["material"] for r in rows] == ["Ventoux sand", "glass beads"]
+    assert rows[1] == {"T_C": 25.0, "RH": 0.43, "flow": 1.0, "w_L": 0.07, "R_mm": 12.5,
+                       "material": "glass beads"}
+
+
 def test_condition_on_an_independent_posterior_is_refused(subset):
     from cembond_jax.calibration._cli import _new_series
 

@@ -289,14 +289,14 @@ def _condition_rows(path, defaults: dict, materials) -> list[dict]:
     p = Path(path)
     if not p.is_file():
         raise UserError(f"{path}: no such file")
-    lines = [ln for ln in p.read_text(encoding="utf-8").splitlines()
-             if ln.strip() and not ln.lstrip().startswith("#")]
-    reader = csv.DictReader(lines)
+    numbered = [(i, ln) for i, ln in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+                if ln.strip() and not ln.lstrip().startswith("#")]
+    reader = csv.DictReader([ln for _, ln in numbered])
     rows = []
-    for i, r in enumerate(reader, start=2):
+    for (line, _), r in zip(numbered[1:], reader, strict=False):
         row = {**defaults, **{k.strip(): (v or "").strip() for k, v in r.items()
                               if k is not None}}
-        rows.append(check_condition(row, materials=materials, where=f"{path}: row {i}"))
+        rows.append(check_condition(row, materials=materials, where=f"{path}: line {line}"))
     if not rows:
         raise UserError(f"{path}: no conditions")
     return rows
