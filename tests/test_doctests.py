@@ -14,6 +14,7 @@ MODULES = [
     "cembond_jax.kinetics._clogging",
     "cembond_jax.kinetics._exact",
     "cembond_jax.kinetics._flux",
+    "cembond_jax.physics._drying",
     "cembond_jax.physics._upscaling",
 ]
 
