@@ -286,6 +286,20 @@ def test_map_kinetics_needs_no_size_term():
     assert float(D2[0]) == pytest.approx(12.0 * 20.0 / 12.5)
 
 
+@pytest.mark.slow
+def test_conditions_campaign_regenerates_byte_for_byte(tmp_path):
+    """The bundled SYNTHETIC conditions campaign is what its generator writes (≈ 6 s: one
+    compiled solve of the 24 series, so marked slow)."""
+    from cembond_jax.data import _make_conditions as gen
+
+    out = tmp_path / "cond"
+    assert gen.main(["--out", str(out)]) == 0
+    for name in gen.FILES:
+        got = (out / name).read_bytes()
+        assert got == (conditions_campaign_path() / name).read_bytes(), name
+        assert b"SYNTHETIC" in got.splitlines()[0], name
+
+
 # --------------------------------------------------------------------------- recovery (slow)
 
 RECOVERY_CONFIG = """\
