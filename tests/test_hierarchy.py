@@ -271,6 +271,14 @@ def test_condition_on_an_independent_posterior_is_refused(subset):
         _new_series(post, ["T_C=30,w_L=0.05,material=sand"], None, 0)
 
 
+def test_design_draws_of_a_hierarchical_series_keep_its_own_conditions(subset):
+    from cembond_jax.design._posterior import select_draws
+
+    post = _one_draw_posterior(subset)
+    d = select_draws(post, series="glass-T35-RH55-w3", n_draws=2)
+    assert (d.T_ref, d.RH_ref) == (35.0, 0.55)
+
+
 def test_map_kinetics_needs_no_size_term():
     """Default ρ = 0: the radius enters through s = Dt/R² only (eq. H2)."""
     from cembond_jax.calibration._hierarchy import Conditions

@@ -53,9 +53,14 @@ def select_draws(
 ) -> PosteriorDraws:
     """Pick ``n_draws`` draws (without replacement when possible, seeded) of one series.
 
+    Under the conditions hierarchy the reference conditions are the series' own
+    (``Posterior.hierarchy``), not the campaign's: its draws of ``D`` and ``t_T`` hold
+    there. (Designing with the calibrated map and a new series effect is not built.)
+
     Raises:
         UserError: a flux-law posterior (design needs the schedule form of the flux law,
-            docs/model.md eq. K10's note, which is not built yet).
+            docs/model.md eq. K10's note, which is not built yet), or a hierarchical
+            series dried at a flow other than 1.
     """
     if post.settings.surface != "dirichlet":
         raise UserError(f"{source}: design cannot use a posterior calibrated with surface "
@@ -74,7 +79,14 @@ def select_draws(
         R=jnp.full(n_draws, st.R_mm),
     )
     sL = None if post.sigma_L is None else jnp.asarray(post.sigma_L[idx])
-    return PosteriorDraws(params, sL, st.T_C, st.RH, st.R_mm, st.series[j], st.synthetic,
+    T_ref, RH_ref = st.T_C, st.RH
+    if post.hierarchy is not None:  # the series' D, t_T are those of its own conditions
+        c = post.hierarchy["series"][st.series[j]]
+        if c["flow"] != 1.0:
+            raise UserError(f"{source}: series {st.series[j]!r} was dried at flow "
+                            f"{c['flow']:g}; design maps from flow 1 only")
+        T_ref, RH_ref = c["T_C"], c["RH"]
+    return PosteriorDraws(params, sL, T_ref, RH_ref, st.R_mm, st.series[j], st.synthetic,
                           st.n_nodes, st.smoothing, st.law)
 
 
