@@ -2,7 +2,9 @@
 that does not stop the others, resume without redoing finished jobs, the summary.
 
 The jobs calibrate copies of the bundled SYNTHETIC reference campaign with tiny settings
-(1 chain, 20 + 20 iterations): the test checks the batch machinery, not the posterior.
+(1 chain, 20 + 20 iterations, a coarse grid and no clock spread or outlier component, so
+that each job compiles a small program): the test checks the batch machinery, not the
+posterior.
 """
 
 import csv
@@ -66,7 +68,10 @@ def batch(campaigns, tmp_path_factory):
     env = {k: v for k, v in os.environ.items() if k != "CEMBOND_NO_CACHE"}
     env["XDG_CACHE_HOME"] = str(tmp / "xdg")
     out = tmp / "out"
-    cmd = [CEMBOND, "batch", str(campaigns), "--out", str(out), "--workers", "2", *TINY]
+    cfg = tmp / "tiny.toml"
+    cfg.write_text("[model]\nn_nodes = 12\nclock_nodes = 1\noutliers = false\n")
+    cmd = [CEMBOND, "batch", str(campaigns), "--out", str(out), "--workers", "2",
+           "--config", str(cfg), *TINY]
     first = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     mtimes = {n: (out / n / "run.json").stat().st_mtime_ns for n in ("a", "b")
               if (out / n / "run.json").exists()}

@@ -364,6 +364,8 @@ def fit_lines(idata) -> tuple[list[str], dict]:
 
 
 OBS_SITES = ("Ic_obs", "Ic_var_obs", "samples_obs")
+PREDICTIVE_BATCH = 200
+"""Posterior draws per chunk of the pointwise log-likelihood and predictive pass."""
 
 
 def _loglik_and_predictive(data, priors, kw, flat, key):
@@ -405,7 +407,10 @@ def _loglik_and_predictive(data, priors, kw, flat, key):
     @jax.jit
     def both(samples, key):
         n = jax.tree.leaves(samples)[0].shape[0]
-        ll, pp, out = jax.vmap(one)(samples, jax.random.split(key, n))
+        # in chunks of draws: vmapped over all of them at once, the clock-node intermediates
+        # took 1.9 GB for the main job's 4 000 draws (docs/performance.md)
+        ll, pp, out = jax.lax.map(lambda a: one(*a), (samples, jax.random.split(key, n)),
+                                  batch_size=min(n, PREDICTIVE_BATCH))
         return ll, pp, out.mean(axis=0)
 
     return both(flat, key)
