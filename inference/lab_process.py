@@ -25,6 +25,16 @@ band. All data here are SYNTHETIC.
 Usage::
 
     python inference/lab_process.py [--n 100] [--seed 0] [--out inference/results/lab_coverage]
+
+On many machines (issue 13): ``--campaigns DIR`` writes the campaigns as campaign folders
+(``campaign.toml``, ``samples.csv``, ``truth.json``; SYNTHETIC on every file) instead of
+calibrating them; ``cembond batch DIR --out RUNS`` calibrates them on Dask (resumable, a
+failed job does not stop the others); ``--collect RUNS --campaigns DIR`` then computes the
+same coverage from the jobs' ``summary.csv``::
+
+    python inference/lab_process.py --n 100 --campaigns /tmp/lab
+    cembond batch /tmp/lab --out /tmp/lab-runs [--config /tmp/lab/batch-config.toml]
+    python inference/lab_process.py --collect /tmp/lab-runs --campaigns /tmp/lab --out DIR
 """
 
 from __future__ import annotations
@@ -162,6 +172,82 @@ def write_result(result, out: Path) -> None:
     tmp.replace(out / "lab_coverage.json")
 
 
+SYNTHETIC_LINE = ("SYNTHETIC DATA, not measurements: a lab-process campaign of "
+                  "inference/lab_process.py (seed {seed}), generated from the project's model.")
+
+
+def write_campaign(folder: Path, seed: int, table, truth: dict) -> None:
+    """One generated campaign as a campaign folder that ``cembond calibrate --campaign``
+    reads the way :func:`main` calibrates it in-process (raw records, the same metadata)."""
+    from cembond_jax.data import write_samples
+
+    folder.mkdir(parents=True)
+    line = SYNTHETIC_LINE.format(seed=seed)
+    toml = [f"# {line}", f'name = "lab-process-{seed}"', "synthetic = true",
+            f'description = "{line}"', "d_min_mm = 0.4", "d_max_mm = 0.8",
+            f"R_mm = {R_MM}", f"height_mm = {HEIGHT_MM}", "T_C = 20.0",
+            f"mass_resolution_g = {MASS_RES_G}", f"load_resolution_N = {LOAD_RES_N}", "",
+            "[files]", 'samples = "samples.csv"']
+    (folder / "campaign.toml").write_text("\n".join(toml) + "\n")
+    write_samples(table, folder / "samples.csv", header=[line],
+                  decimals={"m_grains_g": 2, "m_initial_g": 2, "m_final_g": 2, "F_N": 2,
+                            "w_L": 5, "diameter_mm": 2, "T_C": 1})
+    (folder / "truth.json").write_text(json.dumps(
+        {"synthetic": True, "note": line, "seed": seed, **truth}, indent=1, default=float) + "\n")
+
+
+def write_campaigns(args, model: dict) -> None:
+    """``--campaigns DIR``: write the campaigns for ``cembond batch`` instead of running them."""
+    root = Path(args.campaigns)
+    if root.exists() and any(root.iterdir()):
+        raise SystemExit(f"error: {root}: exists and is not empty (nothing written)")
+    for i in range(args.n):
+        seed = args.seed * 100_000 + i
+        table, truth = lab_campaign(seed, clock_sd=args.clock_sd, broken=args.broken)
+        write_campaign(root / f"c{seed}", seed, table, truth)
+    opts = ""
+    if model:
+        cfg = root / "batch-config.toml"
+        cfg.write_text("[model]\n" + "".join(
+            f"{k} = {str(v).lower() if isinstance(v, bool) else v}\n" for k, v in model.items()))
+        opts = f" --config {cfg}"
+    sampler = "".join(f" --{k} {getattr(args, k)}" for k in ("chains", "warmup", "draws"))
+    print(f"wrote {args.n} SYNTHETIC campaigns to {root}; next:\n"
+          f"  cembond batch {root} --out RUNS{opts}{sampler}\n"
+          f"  python inference/lab_process.py --collect RUNS --campaigns {root} --out DIR")
+
+
+def collect(args) -> dict:
+    """``--collect RUNS --campaigns DIR``: coverage from the batch's output folders."""
+    import pandas as pd
+
+    root, runs = Path(args.campaigns), Path(args.collect)
+    records, missing = [], []
+    for truth_file in sorted(root.glob("*/truth.json")):
+        name = truth_file.parent.name
+        truth = json.loads(truth_file.read_text())
+        summary, run_json = runs / name / "summary.csv", runs / name / "run.json"
+        if not (summary.is_file() and run_json.is_file()):
+            missing.append(name)
+            continue
+        sm = pd.read_csv(summary, index_col=0)
+        diag = json.loads(run_json.read_text()).get("diagnostics", {})
+        records.append({"seed": truth["seed"], "truth": truth, "covers": covers(sm, truth),
+                        "z": zscores(sm, truth),
+                        **{k: diag.get(k) for k in ("divergences", "max_r_hat",
+                                                    "min_ess_bulk")}})
+    if not records:
+        raise SystemExit(f"error: {runs}: no finished job for the campaigns in {root}")
+    settings = {**vars(args), "missing_jobs": missing}
+    return summarise(records, settings)
+
+
+def report(result) -> None:
+    for name, c in result["coverage"].items():
+        print(f"{name}: {c['covered']}/{c['of']} = {c['fraction']:.2f} of the 90 % intervals "
+              f"cover the truth (95 % band {c['band95'][0]:.2f}–{c['band95'][1]:.2f})")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=100, help="campaigns")
@@ -178,10 +264,27 @@ def main(argv=None) -> None:
     ap.add_argument("--no-outliers", action="store_true",
                     help="without the outlier component of the strength likelihood")
     ap.add_argument("--out", default="inference/results/lab_coverage")
+    ap.add_argument("--campaigns", default=None,
+                    help="write the campaigns here for `cembond batch` (or, with --collect, "
+                         "read their truth from here)")
+    ap.add_argument("--collect", default=None,
+                    help="coverage from this `cembond batch` output folder")
     args = ap.parse_args(argv)
     model = {k: v for k, v in (("clock_nodes", args.clock_nodes),
                                ("outliers", False if args.no_outliers else None))
              if v is not None}
+    if args.collect:
+        if not args.campaigns:
+            raise SystemExit("error: --collect needs --campaigns (the folder of truth.json)")
+        result = collect(args)
+        write_result(result, Path(args.out))
+        n_miss = len(result["settings"]["missing_jobs"])
+        print(f"{len(result['campaigns'])} finished jobs, {n_miss} missing or failed")
+        report(result)
+        return
+    if args.campaigns:
+        write_campaigns(args, model)
+        return
 
     import warnings
 
@@ -216,9 +319,7 @@ def main(argv=None) -> None:
 
     result = summarise(records, vars(args))
     write_result(result, Path(args.out))
-    for name, c in result["coverage"].items():
-        print(f"{name}: {c['covered']}/{c['of']} = {c['fraction']:.2f} of the 90 % intervals "
-              f"cover the truth (95 % band {c['band95'][0]:.2f}–{c['band95'][1]:.2f})")
+    report(result)
 
 
 if __name__ == "__main__":

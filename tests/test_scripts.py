@@ -46,6 +46,8 @@ SLOW = [
                                    "--draws", "5"], None),
     ("inference/lab_process.py", ["--n", "1", "--warmup", "5", "--draws", "5", "--chains", "2",
                                   "--out", "{out}/lab"], "lab/lab_coverage.json"),
+    ("inference/lab_process.py", ["--n", "2", "--campaigns", "{out}/labc", "--clock-nodes",
+                                  "1"], "labc/c1/truth.json"),
 ]
 
 
