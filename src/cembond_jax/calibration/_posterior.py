@@ -24,6 +24,9 @@ from .._params import Params
 from ._model import DEFAULT_N_NODES, SURFACE_SITES
 
 REQUIRED = ("i_T", "D_mm2_per_h", "k")  # and the surface site of SURFACE_SITES
+NOISE_SITES = ("sigma_Ic", "sigma_log", "clock_sd", "outlier_frac")
+"""The measurement model's sites (eqs. L1–L5), read into :attr:`Posterior.noise` when
+present (``sigma_Ic`` per series)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +66,9 @@ class Posterior:
         weights: normalised draw weights (n,) when several modes were found, else ``None``.
         settings: :class:`RunSettings`.
         attrs: the raw attrs of the posterior group (then of the file).
+        noise: draws of the measurement model's sites present in the file
+            (:data:`NOISE_SITES`: ``sigma_Ic`` (n, S), the others (n,)); empty for files
+            without them.
     """
 
     params: Params
@@ -71,6 +77,7 @@ class Posterior:
     settings: RunSettings
     attrs: dict
     h: np.ndarray | None = None
+    noise: dict = dataclasses.field(default_factory=dict)
 
     # views used by the prediction code
     i_T = property(lambda self: self.params.i_T)
@@ -106,6 +113,7 @@ class Posterior:
             sigma_L=None if self.sigma_L is None else self.sigma_L[idx],
             weights=w,
             h=None if self.h is None else self.h[idx],
+            noise={k: v[idx] for k, v in self.noise.items()},
         )
 
     def resampled(self) -> Posterior:
@@ -182,14 +190,14 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
             raise UserError(f"{source}: variable {name} has non-finite draws")
         return x
 
-    x = {v: flat(v) for v in required + ("sigma_L_kPa",) if v in post.data_vars}
+    x = {v: flat(v) for v in required + ("sigma_L_kPa",) + NOISE_SITES if v in post.data_vars}
     if x["i_T"].size == 0:
         raise UserError(f"{source}: posterior has no draws")
     for v in ("i_T", "k", "sigma_L_kPa"):
         if v in x and x[v].ndim != 1:
             raise UserError(f"{source}: variable {v} must not be per series")
-    for v in ("D_mm2_per_h", site):
-        if x[v].ndim == 1:  # a one-series file without the series dim
+    for v in ("D_mm2_per_h", site, "sigma_Ic"):
+        if v in x and x[v].ndim == 1:  # a one-series file without the series dim
             x[v] = x[v][:, None]
     from ._arviz import draw_weights
 
@@ -215,7 +223,9 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
         surface=surface,
     )
     params = Params(i_T=x["i_T"], D=x["D_mm2_per_h"], t_T=x.get("t_T_h"), k=x["k"], R=R_mm)
-    return Posterior(params, x.get("sigma_L_kPa"), w, settings, attrs, h=x.get("h_mm_per_h"))
+    noise = {v: x[v] for v in NOISE_SITES if v in x}
+    return Posterior(params, x.get("sigma_L_kPa"), w, settings, attrs, h=x.get("h_mm_per_h"),
+                     noise=noise)
 
 
 def read_posterior(path: str | os.PathLike) -> Posterior:

@@ -2,7 +2,8 @@
 
 Conditions → kinetics (:class:`DryingMap`, eqs. D1–D7), piecewise schedules solved with
 diffrax or the exact piecewise propagator, objectives over fixed posterior draws (min-time,
-max-strength, uniform), an optax optimiser and a brute-force grid for checks.
+max-strength, uniform), an optax optimiser and a brute-force grid for checks; the expected
+information gain of the next experiment (drying times of new samples, eqs. E1–E9).
 
 Names load on first use, so that ``cembond --help`` (which registers ``design._cli``) does
 not start JAX.
@@ -24,6 +25,19 @@ _API = {
     "OBJECTIVES": "._objectives",
     "DesignProblem": "._objectives",
     "soft_quantile": "._objectives",
+    "Experiment": "._eig",
+    "EigModel": "._eig",
+    "eig_model": "._eig",
+    "crossing_target": "._eig",
+    "target_matrix": "._eig",
+    "gaussian_fisher": "._eig",
+    "laplace_gain": "._eig",
+    "nested_mc": "._eig",
+    "reweighted_gain": "._eig",
+    "optimize_experiment": "._eig",
+    "uniform_experiment": "._eig",
+    "rank_experiments": "._eig",
+    "gain_curve": "._eig",
     "DesignResult": "._optimize",
     "grid_search": "._optimize",
     "optimize_design": "._optimize",
@@ -48,6 +62,19 @@ if TYPE_CHECKING:
     from ._conditions import DEFAULT_BOUNDS as DEFAULT_BOUNDS
     from ._conditions import VARIABLES as VARIABLES
     from ._conditions import DesignSpace as DesignSpace
+    from ._eig import EigModel as EigModel
+    from ._eig import Experiment as Experiment
+    from ._eig import crossing_target as crossing_target
+    from ._eig import eig_model as eig_model
+    from ._eig import gain_curve as gain_curve
+    from ._eig import gaussian_fisher as gaussian_fisher
+    from ._eig import laplace_gain as laplace_gain
+    from ._eig import nested_mc as nested_mc
+    from ._eig import optimize_experiment as optimize_experiment
+    from ._eig import rank_experiments as rank_experiments
+    from ._eig import reweighted_gain as reweighted_gain
+    from ._eig import target_matrix as target_matrix
+    from ._eig import uniform_experiment as uniform_experiment
     from ._objectives import OBJECTIVES as OBJECTIVES
     from ._objectives import DesignProblem as DesignProblem
     from ._objectives import soft_quantile as soft_quantile

@@ -13,7 +13,7 @@ from .._errors import UserError
 def design_cmd(
     posterior: str = typer.Option(..., "--posterior", help="Calibration's posterior.nc."),
     objective: str = typer.Option(
-        "min-time", "--objective", help="min-time | max-strength | uniform"
+        "min-time", "--objective", help="min-time | max-strength | uniform | next-experiment"
     ),
     target_ratio: float = typer.Option(
         None, "--target-ratio", help="Target strength ratio sigma/sigma_L (> 1)."
@@ -47,7 +47,8 @@ def design_cmd(
     series: str = typer.Option(None, "--series", help="Posterior series (default: the first)."),
     draws: int = typer.Option(64, "--draws", help="Posterior draws in the expectations."),
     seed: int = typer.Option(0, "--seed", help="Seed choosing the draws."),
-    iters: int = typer.Option(400, "--iters", help="Optimiser step budget."),
+    iters: int = typer.Option(None, "--iters", help="Optimiser step budget (400; "
+                              "next-experiment: 150)."),
     lr: float = typer.Option(0.1, "--lr", help="Adam step on the unconstrained variables."),
     d_law: str = typer.Option("vapour", "--d-law", help="D vs conditions: vapour | drive | fixed"),
     sensitivity: float = typer.Option(
@@ -62,6 +63,17 @@ def design_cmd(
     figure: str = typer.Option(
         None, "--figure", help="Figure path (default: --out with .png; 'none' to skip)."
     ),
+    budget: int = typer.Option(None, "--budget", help="next-experiment: strength samples "
+                               "(each with its measured I_c) of the next experiment."),
+    ic_budget: int = typer.Option(0, "--ic-budget", help="next-experiment: extra samples "
+                                  "that are only weighed (I_c)."),
+    target: str = typer.Option("params", "--target", help="next-experiment: params | design "
+                               "| a list such as 'i_T,k' (of i_T,D,t_T,k,sigma_L)."),
+    times: str = typer.Option(None, "--times", help="next-experiment: a candidate of your own "
+                              "to rank with the others: strength times, e.g. '2,6,12' (h)."),
+    starts: int = typer.Option(4, "--starts", help="next-experiment: optimiser starts."),
+    mc_draws: int = typer.Option(256, "--mc-draws", help="next-experiment: posterior draws "
+                                 "of the Monte Carlo estimator (outer = inner)."),
 ) -> None:
     """Optimise drying conditions for a strength target under the calibration's posterior.
 
@@ -76,6 +88,8 @@ def design_cmd(
 
     if not (math.isfinite(lr) and lr > 0):
         raise UserError(f"--lr must be a number > 0, got {lr}")
+    if iters is None:
+        iters = 150 if objective == "next-experiment" else 400
     if iters < 1:
         raise UserError(f"--iters must be >= 1, got {iters}")
     check_limit("iters", iters, "--iters")
@@ -86,12 +100,22 @@ def design_cmd(
         raise UserError(f"--prob must be in (0, 1), got {prob}")
     if seed < 0:
         raise UserError(f"--seed must be >= 0, got {seed}")
+    if n_nodes is not None:
+        check_n_nodes(n_nodes)
     for name, v in (("--target-ratio", target_ratio), ("--target-kpa", target_kpa),
                     ("--sensitivity", sensitivity)):
         if v is not None and not math.isfinite(v):
             raise UserError(f"{name} must be a finite number, got {v}")
-    if n_nodes is not None:
-        check_n_nodes(n_nodes)
+    if objective == "next-experiment":
+        from ._cli_next import next_experiment
+
+        return next_experiment(
+            posterior=posterior, budget=budget, ic_budget=ic_budget, target=target,
+            times=times, bounds=bounds, fix=fix, target_ratio=target_ratio,
+            target_kpa=target_kpa, prob=prob, series=series, draws=draws, mc_draws=mc_draws,
+            seed=seed, iters=iters, lr=lr, starts=starts,
+            n_nodes=n_nodes, out=out, overwrite=overwrite, figure=figure)
+
     plan = OutputPlan("design", overwrite=overwrite, inputs=[posterior])
     out_p = plan.file(out, "--out", suffixes=(".json",))
     fig_arg = figure if figure is not None else os.path.splitext(out)[0] + ".png"

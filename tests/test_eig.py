@@ -1,0 +1,191 @@
+"""Expected information gain of the next experiment (design/_eig.py, docs/design.md §9).
+
+The estimators are checked against closed forms of a linear-Gaussian model (Laplace: exact;
+nested MC and the reweighted gain: within their reported Monte Carlo error); the criterion's
+gradient with respect to the measurement times against central finite differences on the
+calibration's forward model; the CLI's bad inputs give one error line and exit 2.
+"""
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal, norm
+
+from cembond_jax._jax import jax, jnp
+from cembond_jax.calibration import posterior_from_idata
+from cembond_jax.cli import main
+from cembond_jax.design import (
+    eig_model,
+    gaussian_fisher,
+    laplace_gain,
+    nested_mc,
+    reweighted_gain,
+)
+
+
+def _spd(rng, d, scale=1.0):
+    A = rng.normal(size=(d, d))
+    return scale * (A @ A.T / d + 0.5 * np.eye(d))
+
+
+# --- Laplace/Fisher (eqs. E2-E4) against the linear-Gaussian closed form --------------------
+def test_laplace_is_exact_for_a_linear_gaussian_model():
+    rng = np.random.default_rng(0)
+    d, J, q = 4, 3, 2
+    C0 = _spd(rng, d)
+    A = rng.normal(size=(J, q, d))
+    S = np.stack([_spd(rng, q, 0.3) for _ in range(J)])
+    moments = lambda th: (jnp.einsum("jqd,d->jq", A, th), jnp.asarray(S))  # noqa: E731
+    F = gaussian_fisher(moments, jnp.asarray(rng.normal(size=d)))
+    # data-space form of the mutual information: ½ ln det(A C0 Aᵀ + Σ) − ½ ln det Σ
+    Ab = A.reshape(J * q, d)
+    Sb = np.zeros((J * q, J * q))
+    for j in range(J):
+        Sb[j * q:(j + 1) * q, j * q:(j + 1) * q] = S[j]
+    Sy = Ab @ C0 @ Ab.T + Sb
+    exact = 0.5 * (np.linalg.slogdet(Sy)[1] - np.linalg.slogdet(Sb)[1])
+    assert float(laplace_gain(jnp.asarray(C0), F)) == pytest.approx(exact, rel=1e-11)
+    # a linear functional g·θ and a subset: the Kalman posterior covariance
+    C1 = C0 - C0 @ Ab.T @ np.linalg.solve(Sy, Ab @ C0)
+    g = rng.normal(size=(1, d))
+    want = 0.5 * np.log((g @ C0 @ g.T)[0, 0] / (g @ C1 @ g.T)[0, 0])
+    assert float(laplace_gain(jnp.asarray(C0), F, jnp.asarray(g))) == pytest.approx(want,
+                                                                                   rel=1e-10)
+    sub = np.eye(d)[[0, 3]]
+    want = 0.5 * (np.linalg.slogdet(sub @ C0 @ sub.T)[1] - np.linalg.slogdet(sub @ C1 @ sub.T)[1])
+    assert float(laplace_gain(jnp.asarray(C0), F, jnp.asarray(sub))) == pytest.approx(want,
+                                                                                     rel=1e-10)
+
+
+def test_fisher_covariance_term():
+    """y ~ N(0, e^θ): the Fisher information of the log-variance is ½ (eq. E2, the trace)."""
+    moments = lambda th: (jnp.zeros((1, 1)), jnp.exp(th)[None, None, :1])  # noqa: E731
+    assert float(gaussian_fisher(moments, jnp.array([0.7]))[0, 0]) == pytest.approx(0.5,
+                                                                                   rel=1e-12)
+
+
+# --- Monte Carlo estimators (eqs. E5-E7) against the closed form, within their error --------
+def test_nested_mc_matches_closed_form_within_its_error():
+    rng = np.random.default_rng(3)
+    d, n, s = 2, 1500, 0.6
+    C0 = _spd(rng, d)
+    A = rng.normal(size=(2, d))
+    Sig = s**2 * np.eye(2)
+    th = rng.multivariate_normal(np.zeros(d), C0, size=n)
+    y = th @ A.T + s * rng.normal(size=(n, 2))
+    mean = th @ A.T  # (m, 2)
+    L = norm.logpdf(y[:, None, :], mean[None, :, :], s).sum(-1)  # L[n, m]
+    exact = 0.5 * (np.linalg.slogdet(A @ C0 @ A.T + Sig)[1] - np.linalg.slogdet(Sig)[1])
+    r = {k: float(v) for k, v in nested_mc(jnp.asarray(L)).items()}
+    assert abs(r["nmc"] - exact) < 3 * r["nmc_se"]
+    assert r["pce"] < exact + 3 * r["pce_se"] and r["pce"] <= r["nmc"]
+    # the reweighted gain of θ₁ (eq. E7) against the Gaussian posterior variance
+    C1 = C0 - C0 @ A.T @ np.linalg.solve(A @ C0 @ A.T + Sig, A @ C0)
+    want = 0.5 * np.log(C0[0, 0] / C1[0, 0])
+    rw = {k: float(v) for k, v in reweighted_gain(jnp.asarray(L), jnp.asarray(th[:, :1])).items()}
+    assert abs(rw["gain"] - want) < 3 * rw["gain_se"] + 0.02
+    assert rw["sd_ratio"] == pytest.approx(np.sqrt(C1[0, 0] / C0[0, 0]), rel=0.05)
+    # the brute-force form: the same estimator, fresh inner draws per outer sample
+    m = 400
+    inner = rng.multivariate_normal(np.zeros(d), C0, size=(200, m))
+    lp = multivariate_normal(np.zeros(2), Sig)
+    t = [lp.logpdf(y[i] - mean[i]) - (np.log(np.mean(np.exp(
+        norm.logpdf(y[i], inner[i] @ A.T, s).sum(-1))))) for i in range(200)]
+    assert abs(np.mean(t) - r["nmc"]) < 3 * np.hypot(np.std(t) / np.sqrt(200), r["nmc_se"])
+
+
+# --- the calibration's forward model: gradient in the times ---------------------------------
+def _idata(n_chain=2, n_draw=24, seed=1):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        import arviz as az
+    rng = np.random.default_rng(seed)
+    sh = (n_chain, n_draw)
+    post = {"i_T": rng.uniform(0.85, 0.92, sh), "k": rng.uniform(25.0, 40.0, sh),
+            "D_mm2_per_h": rng.lognormal(np.log(17.0), 0.15, sh + (1,)),
+            "t_T_h": rng.lognormal(np.log(9.0), 0.1, sh + (1,)),
+            "sigma_L_kPa": rng.uniform(0.8, 1.2, sh),
+            "sigma_Ic": np.full(sh + (1,), 0.01), "sigma_log": np.full(sh, 0.15),
+            "clock_sd": np.full(sh, 0.05), "outlier_frac": np.full(sh, 0.05)}
+    dims = {v: ["series"] for v in ("D_mm2_per_h", "t_T_h", "sigma_Ic")}
+    return az.from_dict(posterior=post, coords={"series": ["s1"]}, dims=dims,
+                        attrs={"R_mm": 12.5, "T_C": 20.0, "RH": 0.43, "clock_nodes": 3,
+                               "n_nodes": 8, "synthetic": 1})
+
+
+@pytest.fixture(scope="module")
+def model():
+    return eig_model(posterior_from_idata(_idata()), n_draws=4, seed=0)
+
+
+def test_model_reads_the_measurement_model(model):
+    assert model.names == ("i_T", "D", "t_T", "k", "sigma_L")
+    assert model.s_I == pytest.approx(0.01) and model.s_y == pytest.approx(0.15)
+    assert model.pi == pytest.approx(0.05) and model.tau == pytest.approx(0.05)
+    assert model.nodes.shape == (3,) and model.n_nodes == 8
+
+
+def test_gradient_in_times_matches_finite_differences(model):
+    def gain(t):
+        return model.laplace(t[:2], t[2:], None)
+
+    vg = jax.jit(jax.value_and_grad(gain))  # one compilation for the gradient and the FDs
+    t = jnp.array([2.0, 12.0, 5.0])  # a record before and after onset, a weighing
+    g = np.asarray(vg(t)[1])
+    fd = []
+    for i in range(t.size):
+        h = 1e-4 * float(t[i])
+        e = jnp.zeros(t.size).at[i].set(h)
+        fd.append((float(vg(t + e)[0]) - float(vg(t - e)[0])) / (2 * h))
+    assert np.all(np.abs(g) > 1e-6)
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-7)
+
+
+# --- CLI -------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def post_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("post") / "posterior.nc"
+    _idata().to_netcdf(str(path))
+    return path
+
+
+@pytest.mark.parametrize(
+    "args, msg",
+    [
+        (["--budget", "0"], "--budget must be >= 1"),
+        (["--budget", "-2"], "--budget must be >= 1"),
+        ([], "needs --budget"),
+        (["--budget", "2", "--times", "3,100"], "drying time 100 h is outside the model's range"),
+        (["--budget", "2", "--bounds", "time=0.01:24"], "outside the model's range 0.1-72 h"),
+        (["--budget", "2", "--times", "3"], "1 times for a --budget of 2"),
+        (["--budget", "2", "--target", "design"], "needs a strength target"),
+        (["--budget", "2", "--ic-budget", "-1"], "--ic-budget must be >= 0"),
+    ],
+)
+def test_cli_errors(post_path, tmp_path, capsys, args, msg):
+    out = tmp_path / "next.json"
+    rc = main(["design", "--objective", "next-experiment", "--posterior", str(post_path),
+               "--out", str(out), *args])
+    err = capsys.readouterr().err
+    assert rc == 2 and msg in err and err.startswith("error: ") and err.count("\n") == 1
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_cli_round_trip(post_path, tmp_path, capsys):
+    out = tmp_path / "n" / "next.json"
+    rc = main(["design", "--objective", "next-experiment", "--posterior", str(post_path),
+               "--budget", "2", "--ic-budget", "1", "--draws", "4", "--mc-draws", "16",
+               "--iters", "3", "--starts", "2", "--n-nodes", "8", "--times", "2,8",
+               "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    res = json.loads(out.read_text())
+    assert (out.parent / "next.png").stat().st_size > 1000
+    c = res["candidates"]
+    assert [r["rank"] for r in c] == list(range(1, len(c) + 1))
+    assert [r["mc_gain"] for r in c] == sorted((r["mc_gain"] for r in c), reverse=True)
+    assert {"uniform", "given (--times)"} <= {r["label"] for r in c}
+    assert all(r["mc_se"] > 0 and len(r["t_strength_h"]) == 2 for r in c)
+    assert "expected gain" in capsys.readouterr().out
