@@ -30,7 +30,7 @@ def _spd(rng, d, scale=1.0):
     return scale * (A @ A.T / d + 0.5 * np.eye(d))
 
 
-# --- Laplace/Fisher (eqs. E2-E4) against the linear-Gaussian closed form --------------------
+# --- Laplace/Fisher (eqs. X2-X4) against the linear-Gaussian closed form --------------------
 def test_laplace_is_exact_for_a_linear_gaussian_model():
     rng = np.random.default_rng(0)
     d, J, q = 4, 3, 2
@@ -60,13 +60,13 @@ def test_laplace_is_exact_for_a_linear_gaussian_model():
 
 
 def test_fisher_covariance_term():
-    """y ~ N(0, e^θ): the Fisher information of the log-variance is ½ (eq. E2, the trace)."""
+    """y ~ N(0, e^θ): the Fisher information of the log-variance is ½ (eq. X2, the trace)."""
     moments = lambda th: (jnp.zeros((1, 1)), jnp.exp(th)[None, None, :1])  # noqa: E731
     assert float(gaussian_fisher(moments, jnp.array([0.7]))[0, 0]) == pytest.approx(0.5,
                                                                                    rel=1e-12)
 
 
-# --- Monte Carlo estimators (eqs. E5-E7) against the closed form, within their error --------
+# --- Monte Carlo estimators (eqs. X5-X7) against the closed form, within their error --------
 def test_nested_mc_matches_closed_form_within_its_error():
     rng = np.random.default_rng(3)
     d, n, s = 2, 1500, 0.6
@@ -81,7 +81,7 @@ def test_nested_mc_matches_closed_form_within_its_error():
     r = {k: float(v) for k, v in nested_mc(jnp.asarray(L)).items()}
     assert abs(r["nmc"] - exact) < 3 * r["nmc_se"]
     assert r["pce"] < exact + 3 * r["pce_se"] and r["pce"] <= r["nmc"]
-    # the reweighted gain of θ₁ (eq. E7) against the Gaussian posterior variance
+    # the reweighted gain of θ₁ (eq. X7) against the Gaussian posterior variance
     C1 = C0 - C0 @ A.T @ np.linalg.solve(A @ C0 @ A.T + Sig, A @ C0)
     want = 0.5 * np.log(C0[0, 0] / C1[0, 0])
     rw = {k: float(v) for k, v in reweighted_gain(jnp.asarray(L), jnp.asarray(th[:, :1])).items()}

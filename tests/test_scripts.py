@@ -44,6 +44,9 @@ SLOW = [
      "mj.json"),
     ("benchmarks/bench_batch.py", ["--jobs", "2", "--", "--chains", "1", "--warmup", "5",
                                    "--draws", "5"], None),
+    ("inference/next_experiment.py", ["--reps", "1", "--budget", "2", "--mc-draws", "16",
+                                      "--iters", "2", "--out", "{out}/nx", *NUTS_TINY],
+     "nx/next_experiment.json"),
     ("inference/lab_process.py", ["--n", "1", "--warmup", "5", "--draws", "5", "--chains", "2",
                                   "--out", "{out}/lab"], "lab/lab_coverage.json"),
 ]

@@ -1,4 +1,4 @@
-"""Expected information gain (EIG) of the next experiment (docs/design.md §9, eqs. E1–E8).
+"""Expected information gain (EIG) of the next experiment (docs/design.md §9, eqs. X1–X8).
 
 An experiment ``ξ`` is a set of drying times in the calibration's condition for one series:
 ``t_record`` for strength samples (each record is the sample's measured I_c and strength,
@@ -8,10 +8,10 @@ i_T, ln D, ln t_T, ln k[, ln σ_L])`` or the design objective's crossing time ``
 (eq. O3) — averaged over the calibration's posterior, which is the prior of the next
 experiment. Two estimators:
 
-* :func:`laplace_gain` (eqs. E2–E4): the Fisher information of the Gaussian moment form of
+* :func:`laplace_gain` (eqs. X2–X4): the Fisher information of the Gaussian moment form of
   the measurement model at each posterior draw, added to the posterior precision; fast,
   smooth in the times, used by :func:`optimize_experiment`;
-* :func:`nested_mc` (eqs. E5–E6) and :func:`reweighted_gain` (eq. E7): Monte Carlo with the
+* :func:`nested_mc` (eqs. X5–X6) and :func:`reweighted_gain` (eq. X7): Monte Carlo with the
   calibration's exact likelihood (:class:`~cembond_jax.calibration._likelihood.SampleRecords`,
   clocks, censoring at 1, outlier mixture), with a reported Monte Carlo error; used to rank
   the candidates.
@@ -35,7 +35,7 @@ from .._jax import jax, jnp
 from ._conditions import DEFAULT_BOUNDS
 
 PARAM_NAMES = ("i_T", "D", "t_T", "k", "sigma_L")
-"""The target block of one series, in the unconstrained coordinates of eq. E1."""
+"""The target block of one series, in the unconstrained coordinates of eq. X1."""
 TIME_RANGE = DEFAULT_BOUNDS["time"]
 """Drying times an experiment may ask for (h): the design's time bounds (eq. O1)."""
 DEFAULT_TIMES = (0.25, 24.0)
@@ -46,7 +46,7 @@ DEFAULT_TIMES = (0.25, 24.0)
 # --------------------------------------------------------------------------- estimators
 def gaussian_fisher(moments, theta):
     """Fisher information of independent Gaussian observations ``y_j ~ N(m_j(θ), Σ_j(θ))``
-    (eq. E2): ``F_ab = Σ_j ∂_a m_jᵀ Σ_j⁻¹ ∂_b m_j + ½ tr(Σ_j⁻¹ ∂_a Σ_j Σ_j⁻¹ ∂_b Σ_j)``.
+    (eq. X2): ``F_ab = Σ_j ∂_a m_jᵀ Σ_j⁻¹ ∂_b m_j + ½ tr(Σ_j⁻¹ ∂_a Σ_j Σ_j⁻¹ ∂_b Σ_j)``.
 
     Args:
         moments: ``θ (d,) -> (m (J, q), Σ (J, q, q))``, differentiable.
@@ -72,10 +72,10 @@ def gaussian_fisher(moments, theta):
 
 
 def laplace_gain(C0, F, G=None):
-    """Gain of the Gaussian (Laplace) update ``C1 = (C0⁻¹ + F)⁻¹`` about ``Gθ`` (eqs. E3–E4).
+    """Gain of the Gaussian (Laplace) update ``C1 = (C0⁻¹ + F)⁻¹`` about ``Gθ`` (eqs. X3–X4).
 
-    ``G = None``: all of θ, ``½ ln det(I + C0 F)`` (E3); otherwise ``½ [ln det(G C0 Gᵀ) −
-    ln det(G C1 Gᵀ)]`` (E4), for a subset (rows of the identity) or the linearised design
+    ``G = None``: all of θ, ``½ ln det(I + C0 F)`` (X3); otherwise ``½ [ln det(G C0 Gᵀ) −
+    ln det(G C1 Gᵀ)]`` (X4), for a subset (rows of the identity) or the linearised design
     target (``G = ∇φ(θ)ᵀ``). In nats; exact for a linear-Gaussian model.
 
     Args:
@@ -92,12 +92,12 @@ def laplace_gain(C0, F, G=None):
 
 
 def nested_mc(L):
-    """Nested Monte Carlo EIG from a log-likelihood matrix (eqs. E5–E6).
+    """Nested Monte Carlo EIG from a log-likelihood matrix (eqs. X5–X6).
 
     ``L[n, m] = ln p(y_n | θ_m)`` where ``y_n`` was simulated from ``θ_n`` and the ``θ`` are
-    draws of the prior (here: the posterior). Per outer sample, the NMC term (E5) contrasts
+    draws of the prior (here: the posterior). Per outer sample, the NMC term (X5) contrasts
     ``ln p(y_n|θ_n)`` with the mean likelihood of the other ``M − 1`` draws; the PCE term
-    (E6) includes ``θ_n`` itself. In expectation PCE ≤ EIG ≤ NMC (both biases O(1/M));
+    (X6) includes ``θ_n`` itself. In expectation PCE ≤ EIG ≤ NMC (both biases O(1/M));
     the errors are the outer standard errors ``sd/√M``.
 
     Returns:
@@ -115,7 +115,7 @@ def nested_mc(L):
 
 
 def reweighted_gain(L, phi):
-    """Expected log-variance ratio of a target by reweighting the draws (eq. E7).
+    """Expected log-variance ratio of a target by reweighting the draws (eq. X7).
 
     For outer sample ``n`` the other draws ``m ≠ n``, weighted by ``p(y_n|θ_m)``, are the
     posterior after the experiment; the gain is ``½ [ln det Cov₀(φ) − ln det Cov_n(φ)]``,
@@ -175,8 +175,8 @@ class EigModel(eqx.Module):
     """The measurement model of one series with the draws of its parameter block.
 
     Attributes:
-        theta: draws in the coordinates of eq. E1 (n, d), ``d = len(names)``.
-        C0: their covariance over the whole posterior (d, d): the Gaussian prior of E3.
+        theta: draws in the coordinates of eq. X1 (n, d), ``d = len(names)``.
+        C0: their covariance over the whole posterior (d, d): the Gaussian prior of X3.
         names: the block's parameters (a prefix of :data:`PARAM_NAMES`).
         s_I: sd of one measured I_c (replicate noise and balance floor, eq. L3).
         s_y: sd of ln σ in the load scatter; pi: outlier weight (eq. L4).
@@ -203,7 +203,7 @@ class EigModel(eqx.Module):
         return int(self.theta.shape[0])
 
     def physical(self, th):
-        """θ (…, d) → dict of physical values (eq. E1); ``sigma_L`` is 1 for ratio data."""
+        """θ (…, d) → dict of physical values (eq. X1); ``sigma_L`` is 1 for ratio data."""
         out = {"i_T": jax.nn.sigmoid(th[..., 0])}
         for j, name in enumerate(self.names[1:], 1):
             out[name] = jnp.exp(th[..., j])
@@ -224,9 +224,9 @@ class EigModel(eqx.Module):
         shape = (t.shape[0], self.nodes.shape[0])
         return I[0].reshape(shape), jnp.log(p["sigma_L"] * jnp.maximum(r[0], 1e-12)).reshape(shape)
 
-    # --- the Gaussian moment form (eq. E2) -------------------------------------------
+    # --- the Gaussian moment form (eq. X2) -------------------------------------------
     def moments(self, th, t_record, t_ic):
-        """Means and covariances of the observations of one experiment at θ (eq. E2):
+        """Means and covariances of the observations of one experiment at θ (eq. X2):
         records (I_c, ln σ) as 2-vectors, weighed samples as 1-vectors padded to 2
         (a unit-variance dummy that carries no θ)."""
         w = self.weights
@@ -251,11 +251,11 @@ class EigModel(eqx.Module):
         return jnp.concatenate(parts_m), jnp.concatenate(parts_S)
 
     def fisher(self, th, t_record, t_ic):
-        """Fisher information (d, d) of one experiment at θ (eq. E2)."""
+        """Fisher information (d, d) of one experiment at θ (eq. X2)."""
         return gaussian_fisher(lambda x: self.moments(x, t_record, t_ic), th)
 
     def laplace(self, t_record, t_ic, G=None, n_draws: int | None = None):
-        """Laplace EIG (eqs. E3–E4) averaged over the first ``n_draws`` draws; ``G``: None,
+        """Laplace EIG (eqs. X3–X4) averaged over the first ``n_draws`` draws; ``G``: None,
         a matrix (m, d) or per draw (n, m, d)."""
         th = self.theta if n_draws is None else self.theta[:n_draws]
         F = jax.vmap(lambda x: self.fisher(x, t_record, t_ic))(th)
@@ -295,7 +295,7 @@ class EigModel(eqx.Module):
         return out + jnp.sum(jax.scipy.stats.norm.logpdf(ic, m, jnp.sqrt(v)))
 
     def loglik_matrix(self, key, tr, ti):
-        """``L[n, m] = ln p(y_n | θ_m)`` with ``y_n`` simulated from draw n (eqs. E5–E7) for
+        """``L[n, m] = ln p(y_n | θ_m)`` with ``y_n`` simulated from draw n (eqs. X5–X7) for
         the experiment of record times ``tr`` and weighed-sample times ``ti``."""
         cv = jax.vmap(lambda th: (self.curves(th, tr) if tr.size else _empty(self.nodes),
                                   self.curves(th, ti) if ti.size else _empty(self.nodes)))(
@@ -315,7 +315,7 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
               n_nodes: int | None = None, source: str = "posterior") -> EigModel:
     """The :class:`EigModel` of one series of a calibration :class:`Posterior`.
 
-    The block θ (eq. E1) is that series' ``i_T, D, t_T, k`` (and ``σ_L`` for kPa data); its
+    The block θ (eq. X1) is that series' ``i_T, D, t_T, k`` (and ``σ_L`` for kPa data); its
     ``n_draws`` draws are chosen with ``seed`` (following the mode weights) and ``C0`` is
     its covariance over all draws. The measurement model's sites (``sigma_Ic``,
     ``sigma_log``, ``clock_sd``, ``outlier_frac``) are fixed at their posterior medians.
@@ -365,7 +365,7 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
 
 def crossing_target(model: EigModel, post, *, target_ratio=None, target_kPa=None,
                     conditions: dict | None = None, source: str = "posterior"):
-    """The design target φ(θ) = ln t_c(θ) (eq. E8) at the draws of ``model``: values (n,)
+    """The design target φ(θ) = ln t_c(θ) (eq. X8) at the draws of ``model``: values (n,)
     and gradients (n, d), from the min-time objective's crossing times (eq. O3)."""
     from .._params import Params
     from ._conditions import DesignSpace
@@ -406,7 +406,7 @@ def crossing_target(model: EigModel, post, *, target_ratio=None, target_kPa=None
 
 
 def target_matrix(model: EigModel, target: str, grad_phi=None):
-    """``G`` of eq. E4: ``None`` (all parameters), rows of the identity (a subset such as
+    """``G`` of eq. X4: ``None`` (all parameters), rows of the identity (a subset such as
     ``"i_T,k"``) or per-draw gradients (n, 1, d) for ``"design"``."""
     if target == "design":
         return grad_phi[:, None, :]
@@ -431,9 +431,9 @@ def optimize_experiment(model: EigModel, n_record: int, n_ic: int = 0, *, G=None
                         bounds=DEFAULT_TIMES, starts: int = 4, iters: int = 150,
                         lr: float = 0.1, n_draws: int = 64, seed: int = 0,
                         progress: bool | None = None) -> list[dict]:
-    """Maximise the Laplace EIG (eqs. E3–E4) over the times of ``n_record`` strength
+    """Maximise the Laplace EIG (eqs. X3–X4) over the times of ``n_record`` strength
     samples and ``n_ic`` weighed samples, by Adam (optax) through the differentiable
-    forward model from ``starts`` random starts (eq. E9).
+    forward model from ``starts`` random starts (eq. X9).
 
     Returns:
         one dict per start: ``experiment`` (:class:`Experiment`), ``laplace`` (nats),
@@ -494,17 +494,18 @@ def _adam_step(opt, g, state, u):
 def uniform_experiment(n_record: int, n_ic: int = 0, bounds=DEFAULT_TIMES) -> Experiment:
     """The comparison design: times evenly spaced over ``bounds`` (cell mid-points)."""
     def even(n):
-        return tuple(bounds[0] + (bounds[1] - bounds[0]) * (np.arange(n) + 0.5) / n)
+        return tuple(float(bounds[0] + (bounds[1] - bounds[0]) * (j + 0.5) / n)
+                     for j in range(n))
 
     return Experiment(even(n_record), even(n_ic))
 
 
 def score(model: EigModel, exp: Experiment, *, G=None, phi=None, n_screen: int = 64,
           seed: int = 0) -> dict:
-    """Laplace gain (E3/E4) and the Monte Carlo estimates (E5–E7) of one experiment.
+    """Laplace gain (X3/X4) and the Monte Carlo estimates (X5–X7) of one experiment.
 
-    ``mc_gain`` is NMC (E5) for the whole block (``G is None``) and the reweighted gain
-    (E7) of the target otherwise (``phi``: target values per draw, or ``None`` for a subset
+    ``mc_gain`` is NMC (X5) for the whole block (``G is None``) and the reweighted gain
+    (X7) of the target otherwise (``phi``: target values per draw, or ``None`` for a subset
     given by ``G``).
     """
     tr, ti = jnp.asarray(exp.t_record, float), jnp.asarray(exp.t_ic, float)
@@ -532,7 +533,7 @@ def rank_experiments(model: EigModel, candidates: list[tuple[str, Experiment]], 
                      phi=None, n_screen: int = 64, seed: int = 0,
                      progress: bool | None = None) -> list[dict]:
     """Score candidates (common random numbers: one seed for all) and rank them by the Monte
-    Carlo gain (eqs. E5/E7), best first."""
+    Carlo gain (eqs. X5/X7), best first."""
     show = sys.stderr.isatty() if progress is None else progress
     rows = []
     t0 = time.perf_counter()
@@ -551,7 +552,7 @@ def rank_experiments(model: EigModel, candidates: list[tuple[str, Experiment]], 
 
 
 def gain_curve(model: EigModel, t, *, G=None, n_screen: int = 64) -> dict:
-    """Laplace gain (E3/E4) of one added sample at each time ``t``: strength record and
+    """Laplace gain (X3/X4) of one added sample at each time ``t``: strength record and
     weighed sample (for the figure)."""
     Gs = None if G is None else (G if G.ndim == 2 else G[:n_screen])
     z = jnp.zeros(0)
