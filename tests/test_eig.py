@@ -174,12 +174,13 @@ def test_cli_errors(post_path, tmp_path, capsys, args, msg):
 
 
 @pytest.mark.slow
-def test_cli_round_trip(post_path, tmp_path, capsys):
+@pytest.mark.parametrize("target", [["params"], ["i_T,k"], ["design", "--target-ratio", "10"]])
+def test_cli_round_trip(post_path, tmp_path, capsys, target):
     out = tmp_path / "n" / "next.json"
     rc = main(["design", "--objective", "next-experiment", "--posterior", str(post_path),
                "--budget", "2", "--ic-budget", "1", "--draws", "4", "--mc-draws", "16",
                "--iters", "3", "--starts", "2", "--n-nodes", "8", "--times", "2,8",
-               "--out", str(out)])
+               "--out", str(out), "--target", *target])
     assert rc == 0, capsys.readouterr().err
     res = json.loads(out.read_text())
     assert (out.parent / "next.png").stat().st_size > 1000
@@ -188,4 +189,5 @@ def test_cli_round_trip(post_path, tmp_path, capsys):
     assert [r["mc_gain"] for r in c] == sorted((r["mc_gain"] for r in c), reverse=True)
     assert {"uniform", "given (--times)"} <= {r["label"] for r in c}
     assert all(r["mc_se"] > 0 and len(r["t_strength_h"]) == 2 for r in c)
+    assert all(("sd_ratio" in r) == (target[0] != "params") for r in c)
     assert "expected gain" in capsys.readouterr().out
