@@ -191,3 +191,10 @@ def test_cli_round_trip(post_path, tmp_path, capsys, target):
     assert all(r["mc_se"] > 0 and len(r["t_strength_h"]) == 2 for r in c)
     assert all(("sd_ratio" in r) == (target[0] != "params") for r in c)
     assert "expected gain" in capsys.readouterr().out
+
+
+def test_too_few_draws_for_the_covariance_are_refused():
+    from cembond_jax import UserError
+
+    with pytest.raises(UserError, match="5 posterior draws do not determine the covariance"):
+        eig_model(posterior_from_idata(_idata(n_chain=1, n_draw=5)))

@@ -337,6 +337,10 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
     th_all = np.stack(cols, axis=-1)
     w = post.weights
     C0 = np.cov(th_all.T, aweights=w)
+    if post.n <= 2 * len(names) or np.any(np.linalg.eigvalsh(C0) <= 1e-12 * np.trace(C0)):
+        raise UserError(f"{source}: {post.n} posterior draws do not determine the covariance "
+                        f"of the {len(names)} parameters {', '.join(names)}; calibrate with "
+                        "more draws")
     rng = np.random.default_rng(seed)
     idx = rng.choice(post.n, size=n_draws, replace=n_draws > post.n, p=w)
     nz, attrs = post.noise, post.attrs
