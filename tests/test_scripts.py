@@ -44,8 +44,14 @@ SLOW = [
      "mj.json"),
     ("benchmarks/bench_batch.py", ["--jobs", "2", "--", "--chains", "1", "--warmup", "5",
                                    "--draws", "5"], None),
+    ("inference/next_experiment.py", ["--reps", "1", "--budget", "2", "--mc-draws", "16",
+                                      "--iters", "2", "--out", "{out}/nx", "--warmup", "30",
+                                      "--draws", "30", "--chains", "1"],
+     "nx/next_experiment.json"),
     ("inference/lab_process.py", ["--n", "1", "--warmup", "5", "--draws", "5", "--chains", "2",
                                   "--out", "{out}/lab"], "lab/lab_coverage.json"),
+    ("inference/lab_process.py", ["--n", "2", "--campaigns", "{out}/labc", "--clock-nodes",
+                                  "1"], "labc/c1/truth.json"),
 ]
 
 

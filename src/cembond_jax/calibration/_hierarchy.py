@@ -290,7 +290,9 @@ def new_series_posterior(post, conditions: list[dict], *, seed: int = 0):
         coef, jnp.asarray(z["z_D"]), jnp.asarray(z["z_tT"]))
     settings = dataclasses.replace(post.settings, series=cond.series, R_mm=float(R_mm))
     params = Params(i_T=post.i_T, D=np.asarray(D), t_T=np.asarray(t_T), k=post.k, R=R_mm)
-    return dataclasses.replace(post, params=params, settings=settings, h=None)
+    # the per-series noise sites (sigma_Ic) belong to the calibrated series, not these
+    noise = {k: v for k, v in post.noise.items() if np.ndim(v) == 1}
+    return dataclasses.replace(post, params=params, settings=settings, h=None, noise=noise)
 
 
 def outside_calibrated(post, c: dict) -> list[str]:
