@@ -162,6 +162,11 @@ def post_path(tmp_path_factory):
         (["--budget", "2", "--times", "3"], "1 times for a --budget of 2"),
         (["--budget", "2", "--target", "design"], "needs a strength target"),
         (["--budget", "2", "--ic-budget", "-1"], "--ic-budget must be >= 0"),
+        (["--budget", "2", "--condition", "T_C=30"], "needs a posterior of the conditions "
+                                                     "hierarchy"),
+        (["--budget", "2", "--condition", "T_C=30", "--oven-runs", "2"],
+         "more than the 1 candidate"),
+        (["--budget", "2", "--oven-runs", "0"], "--oven-runs must be >= 1"),
     ],
 )
 def test_cli_errors(post_path, tmp_path, capsys, args, msg):
@@ -171,6 +176,15 @@ def test_cli_errors(post_path, tmp_path, capsys, args, msg):
     err = capsys.readouterr().err
     assert rc == 2 and msg in err and err.startswith("error: ") and err.count("\n") == 1
     assert not out.exists()
+
+
+def test_condition_with_another_objective_is_refused(post_path, tmp_path, capsys):
+    out = tmp_path / "d.json"
+    rc = main(["design", "--objective", "min-time", "--posterior", str(post_path),
+               "--target-ratio", "10", "--out", str(out), "--condition", "T_C=30"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--condition is for --objective next-experiment" in err
+    assert err.count("\n") == 1 and not out.exists()
 
 
 @pytest.mark.slow
@@ -198,3 +212,42 @@ def test_too_few_draws_for_the_covariance_are_refused():
 
     with pytest.raises(UserError, match="5 posterior draws do not determine the covariance"):
         eig_model(posterior_from_idata(_idata(n_chain=1, n_draw=5)))
+
+
+# --- a new drying condition (conditions hierarchy, §9.7) ------------------------------------
+def _hierarchical(sd: float, n_chain=2, n_draw=24, seed=3):
+    """The posterior of ``_idata`` as if calibrated under the conditions hierarchy (one
+    calibrated series at 20 °C / 43 %, glass beads), with series spread ``sd``."""
+    import dataclasses
+
+    post = posterior_from_idata(_idata(n_chain, n_draw))
+    rng = np.random.default_rng(seed)
+    n = post.n
+    draws = {"D0_mm2_per_h": rng.lognormal(np.log(17.0), 0.1, (n, 1)),
+             "t_T0_h": rng.lognormal(np.log(9.0), 0.05, (n, 1)),
+             "gamma": rng.uniform(0.8, 1.0, n), "water_exp": rng.uniform(0.9, 1.1, n),
+             "sd_log_D": np.full(n, sd), "sd_log_tT": np.full(n, sd)}
+    ref = {"T_C": 20.0, "RH": 0.43, "flow": 1.0, "w_L": 0.05, "R_mm": 12.5}
+    hier = {"materials": ["glass beads"], "reference": ref, "d_law": "vapour_pressure",
+            "series": {"s1": {**ref, "material": "glass beads"}}, "draws": draws}
+    return dataclasses.replace(post, hierarchy=hier)
+
+
+def test_a_new_condition_borrows_the_noise_and_carries_the_between_series_spread():
+    from cembond_jax.design._cli_next import _new_conditions
+
+    cond = "T_C=30,RH=0.3,w_L=0.05"
+    gains, var_lnD = [], []
+    for sd in (0.0, 0.3):
+        post = _hierarchical(sd)
+        ((c, (post_c, label, nearest)),) = _new_conditions(post, [cond]).items()
+        assert nearest == "s1" and label.startswith("new T_C=30 RH=0.3")
+        assert any(o.startswith("T_C=30") for o in c.outside)  # 30 °C was never dried
+        model = eig_model(post_c, series=label, n_draws=16, noise_from=(post, nearest))
+        assert model.s_I == pytest.approx(0.01) and model.tau == pytest.approx(0.05)
+        var_lnD.append(float(model.C0[1, 1]))
+        gains.append(float(model.laplace(jnp.array([3.0, 9.0, 15.0]), jnp.zeros(0), None)))
+    # the new series' ln D varies by the map's uncertainty plus sd² = 0.09 of its own effect
+    assert 0.045 < var_lnD[1] - var_lnD[0] < 0.14, var_lnD
+    # and the same three samples teach more about a series the population leaves open
+    assert gains[1] > gains[0] > 0.0, gains

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+from typing import Annotated
 
 import typer
 
@@ -75,6 +76,12 @@ def design_cmd(
     starts: int = typer.Option(4, "--starts", help="next-experiment: optimiser starts."),
     mc_draws: int = typer.Option(256, "--mc-draws", help="next-experiment: posterior draws "
                                  "of the Monte Carlo estimator (outer = inner)."),
+    condition: Annotated[list[str] | None, typer.Option(
+        "--condition", help="next-experiment on a conditions-hierarchy posterior: a "
+        "candidate drying condition of a new series, e.g. 'T_C=30,RH=0.3,w_L=0.05,"
+        "material=sand' (repeat for several).")] = None,
+    oven_runs: int = typer.Option(1, "--oven-runs", help="next-experiment with --condition: "
+                                  "how many conditions (one oven run each) the plan takes."),
 ) -> None:
     """Optimise drying conditions for a strength target under the calibration's posterior.
 
@@ -107,6 +114,9 @@ def design_cmd(
                     ("--sensitivity", sensitivity)):
         if v is not None and not math.isfinite(v):
             raise UserError(f"{name} must be a finite number, got {v}")
+    if condition and objective != "next-experiment":
+        raise UserError("--condition is for --objective next-experiment (the other objectives "
+                        "choose conditions themselves: --vary, --fix)")
     if objective == "next-experiment":
         from ._cli_next import next_experiment
 
@@ -115,7 +125,8 @@ def design_cmd(
             times=times, bounds=bounds, fix=fix, target_ratio=target_ratio,
             target_kpa=target_kpa, prob=prob, series=series, draws=draws, mc_draws=mc_draws,
             seed=seed, iters=iters, lr=lr, starts=starts,
-            n_nodes=n_nodes, out=out, overwrite=overwrite, figure=figure)
+            n_nodes=n_nodes, out=out, overwrite=overwrite, figure=figure,
+            conditions=tuple(condition or ()), oven_runs=oven_runs)
 
     plan = OutputPlan("design", overwrite=overwrite, inputs=[posterior])
     out_p = plan.file(out, "--out", suffixes=(".json",))

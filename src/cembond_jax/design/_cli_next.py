@@ -24,9 +24,14 @@ def _parse_times(text: str | None) -> tuple[float, ...]:
 
 def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix, target_ratio,
                     target_kpa, prob, series, draws, mc_draws, seed, iters, lr, starts,
-                    n_nodes, out, overwrite, figure) -> None:
+                    n_nodes, out, overwrite, figure, conditions=(), oven_runs=1) -> None:
     """Rank candidate next experiments by their expected information gain and write them
-    (the options common to every objective are checked by ``design_cmd``)."""
+    (the options common to every objective are checked by ``design_cmd``).
+
+    ``conditions`` (``--condition``, conditions hierarchy only): candidate drying
+    conditions of a new series; each gets its own optimised and uniform experiments, all are
+    ranked together, and ``oven_runs`` of them (the best experiment of each of the best
+    conditions) make the plan (docs/design.md §9.7)."""
     from .._limits import check_limit
     from .._outputs import OutputPlan
     from ._conditions import parse_assignments
@@ -61,6 +66,14 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
     if "time" in fx:
         raise UserError("--fix: next-experiment chooses the times itself; fix T, RH, R or "
                         "flow (the conditions of the design target)")
+    if oven_runs < 1:
+        raise UserError(f"--oven-runs must be >= 1, got {oven_runs}")
+    if conditions and oven_runs > len(conditions):
+        raise UserError(f"--oven-runs {oven_runs} is more than the {len(conditions)} "
+                        "candidate --condition")
+    if conditions and series is not None:
+        raise UserError("--series and --condition: the experiment is either in a calibrated "
+                        "series or in a new condition")
     if target == "design" and target_ratio is None and target_kpa is None:
         raise UserError("--target design needs a strength target: --target-ratio or "
                         "--target-kpa")
@@ -79,13 +92,141 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
 
     t0 = time.perf_counter()
     post = read_posterior(posterior)
-    model = E.eig_model(post, series=series, n_draws=mc_draws, seed=seed, n_nodes=n_nodes,
-                        source=posterior)
     n_screen = min(draws, mc_draws)
+    opts = dict(budget=budget, ic_budget=ic_budget, target=target, own=own, tb=tb,
+                target_ratio=target_ratio, target_kpa=target_kpa, fx=fx, seed=seed,
+                iters=iters, lr=lr, starts=starts, n_screen=n_screen, source=posterior)
+    if conditions:
+        rows = _new_conditions(post, conditions)
+        runs = []
+        for c in rows:
+            post_c, label, nearest = rows[c]
+            model = E.eig_model(post_c, series=label, n_draws=mc_draws, seed=seed,
+                                n_nodes=n_nodes, source=posterior, noise_from=(post, nearest))
+            ranked, phi, curve = _rank_one(model, post_c, **{**opts, "fx": {}})
+            for r in ranked:
+                r["condition"] = label
+                r["outside_calibrated"] = c.outside
+                r["noise_from_series"] = nearest
+            runs.append((label, ranked, phi, curve, model))
+        ranked = sorted((r for run in runs for r in run[1]), key=lambda r: -r["mc_gain"])
+        for i, r in enumerate(ranked):
+            r["rank"] = i + 1
+        best_cond = ranked[0]["condition"]
+        label, _, phi, curve, model = next(r for r in runs if r[0] == best_cond)
+        plan_rows = sorted((run[1][0] for run in runs), key=lambda r: -r["mc_gain"])
+        plan_rows = plan_rows[:oven_runs]
+    else:
+        model = E.eig_model(post, series=series, n_draws=mc_draws, seed=seed, n_nodes=n_nodes,
+                            source=posterior)
+        ranked, phi, curve = _rank_one(model, post, **opts)
+        label = post.settings.series[post.series_index(series, posterior)]
+        plan_rows = None
+    t_grid = curve["t_h"]
+    result = {
+        "objective": "next-experiment",
+        "target": target,
+        "target_parameters": list(model.names),
+        "series": label,
+        "budget": {"strength_samples": budget, "ic_samples": ic_budget,
+                   "oven_runs": oven_runs if conditions else 1},
+        "candidates": ranked,
+        "gain_vs_time": {"t_h": t_grid, "strength_sample": curve["record"],
+                         "ic_sample": curve["ic"], "series": label},
+        "noise": {"s_I": model.s_I, "sigma_log": model.s_y, "outlier_frac": model.pi,
+                  "clock_sd": model.tau, "clock_nodes": int(model.nodes.shape[0])},
+        "settings": {
+            "posterior": os.path.abspath(posterior), "draws_laplace": n_screen,
+            "mc_draws": mc_draws, "seed": seed, "iters": iters, "lr": lr, "starts": starts,
+            "time_bounds_h": list(tb), "n_nodes": model.n_nodes,
+            "target_ratio": target_ratio, "target_kPa": target_kpa, "conditions": fx,
+            "candidate_conditions": list(conditions),
+            "posterior_synthetic": bool(post.settings.synthetic),
+        },
+        "units": "nats (natural-log information); mc_se: Monte Carlo standard error",
+        "elapsed_s": time.perf_counter() - t0,
+    }
+    if plan_rows is not None:
+        result["plan"] = [{"condition": r["condition"], "t_strength_h": r["t_strength_h"],
+                           "t_ic_h": r.get("t_ic_h"), "mc_gain": r["mc_gain"],
+                           "mc_se": r["mc_se"], "outside_calibrated": r["outside_calibrated"]}
+                          for r in plan_rows]
+    if phi is not None:
+        result["current_crossing_time_h"] = {
+            "median": float(np.exp(np.median(phi))),
+            f"q{prob:g}": float(np.exp(np.quantile(phi, prob)))}
+    files = {out_p: strict_json(result, indent=2) + "\n"}
+    if fig_p is not None:
+        files[fig_p] = _figure(result, post.settings.synthetic)
+    plan.write_files(files)
+    best = ranked[0]
+    where = f" in {best['condition']}" if conditions else ""
+    typer.echo(f"next-experiment ({target}): best {best['label']}{where}: strength at "
+               f"{', '.join(f'{t:.3g}' for t in best['t_strength_h'])} h; expected gain "
+               f"{best['mc_gain']:.3f} ± {best['mc_se']:.3f} nats (Laplace "
+               f"{best['laplace_gain']:.3f}); {len(ranked)} candidates; wrote {out}")
+    for r in result.get("plan", []):
+        if r["outside_calibrated"]:
+            typer.echo(f"warning: {r['condition']} is outside the calibrated conditions: "
+                       + ", ".join(r["outside_calibrated"]) + " (an extrapolation of the "
+                       "map)", err=True)
+
+
+class _Condition:
+    """A parsed candidate condition (hashable by its label) and what it extrapolates."""
+
+    def __init__(self, label: str, row: dict, outside: list[str]):
+        self.label, self.row, self.outside = label, row, outside
+
+    def __hash__(self):
+        return hash(self.label)
+
+    def __eq__(self, other):
+        return isinstance(other, _Condition) and other.label == self.label
+
+
+def _new_conditions(post, texts) -> dict:
+    """``{condition: (posterior of a new series there, its label, the calibrated series
+    whose noise it borrows)}``; the noise comes from the series of the same material with the
+    nearest water content (the balance floor in I_c units scales with the water)."""
+    from ..calibration.internal import (
+        condition_label,
+        new_series_posterior,
+        outside_calibrated,
+        parse_condition,
+        require_hierarchy,
+    )
+
+    hier = require_hierarchy(post)
+    ref = hier["reference"]
+    defaults = {"T_C": ref["T_C"], "RH": ref["RH"], "flow": 1.0, "R_mm": post.R_mm}
+    out = {}
+    for text in texts:
+        row = parse_condition(text, defaults=defaults, materials=hier["materials"],
+                              where=f"--condition {text!r}")
+        label = condition_label(row)
+        same = {s: c for s, c in hier["series"].items() if c["material"] == row["material"]}
+        nearest = min(same or hier["series"],
+                      key=lambda s: abs(hier["series"][s]["w_L"] - row["w_L"]))
+        cond = _Condition(label, row, outside_calibrated(post, row))
+        if cond in out:
+            raise UserError(f"--condition {text!r}: given twice")
+        out[cond] = (new_series_posterior(post, [row]), label, nearest)
+    return out
+
+
+def _rank_one(model, post, *, budget, ic_budget, target, own, tb, target_ratio, target_kpa,
+              fx, seed, iters, lr, starts, n_screen, source):
+    """Optimised, uniform and given experiments of one series, ranked (eqs. X3, X5–X7);
+    the crossing time's draws (design target) and the one-sample gain curve."""
+    import numpy as np
+
+    from . import _eig as E
+
     phi = None
     if target == "design":
         phi, gphi = E.crossing_target(model, post, target_ratio=target_ratio,
-                                      target_kPa=target_kpa, conditions=fx, source=posterior)
+                                      target_kPa=target_kpa, conditions=fx, source=source)
         G = E.target_matrix(model, target, gphi)
     else:
         G = E.target_matrix(model, target)
@@ -105,40 +246,7 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
     ranked = E.rank_experiments(model, cands, G=G, phi=phi, n_screen=n_screen, seed=seed)
     t_grid = np.geomspace(tb[0], tb[1], 48)
     curve = E.gain_curve(model, t_grid, G=G, n_screen=n_screen)
-    result = {
-        "objective": "next-experiment",
-        "target": target,
-        "target_parameters": list(model.names),
-        "series": post.settings.series[post.series_index(series, posterior)],
-        "budget": {"strength_samples": budget, "ic_samples": ic_budget},
-        "candidates": ranked,
-        "gain_vs_time": {"t_h": t_grid, "strength_sample": curve["record"],
-                         "ic_sample": curve["ic"]},
-        "noise": {"s_I": model.s_I, "sigma_log": model.s_y, "outlier_frac": model.pi,
-                  "clock_sd": model.tau, "clock_nodes": int(model.nodes.shape[0])},
-        "settings": {
-            "posterior": os.path.abspath(posterior), "draws_laplace": n_screen,
-            "mc_draws": mc_draws, "seed": seed, "iters": iters, "lr": lr, "starts": starts,
-            "time_bounds_h": list(tb), "n_nodes": model.n_nodes,
-            "target_ratio": target_ratio, "target_kPa": target_kpa, "conditions": fx,
-            "posterior_synthetic": bool(post.settings.synthetic),
-        },
-        "units": "nats (natural-log information); mc_se: Monte Carlo standard error",
-        "elapsed_s": time.perf_counter() - t0,
-    }
-    if phi is not None:
-        result["current_crossing_time_h"] = {
-            "median": float(np.exp(np.median(phi))),
-            f"q{prob:g}": float(np.exp(np.quantile(phi, prob)))}
-    files = {out_p: strict_json(result, indent=2) + "\n"}
-    if fig_p is not None:
-        files[fig_p] = _figure(result, post.settings.synthetic)
-    plan.write_files(files)
-    best = ranked[0]
-    typer.echo(f"next-experiment ({target}): best {best['label']}: strength at "
-               f"{', '.join(f'{t:.3g}' for t in best['t_strength_h'])} h; expected gain "
-               f"{best['mc_gain']:.3f} ± {best['mc_se']:.3f} nats (Laplace "
-               f"{best['laplace_gain']:.3f}); {len(ranked)} candidates; wrote {out}")
+    return ranked, phi, {**curve, "t_h": t_grid}
 
 
 def _figure(res: dict, synthetic: bool) -> bytes:

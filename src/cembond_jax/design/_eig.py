@@ -312,13 +312,19 @@ def _empty(nodes):
 
 # --------------------------------------------------------------------------- building it
 def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int = 0,
-              n_nodes: int | None = None, source: str = "posterior") -> EigModel:
+              n_nodes: int | None = None, source: str = "posterior",
+              noise_from: tuple | None = None) -> EigModel:
     """The :class:`EigModel` of one series of a calibration :class:`Posterior`.
 
     The block θ (eq. X1) is that series' ``i_T, D, t_T, k`` (and ``σ_L`` for kPa data); its
     ``n_draws`` draws are chosen with ``seed`` (following the mode weights) and ``C0`` is
     its covariance over all draws. The measurement model's sites (``sigma_Ic``,
     ``sigma_log``, ``clock_sd``, ``outlier_frac``) are fixed at their posterior medians.
+
+    ``noise_from = (posterior, series)``: take the per-series noise (``sigma_Ic`` and the
+    balance floor) from that calibrated series instead — for a new, undried series of the
+    conditions hierarchy (:func:`~cembond_jax.calibration.internal.new_series_posterior`),
+    which has no noise of its own (§9.7).
     """
     if post.settings.surface != "dirichlet":
         raise UserError(f"{source}: the next experiment needs a posterior of the paper's "
@@ -343,7 +349,9 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
                         "more draws")
     rng = np.random.default_rng(seed)
     idx = rng.choice(post.n, size=n_draws, replace=n_draws > post.n, p=w)
-    nz, attrs = post.noise, post.attrs
+    npost = post if noise_from is None else noise_from[0]
+    jn = j if noise_from is None else npost.series_index(noise_from[1], source)
+    nz, attrs = npost.noise, npost.attrs
 
     def med(name, default, col=None):
         if name not in nz:
@@ -352,9 +360,10 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
         return float(np.median(v))
 
     fixed_sd = decode_attr(attrs.get("sample_ic_sd", "sigma_Ic"))
-    sI = med("sigma_Ic", float(fixed_sd) if isinstance(fixed_sd, (int, float)) else 0.0, j)
+    sI = med("sigma_Ic", float(fixed_sd) if isinstance(fixed_sd, (int, float)) else 0.0, jn)
     floor = decode_attr(attrs.get("ic_sd_floor", 0.0))
-    floor = float(floor.get(st.series[j], 0.0)) if isinstance(floor, dict) else float(floor)
+    floor = (float(floor.get(npost.settings.series[jn], 0.0)) if isinstance(floor, dict)
+             else float(floor))
     K = int(np.asarray(attrs.get("clock_nodes", 1)).ravel()[0]) if "clock_sd" in nz else 1
     x, wk = clock_nodes(K)
     s_I = math.sqrt(sI**2 + floor**2)
