@@ -24,7 +24,7 @@ def calibration_run(tmp_path_factory):
     # no clock spread (clock_nodes = 1): the folder's contents are what these tests read,
     # and the spread's nodes multiply the forward cost by five
     cfg.write_text("[sampler]\ninit_candidates = 32\ninit_steps = 100\n"
-                   "[model]\nclock_nodes = 1\n")
+                   "[model]\nclock_nodes = 1\nn_nodes = 16\n")
     out = base / "reference"
     argv = ["calibrate", "--chains", "2", "--warmup", "50", "--draws", "50",
             "--config", str(cfg), "--out", str(out)]

@@ -84,6 +84,7 @@ def _summary(out):
         return {r["name"]: r for r in csv.DictReader(f)}
 
 
+@pytest.mark.slow  # two batch runs of two calibrations: the CI budget
 def test_failed_job_reported_others_finish(batch):
     first, _, out, mtimes = batch
     assert first.returncode == 1, first.stderr
@@ -92,6 +93,7 @@ def test_failed_job_reported_others_finish(batch):
     assert (out / "a" / "posterior.nc").is_file() and not (out / "bad").exists()
 
 
+@pytest.mark.slow  # two batch runs of two calibrations: the CI budget
 def test_rerun_skips_finished_jobs(batch):
     _, second, out, mtimes = batch
     assert "3 jobs, 2 done earlier, 1 to run" in second.stderr

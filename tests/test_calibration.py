@@ -122,8 +122,10 @@ def recovery(tables):
     from cembond_jax.calibration._runner import RunConfig
 
     ic, st = tables
-    run = RunConfig(chains=2, warmup=150, draws=150, seed=1, init_candidates=64, init_steps=150)
+    run = RunConfig(chains=2, warmup=150, draws=150, seed=1, init_candidates=64, init_steps=150,
+                    n_nodes=16, clock_nodes=3)
     # The synthetic I_c table and strength samples are independent samples: observe both.
+    # A coarser grid and 3 clock nodes keep the compile small (the CI budget).
     return calibrate(ic, st, metadata={"d_min_mm": 0.5, "d_max_mm": 0.7, "synthetic": True},
                      config={"model": {"sample_ic": "all"}}, run=run)
 
@@ -157,7 +159,7 @@ def test_inference_data_contract(recovery):
     p = idata.constant_data["outlier_prob"].values
     assert p.shape == (idata.observed_data["sigma_obs"].size,) and np.all((p >= 0) & (p <= 1))
     a = post.attrs
-    assert a["R_mm"] == 12.5 and a["n_nodes"] == 32 and a["solver"] == "exact"
+    assert a["R_mm"] == 12.5 and a["n_nodes"] == 16 and a["solver"] == "exact"
     assert json.loads(a["versions"])["numpyro"]
     assert a["synthetic"] == 1
     s = recovery.summary
@@ -296,6 +298,7 @@ def test_cli_round_trip(tmp_path, tables, capsys):
     icp, stp = _write_tables(tmp_path, tables)
     cfg = tmp_path / "c.toml"
     cfg.write_text("[sampler]\ninit_candidates = 32\ninit_steps = 50\n"
+                   "[model]\nn_nodes = 12\nclock_nodes = 1\n"  # a small compile (CI budget)
                    "[priors.k]\nmedian = 15.0\n")
     out = tmp_path / "run"
     rc = main(["calibrate", "--ic", str(icp), "--strength", str(stp), "--config", str(cfg),

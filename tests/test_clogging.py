@@ -210,6 +210,7 @@ def _scipy_flux(x, t_eval):
     return sol.y.T
 
 
+@pytest.mark.slow  # ~15-30 s each: the CI budget
 def test_flux_clogging_equals_scipy_bdf():
     u_ref = _scipy_flux(XF, np.asarray(TIMES))
     sol = _flux(XF)
@@ -222,6 +223,7 @@ def test_flux_clogging_equals_scipy_bdf():
     assert abs(t_T - float(_flux(x).t_onset)) > 0.01  # the law changes the onset
 
 
+@pytest.mark.slow  # ~15-30 s each: the CI budget
 def test_flux_gradients_vs_central_differences(flux_loss):
     # D₀, h, i_max, m and i_T (through the onset only) all matter
     g = np.asarray(jax.jit(jax.grad(_flux_loss))(jnp.asarray(XF)))

@@ -215,6 +215,7 @@ def comparison(runs):
                         kfold="never")
 
 
+@pytest.mark.slow  # two CLI calibrations (~2 min on 2 cores): the CI budget
 def test_recomputed_loglik_equals_the_saved_one(runs, comparison):
     """Recomputed (numpyro.infer.log_likelihood on calibration_model, the run's inputs read
     again) equals what calibrate saved (its own traced pass), unit by unit and draw by
@@ -235,6 +236,7 @@ def test_recomputed_loglik_equals_the_saved_one(runs, comparison):
     assert dict(t["loglik"]) == {"field": "saved", "front": "recomputed"}
 
 
+@pytest.mark.slow  # two CLI calibrations (~2 min on 2 cores): the CI budget
 def test_the_generating_law_has_the_larger_elpd(comparison):
     t = comparison.table.set_index("name")
     assert comparison.method == "psis-loo"
@@ -254,6 +256,7 @@ def _csv_rows(path):
     return [dict(zip(CSV_COLUMNS, ln.split(","), strict=True)) for ln in lines[1:]]
 
 
+@pytest.mark.slow  # two CLI calibrations (~2 min on 2 cores): the CI budget
 def test_compare_writes_the_table_figure_and_lines(runs, comparison, tmp_path, capsys):
     out = tmp_path / "compare.csv"
     rc = main(["compare", str(runs["field"]), str(runs["front"]), "--out", str(out), *NEVER])
@@ -295,6 +298,7 @@ def _rewrite(run, edit):
     os.replace(run / "tmp.nc", run / "posterior.nc")
 
 
+@pytest.mark.slow  # two CLI calibrations (~2 min on 2 cores): the CI budget
 def test_refuses_runs_on_other_data(runs, tmp_path, capsys):
     other = _copy_run(runs["front"], tmp_path / "other")
 
@@ -313,6 +317,7 @@ def test_refuses_runs_on_other_data(runs, tmp_path, capsys):
     assert not out.exists() and not (tmp_path / "c.png").exists()
 
 
+@pytest.mark.slow  # two CLI calibrations (~2 min on 2 cores): the CI budget
 def test_refuses_a_non_finite_loglik(runs, tmp_path, capsys):
     bad = _copy_run(runs["front"], tmp_path / "bad")
 
@@ -330,6 +335,7 @@ def test_refuses_a_non_finite_loglik(runs, tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.slow  # two CLI calibrations (~2 min on 2 cores): the CI budget
 def test_refuses_bad_run_lists(runs, tmp_path, capsys):
     out = str(tmp_path / "c.csv")
     plain = tmp_path / "plain"
@@ -356,6 +362,7 @@ def test_refuses_bad_run_lists(runs, tmp_path, capsys):
     assert not (tmp_path / "c.csv").exists() and not (tmp_path / "c.png").exists()
 
 
+@pytest.mark.slow  # two CLI calibrations (~2 min on 2 cores): the CI budget
 def test_recompute_refuses_changed_inputs(runs, tmp_path):
     """The run's inputs are checked against run.json's checksums before they are re-read."""
     from cembond_jax.calibration._compare import read_run_folder, run_inputs
@@ -377,6 +384,7 @@ def test_recompute_refuses_changed_inputs(runs, tmp_path):
         pointwise_loglik(moved)
 
 
+@pytest.mark.slow  # two CLI calibrations (~2 min on 2 cores): the CI budget
 def test_output_policy(runs, tmp_path, capsys):
     args = ["compare", str(runs["field"]), str(runs["front"]), *NEVER]
     mine = tmp_path / "mine.csv"
@@ -406,6 +414,7 @@ def test_output_policy(runs, tmp_path, capsys):
 # ------------------------------------------------------------------ grouped K-fold
 
 
+@pytest.mark.slow  # two CLI calibrations (~2 min on 2 cores): the CI budget
 def test_kfold_refits_each_series_with_the_recorded_config(runs, monkeypatch):
     """kfold_pointwise calls calibrate once per series, on the other series' rows of the
     run's own inputs, with its recorded config and RunConfig; here the refit is replaced by
@@ -451,6 +460,7 @@ def test_kfold_refits_each_series_with_the_recorded_config(runs, monkeypatch):
         assert elpd[pw.series == s].sum() < lppd[pw.series == s].sum() - 10
 
 
+@pytest.mark.slow  # two CLI calibrations (~2 min on 2 cores): the CI budget
 def test_kfold_values_enter_the_comparison(runs, monkeypatch):
     """compare_runs with K-fold: az.compare weighs the K-fold values, not PSIS's (the
     refits are tested above; here they are replaced by known values), and --kfold auto
