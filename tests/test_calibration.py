@@ -122,14 +122,13 @@ def recovery(tables):
     from cembond_jax.calibration._runner import RunConfig
 
     ic, st = tables
-    run = RunConfig(chains=2, warmup=150, draws=150, seed=1, init_candidates=64, init_steps=150,
-                    n_nodes=16, clock_nodes=3)
+    run = RunConfig(chains=2, warmup=150, draws=150, seed=1, init_candidates=64, init_steps=150)
     # The synthetic I_c table and strength samples are independent samples: observe both.
-    # A coarser grid and 3 clock nodes keep the compile small (the CI budget).
     return calibrate(ic, st, metadata={"d_min_mm": 0.5, "d_max_mm": 0.7, "synthetic": True},
                      config={"model": {"sample_ic": "all"}}, run=run)
 
 
+@pytest.mark.slow  # the recovery calibration (~2 min on 2 cores): the CI budget
 def test_parameter_recovery(recovery):
     post = recovery.idata.posterior
     for name, key in (("i_T", "i_T"), ("D_mm2_per_h", "D"), ("t_T_h", "t_T"), ("k", "k"),
@@ -141,6 +140,7 @@ def test_parameter_recovery(recovery):
     assert recovery.numbers["max_r_hat"] < 1.1
 
 
+@pytest.mark.slow  # the recovery calibration (~2 min on 2 cores): the CI budget
 def test_inference_data_contract(recovery):
     idata = recovery.idata
     for g in ("posterior", "sample_stats", "observed_data", "log_likelihood",
@@ -159,7 +159,7 @@ def test_inference_data_contract(recovery):
     p = idata.constant_data["outlier_prob"].values
     assert p.shape == (idata.observed_data["sigma_obs"].size,) and np.all((p >= 0) & (p <= 1))
     a = post.attrs
-    assert a["R_mm"] == 12.5 and a["n_nodes"] == 16 and a["solver"] == "exact"
+    assert a["R_mm"] == 12.5 and a["n_nodes"] == 32 and a["solver"] == "exact"
     assert json.loads(a["versions"])["numpyro"]
     assert a["synthetic"] == 1
     s = recovery.summary
@@ -168,6 +168,7 @@ def test_inference_data_contract(recovery):
     assert list(s.index[:4]) == ["i_T", "D_mm2_per_h[s1]", "t_T_h[s1]", "k"]
 
 
+@pytest.mark.slow  # the recovery calibration (~2 min on 2 cores): the CI budget
 def test_one_pass_loglik_matches_numpyro_log_likelihood(recovery):
     import jax
     from numpyro.infer import log_likelihood
@@ -192,6 +193,7 @@ def test_one_pass_loglik_matches_numpyro_log_likelihood(recovery):
     assert 0.3 < np.std(z) < 3.0 and not np.allclose(z, 0)
 
 
+@pytest.mark.slow  # the recovery calibration (~2 min on 2 cores): the CI budget
 def test_summary_weighs_modes_by_mass(recovery):
     """Two chains in two 'modes' with weights 0.9 / 0.1: summary means follow the weights."""
     from cembond_jax.calibration._arviz import draw_weights, summary_frame
@@ -236,6 +238,7 @@ def test_diffrax_solver_runs_the_same_pipeline(tables):
     assert np.isfinite(cal.idata.log_likelihood["samples_obs"].values).all()
 
 
+@pytest.mark.slow  # the recovery calibration (~2 min on 2 cores): the CI budget
 def test_prediction_bands(recovery):
     from cembond_jax.calibration._predict import draws_from_idata, sigma_vs_ic_band, time_bands
 
@@ -252,6 +255,7 @@ def test_prediction_bands(recovery):
     assert s["sigma_ratio"][0, 0, 2] > 2.0
 
 
+@pytest.mark.slow  # the recovery calibration (~2 min on 2 cores): the CI budget
 def test_bands_in_time_chunks_equal_one_pass(recovery, monkeypatch):
     """Memory stays bounded (issue 14): many times are banded in equal chunks, same bands."""
     from cembond_jax.calibration import _predict
@@ -294,6 +298,7 @@ def _write_tables(tmp_path, tables):
     return tmp_path / "ic.csv", tmp_path / "strength.csv"
 
 
+@pytest.mark.slow  # a CLI calibration (~1 min): the CI budget (the session run covers the CLI)
 def test_cli_round_trip(tmp_path, tables, capsys):
     icp, stp = _write_tables(tmp_path, tables)
     cfg = tmp_path / "c.toml"

@@ -234,10 +234,13 @@ def _hierarchical(sd: float, n_chain=2, n_draw=24, seed=3):
 
 
 def test_a_new_condition_borrows_the_noise_and_carries_the_between_series_spread():
+    import equinox as eqx
+
     from cembond_jax.design._cli_next import _new_conditions
 
     cond = "T_C=30,RH=0.3,w_L=0.05"
     gains, var_lnD = [], []
+    laplace = eqx.filter_jit(lambda m, t: m.laplace(t, jnp.zeros(0), None))  # one compile
     for sd in (0.0, 0.3):
         post = _hierarchical(sd)
         ((c, (post_c, label, nearest)),) = _new_conditions(post, [cond]).items()
@@ -246,7 +249,7 @@ def test_a_new_condition_borrows_the_noise_and_carries_the_between_series_spread
         model = eig_model(post_c, series=label, n_draws=16, noise_from=(post, nearest))
         assert model.s_I == pytest.approx(0.01) and model.tau == pytest.approx(0.05)
         var_lnD.append(float(model.C0[1, 1]))
-        gains.append(float(model.laplace(jnp.array([3.0, 9.0, 15.0]), jnp.zeros(0), None)))
+        gains.append(float(laplace(model, jnp.array([3.0, 9.0, 15.0]))))
     # the new series' ln D varies by the map's uncertainty plus sd² = 0.09 of its own effect
     assert 0.045 < var_lnD[1] - var_lnD[0] < 0.14, var_lnD
     # and the same three samples teach more about a series the population leaves open

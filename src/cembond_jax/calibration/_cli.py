@@ -255,15 +255,13 @@ def _new_series(post, condition: list[str], csv_path, seed: int):
 
     from .._errors import DataWarning
     from ._hierarchy import (
+        condition_defaults,
         new_series_posterior,
         outside_calibrated,
         parse_condition,
-        require_hierarchy,
     )
 
-    hier = require_hierarchy(post)
-    ref = hier["reference"]
-    defaults = {"T_C": ref["T_C"], "RH": ref["RH"], "flow": 1.0, "R_mm": post.R_mm}
+    hier, defaults = condition_defaults(post)
     mats = hier["materials"]
     rows = [parse_condition(c, defaults=defaults, materials=mats, where=f"--condition {c!r}")
             for c in condition]

@@ -256,6 +256,15 @@ def require_hierarchy(post) -> dict:
     return post.hierarchy
 
 
+def condition_defaults(post) -> tuple[dict, dict]:
+    """``(post.hierarchy, defaults)``: what a new condition leaves out is the map's
+    reference ``T_C`` and ``RH``, flow 1 and the posterior's radius (the one-line error of
+    :func:`require_hierarchy` for independent series)."""
+    hier = require_hierarchy(post)
+    ref = hier["reference"]
+    return hier, {"T_C": ref["T_C"], "RH": ref["RH"], "flow": 1.0, "R_mm": post.R_mm}
+
+
 def new_series_posterior(post, conditions: list[dict], *, seed: int = 0):
     """A :class:`~._posterior.Posterior` whose series are new, undried ones at
     ``conditions``: per draw, ``D`` and ``t_T`` from the map (eqs. H1–H2) with a new

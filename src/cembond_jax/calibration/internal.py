@@ -10,11 +10,11 @@ from ._arviz import PARAM_ORDER as PARAM_ORDER
 from ._arviz import from_netcdf as from_netcdf
 from ._arviz import predictive_ranks as predictive_ranks
 from ._arviz import resample_index as resample_index
+from ._hierarchy import condition_defaults as condition_defaults
 from ._hierarchy import condition_label as condition_label
 from ._hierarchy import new_series_posterior as new_series_posterior
 from ._hierarchy import outside_calibrated as outside_calibrated
 from ._hierarchy import parse_condition as parse_condition
-from ._hierarchy import require_hierarchy as require_hierarchy
 from ._plots import _grid_axes as grid_axes
 from ._plots import _plt as plt
 from ._plots import label_synthetic as label_synthetic
@@ -26,8 +26,7 @@ from ._predict import time_bands as time_bands
 from ._priors import Prior as Prior
 from ._priors import numpy_draws as numpy_draws
 
-__all__ = ["PARAM_ORDER", "Prior", "condition_label", "draws_from_idata", "from_netcdf",
-           "grid_axes", "label_synthetic", "new_series_posterior", "numpy_draws",
-           "outside_calibrated", "parse_condition", "plt", "prediction_figure",
-           "predictive_ranks", "require_hierarchy", "resample_index", "sigma_vs_ic_band",
-           "subsample", "time_bands"]
+__all__ = ["PARAM_ORDER", "Prior", "condition_defaults", "condition_label", "draws_from_idata",
+           "from_netcdf", "grid_axes", "label_synthetic", "new_series_posterior", "numpy_draws",
+           "outside_calibrated", "parse_condition", "plt", "prediction_figure", "predictive_ranks",
+           "resample_index", "sigma_vs_ic_band", "subsample", "time_bands"]

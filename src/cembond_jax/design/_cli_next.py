@@ -190,16 +190,14 @@ def _new_conditions(post, texts) -> dict:
     whose noise it borrows)}``; the noise comes from the series of the same material with the
     nearest water content (the balance floor in I_c units scales with the water)."""
     from ..calibration.internal import (
+        condition_defaults,
         condition_label,
         new_series_posterior,
         outside_calibrated,
         parse_condition,
-        require_hierarchy,
     )
 
-    hier = require_hierarchy(post)
-    ref = hier["reference"]
-    defaults = {"T_C": ref["T_C"], "RH": ref["RH"], "flow": 1.0, "R_mm": post.R_mm}
+    hier, defaults = condition_defaults(post)
     out = {}
     for text in texts:
         row = parse_condition(text, defaults=defaults, materials=hier["materials"],
