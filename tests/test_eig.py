@@ -243,9 +243,9 @@ def test_a_new_condition_borrows_the_noise_and_carries_the_between_series_spread
     laplace = eqx.filter_jit(lambda m, t: m.laplace(t, jnp.zeros(0), None))  # one compile
     for sd in (0.0, 0.3):
         post = _hierarchical(sd)
-        ((c, (post_c, label, nearest)),) = _new_conditions(post, [cond]).items()
+        ((label, post_c, nearest, outside),) = _new_conditions(post, [cond])
         assert nearest == "s1" and label.startswith("new T_C=30 RH=0.3")
-        assert any(o.startswith("T_C=30") for o in c.outside)  # 30 °C was never dried
+        assert any(o.startswith("T_C=30") for o in outside)  # 30 °C was never dried
         model = eig_model(post_c, series=label, n_draws=16, noise_from=(post, nearest))
         assert model.s_I == pytest.approx(0.01) and model.tau == pytest.approx(0.05)
         var_lnD.append(float(model.C0[1, 1]))

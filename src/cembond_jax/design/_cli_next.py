@@ -97,16 +97,14 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
                 target_ratio=target_ratio, target_kpa=target_kpa, fx=fx, seed=seed,
                 iters=iters, lr=lr, starts=starts, n_screen=n_screen, source=posterior)
     if conditions:
-        rows = _new_conditions(post, conditions)
         runs = []
-        for c in rows:
-            post_c, label, nearest = rows[c]
+        for label, post_c, nearest, outside in _new_conditions(post, conditions):
             model = E.eig_model(post_c, series=label, n_draws=mc_draws, seed=seed,
                                 n_nodes=n_nodes, source=posterior, noise_from=(post, nearest))
             ranked, phi, curve = _rank_one(model, post_c, **{**opts, "fx": {}})
             for r in ranked:
                 r["condition"] = label
-                r["outside_calibrated"] = c.outside
+                r["outside_calibrated"] = outside
                 r["noise_from_series"] = nearest
             runs.append((label, ranked, phi, curve, model))
         ranked = sorted((r for run in runs for r in run[1]), key=lambda r: -r["mc_gain"])
@@ -172,23 +170,11 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
                        "map)", err=True)
 
 
-class _Condition:
-    """A parsed candidate condition (hashable by its label) and what it extrapolates."""
-
-    def __init__(self, label: str, row: dict, outside: list[str]):
-        self.label, self.row, self.outside = label, row, outside
-
-    def __hash__(self):
-        return hash(self.label)
-
-    def __eq__(self, other):
-        return isinstance(other, _Condition) and other.label == self.label
-
-
-def _new_conditions(post, texts) -> dict:
-    """``{condition: (posterior of a new series there, its label, the calibrated series
-    whose noise it borrows)}``; the noise comes from the series of the same material with the
-    nearest water content (the balance floor in I_c units scales with the water)."""
+def _new_conditions(post, texts) -> list[tuple]:
+    """``(label, posterior of a new series there, the calibrated series whose noise it
+    borrows, the conditions outside the calibrated range)`` per condition; the noise comes
+    from the series of the same material with the nearest water content (the balance floor
+    in I_c units scales with the water)."""
     from ..calibration.internal import (
         condition_defaults,
         condition_label,
@@ -198,7 +184,7 @@ def _new_conditions(post, texts) -> dict:
     )
 
     hier, defaults = condition_defaults(post)
-    out = {}
+    out = []
     for text in texts:
         row = parse_condition(text, defaults=defaults, materials=hier["materials"],
                               where=f"--condition {text!r}")
@@ -206,10 +192,10 @@ def _new_conditions(post, texts) -> dict:
         same = {s: c for s, c in hier["series"].items() if c["material"] == row["material"]}
         nearest = min(same or hier["series"],
                       key=lambda s: abs(hier["series"][s]["w_L"] - row["w_L"]))
-        cond = _Condition(label, row, outside_calibrated(post, row))
-        if cond in out:
+        if any(label == o[0] for o in out):
             raise UserError(f"--condition {text!r}: given twice")
-        out[cond] = (new_series_posterior(post, [row]), label, nearest)
+        out.append((label, new_series_posterior(post, [row]), nearest,
+                    outside_calibrated(post, row)))
     return out
 
 
