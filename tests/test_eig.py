@@ -178,12 +178,15 @@ def test_cli_errors(post_path, tmp_path, capsys, args, msg):
     assert not out.exists()
 
 
-def test_condition_with_another_objective_is_refused(post_path, tmp_path, capsys):
+@pytest.mark.parametrize("cond, msg", [("T_C=30", "T_C is a design variable here"),
+                                       ("w_L=0.05", "needs a posterior of the conditions")])
+def test_condition_of_another_objective_names_a_new_series(post_path, tmp_path, capsys,
+                                                            cond, msg):
     out = tmp_path / "d.json"
     rc = main(["design", "--objective", "min-time", "--posterior", str(post_path),
-               "--target-ratio", "10", "--out", str(out), "--condition", "T_C=30"])
+               "--target-ratio", "10", "--out", str(out), "--condition", cond])
     err = capsys.readouterr().err
-    assert rc == 2 and "--condition is for --objective next-experiment" in err
+    assert rc == 2 and msg in err
     assert err.count("\n") == 1 and not out.exists()
 
 

@@ -294,8 +294,8 @@ def new_series_posterior(post, conditions: list[dict], *, seed: int = 0):
     import jax
 
     coef = {k: jnp.asarray(v) for k, v in hier["draws"].items()}
-    D, t_T = jax.vmap(lambda c, a, b: map_kinetics(c, cond, d_law=hier["d_law"], z_D=a,
-                                                   z_tT=b))(
+    D, t_T = jax.jit(jax.vmap(lambda c, a, b: map_kinetics(c, cond, d_law=hier["d_law"],
+                                                           z_D=a, z_tT=b)))(
         coef, jnp.asarray(z["z_D"]), jnp.asarray(z["z_tT"]))
     settings = dataclasses.replace(post.settings, series=cond.series, R_mm=float(R_mm))
     params = Params(i_T=post.i_T, D=np.asarray(D), t_T=np.asarray(t_T), k=post.k, R=R_mm)

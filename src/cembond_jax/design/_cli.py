@@ -45,17 +45,25 @@ def design_cmd(
     schedule_steps: int = typer.Option(
         0, "--schedule-steps", help="K > 1: piecewise-constant T(t), RH(t) in K equal steps."
     ),
-    series: str = typer.Option(None, "--series", help="Posterior series (default: the first)."),
-    draws: int = typer.Option(64, "--draws", help="Posterior draws in the expectations."),
+    series: str = typer.Option(None, "--series", help="Posterior series (default: the first; "
+                               "a conditions-hierarchy posterior needs --series or "
+                               "--condition)."),
+    draws: int = typer.Option(None, "--draws", help="Posterior draws in the expectations "
+                              "(256: a probability to about ±0.02; next-experiment: 64)."),
     seed: int = typer.Option(0, "--seed", help="Seed choosing the draws."),
     iters: int = typer.Option(None, "--iters", help="Optimiser step budget (400; "
                               "next-experiment: 150)."),
     lr: float = typer.Option(0.1, "--lr", help="Adam step on the unconstrained variables."),
-    d_law: str = typer.Option("vapour", "--d-law",
-                              help="D vs conditions: vapour | vapour_pressure | drive | fixed"),
+    d_law: str = typer.Option(None, "--d-law", help="D vs conditions: vapour (default) | "
+                              "vapour_pressure | drive | fixed (a conditions-hierarchy "
+                              "posterior calibrates it)"),
     sensitivity: float = typer.Option(
-        1.0, "--sensitivity", help="Calibration exponent gamma on the drive ratio (eq. D6)."
+        None, "--sensitivity", help="Exponent gamma on the drive ratio (eq. D6; default 1; "
+        "a conditions-hierarchy posterior calibrates it per draw)."
     ),
+    within_calibrated: bool = typer.Option(
+        False, "--within-calibrated", help="Keep the design inside the range of conditions "
+        "of the calibrated series (bounds intersected with it)."),
     solver: str = typer.Option("exact", "--solver", help="exact | diffrax (schedules)"),
     n_nodes: int = typer.Option(None, "--n-nodes", help="Radial cells of the MOL grid "
                                 "(default: the calibration's grid)."),
@@ -77,9 +85,10 @@ def design_cmd(
     mc_draws: int = typer.Option(256, "--mc-draws", help="next-experiment: posterior draws "
                                  "of the Monte Carlo estimator (outer = inner)."),
     condition: Annotated[list[str] | None, typer.Option(
-        "--condition", help="next-experiment on a conditions-hierarchy posterior: a "
-        "candidate drying condition of a new series, e.g. 'T_C=30,RH=0.3,w_L=0.05,"
-        "material=sand' (repeat for several).")] = None,
+        "--condition", help="A new series of a conditions-hierarchy posterior. Design: its "
+        "'w_L=0.05,material=sand' (T, RH, R, flow are design variables). next-experiment: a "
+        "candidate drying condition, e.g. 'T_C=30,RH=0.3,w_L=0.05,material=sand' (repeat "
+        "for several).")] = None,
     oven_runs: int = typer.Option(1, "--oven-runs", help="next-experiment with --condition: "
                                   "how many conditions (one oven run each) the plan takes."),
 ) -> None:
@@ -101,6 +110,8 @@ def design_cmd(
     if iters < 1:
         raise UserError(f"--iters must be >= 1, got {iters}")
     check_limit("iters", iters, "--iters")
+    if draws is None:
+        draws = 64 if objective == "next-experiment" else 256
     if draws < 1:
         raise UserError(f"--draws must be >= 1, got {draws}")
     check_limit("draws", draws, "--draws")
@@ -114,10 +125,10 @@ def design_cmd(
                     ("--sensitivity", sensitivity)):
         if v is not None and not math.isfinite(v):
             raise UserError(f"{name} must be a finite number, got {v}")
-    if condition and objective != "next-experiment":
-        raise UserError("--condition is for --objective next-experiment (the other objectives "
-                        "choose conditions themselves: --vary, --fix)")
     if objective == "next-experiment":
+        if within_calibrated:
+            raise UserError("--within-calibrated is for the design objectives (min-time, "
+                            "max-strength, uniform)")
         from ._cli_next import next_experiment
 
         return next_experiment(
@@ -153,17 +164,30 @@ def design_cmd(
     import warnings
 
     from .._io import strict_json
+    from ..calibration import read_posterior
     from ..physics import DryingMap
     from ._conditions import DesignSpace
+    from ._conditions import within_calibrated as _within
     from ._objectives import DesignProblem
     from ._optimize import optimize_design
-    from ._posterior import load_posterior
+    from ._posterior import select_draws
 
-    d = load_posterior(posterior, series=series, n_draws=draws, seed=seed)
-    fixed = {"T": d.T_ref, "RH": d.RH_ref, "R": d.R_ref, "flow": 1.0}
+    post = read_posterior(posterior)
+    new = _design_condition(post, condition)
+    d = select_draws(post, series=series, n_draws=draws, seed=seed, source=posterior,
+                     condition=new)
+    if d.gamma is not None and (d_law is not None or sensitivity is not None):
+        raise UserError("--d-law and --sensitivity: this conditions-hierarchy posterior "
+                        f"calibrates the drying map (d_law {d.d_law}, gamma per draw); drop "
+                        "them")
+    d_law = d.d_law or d_law or "vapour"
+    sensitivity = 1.0 if sensitivity is None else sensitivity
+    fixed = {"T": d.T_ref, "RH": d.RH_ref, "R": d.R_ref, "flow": d.flow_ref}
     fixed.update(fx)
+    if within_calibrated:
+        b = _within(names, b, fixed, d.calibrated_range)
     space = DesignSpace(names, bounds=b, fixed=fixed, steps=max(schedule_steps, 1))
-    dmap = DryingMap(d.T_ref, d.RH_ref, 1.0, sensitivity, d_law)
+    dmap = DryingMap(d.T_ref, d.RH_ref, d.flow_ref, sensitivity, d_law)
     problem = DesignProblem(
         d,
         space,
@@ -193,12 +217,15 @@ def design_cmd(
         "n_nodes": int(problem.op.n),
         "cost": dict(problem.cost),
         "posterior_synthetic": bool(d.synthetic),
+        "within_calibrated": within_calibrated,
+        "new_series": new,
         "mapping": {
             "T_ref_C": d.T_ref,
             "RH_ref": d.RH_ref,
-            "flow_ref": 1.0,
-            "sensitivity": sensitivity,
+            "flow_ref": d.flow_ref,
+            "sensitivity": "calibrated (per draw)" if d.gamma is not None else sensitivity,
             "d_law": d_law,
+            "calibrated": d.gamma is not None,
         },
     }
     files = {out_p: strict_json(res.to_dict(), indent=2) + "\n"}
@@ -229,6 +256,13 @@ def design_cmd(
                 f"(probability {c['value']:.3g}): the target is out of reach within the bounds",
                 err=True,
             )
+        if c.get("mc_se", 0.0) > 0.02:
+            need = math.ceil(c["value"] * (1 - c["value"]) / 0.02**2)
+            typer.echo(f"warning: the probability {c['value']:.3g} has a Monte Carlo error of "
+                       f"{c['mc_se']:.2g} with {draws} draws (±0.02 needs --draws >= "
+                       f"{max(need, draws + 1)})", err=True)
+    for line in _outside_lines(res, calibrated=d.gamma is not None):
+        typer.echo(f"warning: {line}", err=True)
     if not res.converged:
         typer.echo(f"warning: not converged in {res.iterations} steps (--iters)", err=True)
     typer.echo(
@@ -237,6 +271,44 @@ def design_cmd(
         f"{res.reference['value']:.4g}); steps {res.iterations}, "
         f"converged {res.converged}; wrote {out}"
     )
+
+
+def _design_condition(post, condition) -> dict | None:
+    """The new series of ``--condition`` (design objectives): its ``w_L`` and material,
+    checked; ``T_C``, ``RH``, ``flow``, ``R_mm`` are design variables, not part of it."""
+    if not condition:
+        return None
+    if len(condition) > 1:
+        raise UserError("--condition: the design objectives take one new series (several "
+                        "candidate conditions are for --objective next-experiment)")
+    from ..calibration.internal import condition_defaults, parse_condition
+
+    text = condition[0]
+    given = {p.partition("=")[0].strip() for p in text.split(",") if p.strip()}
+    clash = [k for k in ("T_C", "RH", "flow", "R_mm") if k in given]
+    if clash:
+        raise UserError(f"--condition {text!r}: {clash[0]} is a design variable here: give it "
+                        "with --fix or --vary (the condition names the new series' w_L and "
+                        "material)")
+    hier, defaults = condition_defaults(post)
+    row = parse_condition(text, defaults={**defaults, "w_L": hier["reference"]["w_L"]},
+                          materials=hier["materials"], where=f"--condition {text!r}")
+    return {"w_L": row["w_L"], "material": row["material"]}
+
+
+def _outside_lines(res, *, calibrated: bool) -> list[str]:
+    """The terminal's warning per design variable outside the calibrated conditions."""
+    out = []
+    for o in res.outside_calibrated:
+        lo, hi = o["calibrated"]
+        unit = "" if o["unit"] == "-" else f" {o['unit']}"
+        rng = f"{lo:g}{unit}" if lo == hi else f"{lo:g}-{hi:g}{unit}"
+        where = ("the calibrated range " if lo != hi else "the calibrated condition ") + rng
+        why = ("the design extrapolates the calibrated drying map" if calibrated else
+               "the drying map (eqs. D6-D7) is assumed there, not calibrated")
+        out.append(f"{o['variable']} = {o['value']:.4g}{unit} lies outside {where}: {why} "
+                   "(--within-calibrated keeps the design inside)")
+    return out
 
 
 def _figure(problem, res):
@@ -273,6 +345,12 @@ def _figure(problem, res):
     ax.set_xlabel("drying time t (h)")
     ax.set_ylabel("strength ratio σ/σ_L")
     ax.set_title(f"design: {problem.objective}")
+    if res.outside_calibrated:  # the extrapolation, marked on the figure itself
+        lines = [f"{o['variable']} = {o['value']:.4g} (calibrated {o['calibrated'][0]:g}-"
+                 f"{o['calibrated'][1]:g})" for o in res.outside_calibrated]
+        ax.text(0.98, 0.02, "outside the calibrated conditions:\n" + "\n".join(lines),
+                transform=ax.transAxes, ha="right", va="bottom", fontsize=8, color="C3",
+                bbox={"facecolor": "white", "edgecolor": "C3", "alpha": 0.9})
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     return fig

@@ -83,6 +83,36 @@ def parse_assignments(text: str | None, option: str, *, pairs: bool) -> dict:
     return out
 
 
+def within_calibrated(vary, bounds: dict, fixed: dict, calibrated: dict) -> dict:
+    """``--within-calibrated``: the bounds of the varied variables intersected with the
+    calibrated range of conditions (``{name: (lo, hi)}``); a fixed variable must lie in it.
+
+    Raises:
+        UserError: a varied variable calibrated at one value only, bounds that miss the
+            calibrated range, or a fixed value outside it.
+    """
+    out = dict(bounds)
+    for name, (lo, hi) in calibrated.items():
+        u = UNITS[name] if UNITS[name] != "-" else ""
+        if name in vary:
+            b_lo, b_hi = bounds.get(name, DEFAULT_BOUNDS[name])
+            if not lo < hi:
+                raise UserError(f"--within-calibrated: {name} was calibrated at {lo:g} {u} "
+                                "only, so it cannot vary inside the calibrated range (remove "
+                                "it from --vary)".replace("  ", " "))
+            n_lo, n_hi = max(b_lo, lo), min(b_hi, hi)
+            if not n_lo < n_hi:
+                raise UserError(f"--within-calibrated: the bounds {name}={b_lo:g}:{b_hi:g} "
+                                f"miss the calibrated range {lo:g}-{hi:g}")
+            out[name] = (n_lo, n_hi)
+        elif name in fixed:
+            v, tol = float(fixed[name]), 1e-9 * max(abs(lo), abs(hi), 1.0)
+            if not lo - tol <= v <= hi + tol:
+                raise UserError(f"--within-calibrated: {name} = {v:g} {u} lies outside the "
+                                f"calibrated range {lo:g}-{hi:g}".replace("  ", " "))
+    return out
+
+
 class DesignSpace(eqx.Module):
     """Which variables vary, within which bounds; the others are fixed (eq. O1).
 

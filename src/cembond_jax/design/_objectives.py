@@ -36,7 +36,7 @@ from .._params import Params
 from ..kinetics import SOLVERS, exact_field, radial_operator
 from ..physics import DryingMap
 from ..strength import strength_law
-from ._conditions import VARIABLES, DesignSpace
+from ._conditions import UNITS, VARIABLES, DesignSpace
 from ._posterior import PosteriorDraws
 from ._schedule import Schedule, piecewise_states, solve_schedule
 
@@ -82,6 +82,15 @@ def empirical_lower_strength(s, p) -> float:
     """The largest value ``v`` with ``#{S_i ≥ v}/n ≥ p``: the ⌈p n⌉-th largest ``S_i`` (eq. O4)."""
     s = np.sort(np.asarray(s, float))[::-1]
     return float(s[max(math.ceil(p * s.size - 1e-9), 1) - 1])
+
+
+def probability_mc_se(prob: float, n: int) -> float:
+    """Monte Carlo standard error of a probability estimated from ``n`` draws (eq. O9):
+    the binomial ``√(p̃(1 − p̃)/n)`` with ``p̃ = (k + 1)/(n + 2)``, so that 0 and 1 (all or
+    no draws) do not claim an exact answer."""
+    k = round(prob * n)
+    pt = (k + 1) / (n + 2)
+    return math.sqrt(pt * (1 - pt) / n)
 
 
 def _band(v) -> list[float]:
@@ -185,9 +194,20 @@ class DesignProblem(eqx.Module):
                 )
             if not math.isfinite(float(w)):
                 raise UserError(f"--cost: {name} needs a finite weight, got {w!r}")
+        if dmap is None:
+            dmap = DryingMap(draws.T_ref, draws.RH_ref, draws.flow_ref,
+                             d_law=draws.d_law or "vapour")
+        if draws.gamma is not None:
+            if dmap.d_law != draws.d_law:
+                raise UserError(f"the posterior calibrates the drying map (d_law "
+                                f"{draws.d_law!r}, γ per draw): d_law {dmap.d_law!r} cannot "
+                                "replace it")
+            if (dmap.T_ref, dmap.RH_ref, dmap.flow_ref) != (draws.T_ref, draws.RH_ref,
+                                                           draws.flow_ref):
+                raise UserError("the drying map's reference must be the draws' own conditions")
         self.draws = draws
         self.space = space
-        self.dmap = DryingMap(draws.T_ref, draws.RH_ref) if dmap is None else dmap
+        self.dmap = dmap
         self.op = radial_operator(draws.n_nodes if n_nodes is None else n_nodes)
         self.objective = objective
         self.target_ratio = None if target_ratio is None else float(target_ratio)
@@ -222,12 +242,32 @@ class DesignProblem(eqx.Module):
     def schedule(self, x: dict) -> Schedule:
         return Schedule.equal_steps(x["time"], x["T"], x["RH"], x["flow"])
 
-    def prepare(self, p: Params, x: dict):
+    def over_draws(self, fn, x: dict, *per_draw):
+        """``fn(p, dmap, *per_draw_i)`` vmapped over the draws, with each draw's own map.
+
+        Under the conditions hierarchy the drive exponent ``γ`` is a posterior draw, so the
+        map of draw ``i`` is :attr:`dmap` with ``sensitivity = γ_i`` (eqs. H1, D6), and a
+        size exponent ``ρ_i`` scales its reference ``D`` by ``(R/R_ref)^ρ_i`` (eq. H2).
+        Without them every draw shares :attr:`dmap` (the design's assumption).
+        """
+        d = self.draws
+
+        def one(p, g, rho, *e):
+            dm = self.dmap if g is None else eqx.tree_at(lambda m: m.sensitivity, self.dmap, g)
+            if rho is not None:
+                p = eqx.tree_at(lambda q: q.D, p, p.D * (x["R"] / d.R_ref) ** rho)
+            return fn(p, dm, *e)
+
+        return jax.vmap(one)(d.params, d.gamma, d.size_exp, *per_draw)
+
+    def prepare(self, p: Params, x: dict, dmap: DryingMap | None = None):
         """What the exact paths need to evaluate one draw at any time: the mapped
-        :class:`Params` (constant conditions) or the :class:`PiecewiseStates` (schedule)."""
+        :class:`Params` (constant conditions) or the :class:`PiecewiseStates` (schedule);
+        ``dmap``: the draw's map (default :attr:`dmap`)."""
+        dm = self.dmap if dmap is None else dmap
         if self.space.steps == 1:
-            return self.dmap.kinetics(p, x["T"][0], x["RH"][0], x["flow"], x["R"])
-        return piecewise_states(p, self.schedule(x), self.dmap, x["R"], self.op)
+            return dm.kinetics(p, x["T"][0], x["RH"][0], x["flow"], x["R"])
+        return piecewise_states(p, self.schedule(x), dm, x["R"], self.op)
 
     def field_at(self, prep, t):
         """Nodal fields (T, N + 1) from :meth:`prepare`'s output."""
@@ -236,12 +276,13 @@ class DesignProblem(eqx.Module):
             return exact_field(prep, t, self.op)
         return prep.field(t, self.op)
 
-    def fields(self, p: Params, x: dict, t):
+    def fields(self, p: Params, x: dict, t, dmap: DryingMap | None = None):
         """Nodal fields (T, N + 1) of one draw under design ``x`` at times ``t``."""
         if self.solver == "exact":
-            return self.field_at(self.prepare(p, x), t)
+            return self.field_at(self.prepare(p, x, dmap), t)
         opts = dict(self.diffrax_options)
-        sol = solve_schedule(p, self.schedule(x), t, dmap=self.dmap, R=x["R"], op=self.op, **opts)
+        dm = self.dmap if dmap is None else dmap
+        sol = solve_schedule(p, self.schedule(x), t, dmap=dm, R=x["R"], op=self.op, **opts)
         return sol.field
 
     def strength(self, p: Params, field):
@@ -252,7 +293,7 @@ class DesignProblem(eqx.Module):
     def strength_curves(self, x: dict, t) -> jax.Array:
         """``S_i(t)`` for all draws (n, T)."""
         t = jnp.atleast_1d(jnp.asarray(t, dtype=float))
-        return jax.vmap(lambda p: self.strength(p, self.fields(p, x, t)))(self.draws.params)
+        return self.over_draws(lambda p, dm: self.strength(p, self.fields(p, x, t, dm)), x)
 
     def log_strength_ext(self, x: dict) -> jax.Array:
         """``ln S_i(t)`` at ``t = x["time"]``, extended before onset by ``−(i_T − i_c(R, t))``
@@ -260,12 +301,12 @@ class DesignProblem(eqx.Module):
         optimiser without a gradient; the extension is continuous at onset and rises with
         drying speed, and equals ``ln S`` once the surface has cemented."""
 
-        def one(p):
-            u = self.fields(p, x, x["time"][None])
+        def one(p, dm):
+            u = self.fields(p, x, x["time"][None], dm)
             S = self.strength(p, u)[0]
             return jnp.log(S) - jnp.maximum(p.i_T - u[0, -1], 0.0)
 
-        return jax.vmap(one)(self.draws.params)
+        return self.over_draws(one, x)
 
     def log_crossing_times(self, x: dict) -> jax.Array:
         """``ln t_i`` with ``S_i(t_i) = target_i`` for every draw (n,) (eq. O3).
@@ -278,16 +319,15 @@ class DesignProblem(eqx.Module):
         """
         lo, hi = math.log(T_MIN_H), math.log(self.t_max)
         if self.solver == "exact":
-            return jax.vmap(lambda p, r: self._crossing_exact(p, r, x, lo, hi))(
-                self.draws.params, self.targets()
-            )
+            return self.over_draws(
+                lambda p, dm, r: self._crossing_exact(p, r, x, lo, hi, dm), x, self.targets())
         # From t_max/1000: earlier crossings are not a design question; keeps the grid fine.
         lt = jnp.linspace(hi - math.log(1e3), hi, self.n_grid)
         S = self.strength_curves(x, jnp.exp(lt))
         return jax.vmap(lambda s, r: _crossing_grid(s, r, lt))(S, self.targets())
 
-    def _crossing_exact(self, p, r, x, lo, hi, n_coarse: int = 24, iters: int = 22):
-        prep = self.prepare(p, x)  # once per draw; the bisection reuses it without gradient
+    def _crossing_exact(self, p, r, x, lo, hi, dmap=None, n_coarse: int = 24, iters: int = 22):
+        prep = self.prepare(p, x, dmap)  # once per draw; the bisection reuses it without gradient
         prep_s = jax.lax.stop_gradient(prep)
 
         def S(lt, pr):
@@ -318,12 +358,12 @@ class DesignProblem(eqx.Module):
         """Radial spread of ``i_c`` at ``x["time"]`` per draw (n,) (eq. O5)."""
         w = self.op.weights
 
-        def one(p):
-            u = self.fields(p, x, x["time"][None])[0]
+        def one(p, dm):
+            u = self.fields(p, x, x["time"][None], dm)[0]
             m = u @ w
             return jnp.sqrt((u - m) ** 2 @ w + 1e-30)
 
-        return jax.vmap(one)(self.draws.params)
+        return self.over_draws(one, x)
 
     # --- the loss ------------------------------------------------------------------------
     def cost_x(self, x: dict) -> jax.Array:
@@ -387,6 +427,7 @@ class DesignProblem(eqx.Module):
                 dict(
                     name=f"P(S(t) >= target) >= {p:g}",
                     value=prob,
+                    mc_se=probability_mc_se(prob, r.size),
                     holds=bool(np.isfinite(t_star) and prob >= p - 1e-12),
                 )
             )
@@ -417,6 +458,7 @@ class DesignProblem(eqx.Module):
                     dict(
                         name=f"P(S(t) >= target) >= {p:g}",
                         value=prob,
+                        mc_se=probability_mc_se(prob, r.size),
                         holds=bool(prob >= p - 1e-12),
                     )
                 )
@@ -427,6 +469,22 @@ class DesignProblem(eqx.Module):
         if self.cost:
             out["cost"] = float(ev["cost"])
             out["loss"] = float(ev["loss"] + ev["cost"])
+        return out
+
+    def outside_calibrated(self, x: dict) -> list[dict]:
+        """The design variables of ``x`` (any schedule step) outside the range of the
+        calibrated series' conditions (``draws.calibrated``): there the design extrapolates
+        the drying map. One entry per variable: its farthest value and the range."""
+        x = self.space.complete(x)
+        out = []
+        for name, (lo, hi) in self.draws.calibrated:
+            v = np.asarray(x[name], float).ravel()
+            tol = 1e-9 * max(abs(lo), abs(hi), 1.0)
+            bad = v[(v < lo - tol) | (v > hi + tol)]
+            if bad.size:
+                far = float(bad[np.argmax(np.abs(bad - 0.5 * (lo + hi)))])
+                out.append({"variable": name, "value": far, "calibrated": [lo, hi],
+                            "unit": UNITS[name]})
         return out
 
     def curves(self, x: dict, t, n_pad: int = 64) -> np.ndarray:
@@ -453,7 +511,8 @@ class DesignProblem(eqx.Module):
 
     def reference_design(self, x: dict | None = None) -> dict:
         """The calibration's conditions (same time as ``x``): the baseline of reports."""
-        ref = {"T": self.draws.T_ref, "RH": self.draws.RH_ref, "R": self.draws.R_ref, "flow": 1.0}
+        d = self.draws
+        ref = {"T": d.T_ref, "RH": d.RH_ref, "R": d.R_ref, "flow": d.flow_ref}
         if x is not None:
             ref["time"] = x["time"]
         return self.space.complete({k: jnp.asarray(v, dtype=float) for k, v in ref.items()})

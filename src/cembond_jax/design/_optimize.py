@@ -34,6 +34,9 @@ class DesignResult:
         loss_history: the loss at every step.
         in_bounds: whether every variable lies within its bounds.
         elapsed_s: wall time including compilation.
+        outside_calibrated: the variables of the optimum outside the calibrated range of
+            conditions (:meth:`DesignProblem.outside_calibrated`); empty when inside.
+        calibrated_range: ``{name: [lo, hi]}`` of the calibrated series' conditions.
     """
 
     design: dict
@@ -45,6 +48,8 @@ class DesignResult:
     in_bounds: bool
     elapsed_s: float
     settings: dict = dataclasses.field(default_factory=dict)
+    outside_calibrated: list = dataclasses.field(default_factory=list)
+    calibrated_range: dict = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -175,6 +180,8 @@ def optimize_design(
         loss_history=history,
         in_bounds=space.in_bounds(x_np),
         elapsed_s=time.perf_counter() - t0,
+        outside_calibrated=problem.outside_calibrated(x_np),
+        calibrated_range={k: list(v) for k, v in problem.draws.calibrated},
     )
 
 
