@@ -20,6 +20,7 @@ from cembond_jax.calibration._hierarchy import (
     new_series_posterior,
     parse_condition,
 )
+from cembond_jax.calibration._priors import numpyro_dist
 from cembond_jax.data import (
     DataError,
     conditions_campaign_path,
@@ -151,15 +152,144 @@ def test_log_density_and_gradient_finite_at_the_generators_values(subset):
     from cembond_jax.calibration._model import calibration_model
 
     data, priors = subset
+    truth = {k: np.asarray(v, float) for k, v in _truth(data).items()}
+    for law in ("field", "front"):  # the hierarchy under either strength law
+        kw = dict(n_nodes=8, clock_nodes=1, hierarchy="conditions", d_law="vapour_pressure",
+                  law=law)
+        f = jax.jit(jax.value_and_grad(
+            lambda p, kw=kw: log_density(calibration_model, (data, priors), kw, p)[0]))
+        value, grad = f(truth)
+        assert np.isfinite(float(value)), law
+        assert all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree.leaves(grad)), law
+        # the drive exponent and the water exponent are informed by these series
+        assert float(grad["gamma"]) != 0.0 and float(grad["water_exp"]) != 0.0, law
+
+
+def test_bonds_per_material_reduce_to_shared_bonds_and_separate_them(subset):
+    """Eq. H5: with both materials at the shared values the log density is the shared
+    model's; moving one material's k changes only the strength terms of its series."""
+    import jax
+    from numpyro.infer.util import log_density
+
+    from cembond_jax.calibration._model import calibration_model
+
+    data, priors = subset
     kw = dict(n_nodes=8, clock_nodes=1, hierarchy="conditions", d_law="vapour_pressure")
     truth = {k: np.asarray(v, float) for k, v in _truth(data).items()}
-    f = jax.jit(jax.value_and_grad(
-        lambda p: log_density(calibration_model, (data, priors), kw, p)[0]))
-    value, grad = f(truth)
-    assert np.isfinite(float(value))
-    assert all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree.leaves(grad))
-    # the drive exponent and the water exponent are informed by these series
-    assert float(grad["gamma"]) != 0.0 and float(grad["water_exp"]) != 0.0
+    M = len(data.conditions.materials)
+    per = {**truth, "i_T": np.full(M, truth["i_T"]), "k": np.full(M, truth["k"])}
+    f = jax.jit(lambda p, kw=kw: log_density(calibration_model, (data, priors), kw, p)[0])
+    g = jax.jit(lambda p: log_density(calibration_model, (data, priors),
+                                      {**kw, "bonds": "material"}, p)[0])
+    shared, same = float(f(truth)), float(g(per))
+    # the same likelihood; the priors of i_T and k counted once per material
+    lp = sum(float(numpyro_dist(priors[n]).log_prob(truth[n])) for n in ("i_T", "k"))
+    assert same == pytest.approx(shared + (M - 1) * lp, rel=1e-10, abs=1e-8)
+    moved = float(g({**per, "k": np.array([truth["k"], 1.5 * truth["k"]])}))
+    assert moved < same - 1.0  # the second material's strength no longer fits
+
+
+def test_bonds_per_material_are_read_per_series_and_for_a_new_series():
+    """A posterior with i_T and k on the material dim (eq. H5): every reader sees each
+    series with its own material's draws, and a new series takes its material's."""
+    import json
+    import warnings
+
+    from cembond_jax.calibration import posterior_from_idata
+    from cembond_jax.design._posterior import select_draws
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        import arviz as az
+    rng = np.random.default_rng(0)
+    sh, mats = (1, 6), ["Ventoux sand", "glass beads"]
+    i_T = np.stack([np.full(sh, 0.9), np.full(sh, 0.8)], axis=-1)  # sand, glass
+    k = np.stack([np.full(sh, 30.0), np.full(sh, 50.0)], axis=-1)
+    ref = {"T_C": 20.0, "RH": 0.43, "flow": 1.0, "w_L": 0.05, "R_mm": 12.5}
+    series = {"g": {**ref, "material": "glass beads"}, "s": {**ref, "material": "Ventoux sand"}}
+    post = {"i_T": i_T, "k": k, "D_mm2_per_h": rng.uniform(10, 20, sh + (2,)),
+            "t_T_h": rng.uniform(5, 9, sh + (2,)), "D0_mm2_per_h": np.full(sh + (2,), 15.0),
+            "t_T0_h": np.full(sh + (2,), 7.0), "gamma": np.full(sh, 0.8),
+            "water_exp": np.full(sh, 1.0), "sd_log_D": np.full(sh, 0.1),
+            "sd_log_tT": np.full(sh, 0.1)}
+    dims = {"i_T": ["material"], "k": ["material"], "D_mm2_per_h": ["series"],
+            "t_T_h": ["series"], "D0_mm2_per_h": ["material"], "t_T0_h": ["material"]}
+    cond = {"materials": mats, "reference": ref, "series": series}
+    idata = az.from_dict(posterior=post, coords={"series": ["g", "s"], "material": mats},
+                         dims=dims, attrs={"R_mm": 12.5, "hierarchy": "conditions",
+                                           "bonds": "material",
+                                           "conditions": json.dumps(cond)})
+    p = posterior_from_idata(idata, source="fake")
+    np.testing.assert_array_equal(p.i_T, np.tile([0.8, 0.9], (6, 1)))  # g: glass, s: sand
+    np.testing.assert_array_equal(p.k, np.tile([50.0, 30.0], (6, 1)))
+    d = select_draws(p, series="s", n_draws=3)
+    assert np.all(np.asarray(d.params.i_T) == 0.9) and np.all(np.asarray(d.params.k) == 30.0)
+    new = new_series_posterior(p, [{**ref, "T_C": 30.0, "w_L": 0.05, "material": "glass beads"}])
+    assert np.all(new.i_T == 0.8) and np.all(new.k == 50.0) and new.i_T.shape == (6, 1)
+    from cembond_jax.calibration._plots import _scalars  # the trace and pair figures' rows
+
+    rows = dict(_scalars(idata))
+    assert {"i_T[glass beads]", "k[Ventoux sand]", "D0_mm2_per_h[glass beads]"} <= set(rows)
+    assert all(v.shape == sh for v in rows.values())
+    # per-material draws in a posterior without the hierarchy's conditions are refused
+    bad = az.from_dict(posterior=post, coords={"series": ["g", "s"], "material": mats},
+                       dims=dims, attrs={"R_mm": 12.5})
+    with pytest.raises(UserError, match="i_T per material without the conditions"):
+        posterior_from_idata(bad, source="fake")
+
+
+def test_bonds_per_material_need_the_conditions_hierarchy():
+    from cembond_jax.calibration._runner import RunConfig
+
+    with pytest.raises(UserError, match="bonds material needs hierarchy conditions"):
+        RunConfig(bonds="material")
+    assert RunConfig(bonds="material", hierarchy="conditions").bonds == "material"
+
+
+def test_prior_predictive_draws_of_the_hierarchy(subset):
+    """The prior predictive figure's draws under the hierarchy: the map's priors through
+    map_kinetics (there is no D_mm2_per_h prior to draw from), bonds per series."""
+    from cembond_jax.calibration._plots import _hierarchy_prior_draws
+
+    data, priors = subset
+    S = len(data.series)
+    for bonds in ("shared", "material"):
+        th = _hierarchy_prior_draws(data.conditions, priors, {"bonds": bonds}, 400,
+                                    np.random.default_rng(0))
+        assert th["D"].shape == th["x"].shape == (400, S)
+        assert th["i_T"].shape == ((400, S) if bonds == "material" else (400,))
+        assert np.all(np.isfinite(th["D"])) and np.all(th["x"] > 0)
+    # D at 35 °C over D at 20 °C (same material, water): the map's vapour transport ×~2.6
+    j35, j20 = data.series.index("glass-T35-RH55-w3"), data.series.index("glass-T20-RH30-w5")
+    ratio = np.median(np.log(th["D"][:, j35] / th["D"][:, j20]))
+    w = 0.03 / 0.05  # and ω ≈ 1 of the water scaling (prior median 1): D ∝ (w/w_ref)^-ω
+    assert ratio == pytest.approx(np.log(float(vapour_transport_ratio(35.0)) / w), abs=0.1)
+
+
+@pytest.mark.slow
+def test_a_hierarchical_calibration_with_bonds_per_material_writes_every_output(tmp_path):
+    """The whole CLI (figures, report, summary) on the conditions campaign with bonds per
+    material; then predict and design on its posterior (≈ 3-5 min on 2 cores)."""
+    from cembond_jax.cli import main
+
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text("[sampler]\ninit_candidates = 16\ninit_steps = 50\n"
+                   "[model]\nn_nodes = 8\nclock_nodes = 1\n")
+    out = tmp_path / "run"
+    assert main(["calibrate", "--campaign", str(conditions_campaign_path()), "--hierarchy",
+                 "conditions", "--bonds", "material", "--chains", "1", "--warmup", "30",
+                 "--draws", "30", "--config", str(cfg), "--out", str(out)]) == 0
+    for f in ("posterior.nc", "summary.csv", "report.html", "prior_predictive.png",
+              "pair.png", "trace.png"):
+        assert (out / f).stat().st_size > 0, f
+    summary = (out / "summary.csv").read_text()
+    assert "i_T[glass beads]" in summary and "k[Ventoux sand]" in summary
+    assert main(["predict", "--posterior", str(out / "posterior.nc"), "--condition",
+                 "T_C=30,RH=0.3,w_L=0.05,material=sand", "--out",
+                 str(tmp_path / "pred.csv")]) == 0
+    assert main(["design", "--posterior", str(out / "posterior.nc"), "--target-ratio", "5",
+                 "--condition", "w_L=0.05,material=sand", "--draws", "8", "--iters", "20",
+                 "--out", str(tmp_path / "d" / "design.json")]) == 0
 
 
 def test_without_spread_the_series_follow_the_map(subset):
@@ -229,6 +359,72 @@ def test_predict_condition_of_a_one_draw_posterior_is_simulate(subset):
     # with a spread, the new series' effect is drawn: D, t_T leave the map
     spread = new_series_posterior(_one_draw_posterior(subset, sd=0.2), [cond], seed=3)
     assert not math.isclose(float(spread.D[0, 0]), float(p.D), rel_tol=1e-6)
+
+
+def test_the_flux_law_under_the_hierarchy(subset):
+    """Eq. H6: under the flux law h follows the drive and the water like 1/t_T; the model's
+    log density and gradient are finite at a plausible point, the series' h follow the map
+    without spread, and a new series' band is the flux law's simulate at the mapped D, h."""
+    import jax
+    from numpyro import handlers
+    from numpyro.infer.util import log_density
+
+    from cembond_jax.calibration._calibrate import model_inputs
+    from cembond_jax.calibration._cli import _campaign_inputs
+    from cembond_jax.calibration._hierarchy import hierarchy_sites
+    from cembond_jax.calibration._model import calibration_model
+    from cembond_jax.calibration._predict import time_bands
+    from cembond_jax.kinetics import FluxSurface
+
+    data, _ = subset
+    ic, st, meta = _campaign_inputs(conditions_campaign_path())
+    keep = np.isin(st.series, SUBSET)
+    st = dataclasses.replace(st, **{f: getattr(st, f)[keep] for f in
+                                    ("I_c", "sigma", "sigma_sd", "t_h", "n", "series")})
+    data_f, priors_f, _, _ = model_inputs(
+        ic, st, metadata=meta, config={"model": {"hierarchy": "conditions", "surface": "flux"}})
+    assert {"h0_mm_per_h", "sd_log_h", "z_h"} <= set(priors_f) and "t_T0_h" not in priors_f
+    t = _truth(data)
+    point = {k: np.asarray(v, float) for k, v in t.items() if k not in ("t_T0_h", "sd_log_tT",
+                                                                        "z_tT")}
+    point.update(h0_mm_per_h=np.full(2, 2.0), sd_log_h=np.asarray(0.1),
+                 z_h=np.zeros(len(data.series)))
+    kw = dict(n_nodes=8, clock_nodes=1, hierarchy="conditions", surface="flux")
+    v, g = jax.jit(jax.value_and_grad(
+        lambda p: log_density(calibration_model, (data_f, priors_f), kw, p)[0]))(point)
+    assert np.isfinite(float(v)) and float(g["gamma"]) != 0.0
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(g))
+    c = data_f.conditions
+    tr = handlers.trace(handlers.substitute(lambda: hierarchy_sites(
+        c, priors_f, d_law="vapour_pressure", size_exponent=False, surface="flux"),
+        {**point, "sd_log_h": 0.0})).get_trace()
+    dm = DryingMap(sensitivity=float(t["gamma"]), d_law="vapour_pressure")
+    for j in range(len(data.series)):
+        w = c.w_L[j] / 0.05
+        want = 2.0 * float(dm.rate_factor(c.T_C[j], c.RH[j], c.flow[j])) / w ** t["water_exp"]
+        assert float(tr["h_mm_per_h"]["value"][j]) == pytest.approx(want, rel=1e-12)
+    # a new series of a one-draw flux posterior is the flux law's simulate
+    post = _one_draw_posterior(subset)
+    hd = {k: v for k, v in post.hierarchy["draws"].items() if k not in ("t_T0_h", "sd_log_tT")}
+    hd.update(h0_mm_per_h=np.array([[2.0, 3.0]]), sd_log_h=np.array([0.0]))
+    post = dataclasses.replace(
+        post, hierarchy={**post.hierarchy, "draws": hd}, h=np.full((1, 4), 2.0),
+        params=dataclasses.replace(post.params, t_T=None),
+        settings=dataclasses.replace(post.settings, surface="flux"))
+    cond = parse_condition("T_C=30,RH=0.3,w_L=0.06,material=sand",
+                           defaults={"T_C": 20.0, "RH": 0.43, "flow": 1.0, "R_mm": 12.5},
+                           materials=post.hierarchy["materials"], where="--condition")
+    new = new_series_posterior(post, [cond], seed=3)
+    m = post.hierarchy["materials"].index("Ventoux sand")
+    w = 0.06 / 0.05
+    dm = DryingMap(sensitivity=float(hd["gamma"][0]), d_law="vapour_pressure")
+    h = hd["h0_mm_per_h"][0, m] * float(dm.rate_factor(30.0, 0.3)) / w ** hd["water_exp"][0]
+    D = hd["D0_mm2_per_h"][0, m] * float(dm.diffusion_factor(30.0, 0.3)) / w
+    assert new.t_T is None and float(new.h[0, 0]) == pytest.approx(h, rel=1e-12)
+    tt = np.array([0.5, 3.0, 12.0])
+    sim = simulate(Params(i_T=0.92, D=D, k=40.0), tt, surface=FluxSurface(h), n_nodes=16)
+    np.testing.assert_allclose(time_bands(new, tt)["I_c"][3, 0], np.asarray(sim.I_c),
+                               atol=1e-10)
 
 
 @pytest.mark.parametrize("text, match", [

@@ -14,8 +14,9 @@ import warnings
 import numpy as np
 
 SUMMARY_COLUMNS = ("mean", "sd", "hdi_5%", "hdi_95%", "r_hat", "ess_bulk", "ess_tail")
-PARAM_ORDER = ("i_T", "D0_mm2_per_h", "t_T0_h", "gamma", "water_exp", "size_exp", "sd_log_D",
-               "sd_log_tT", "z_D", "z_tT", "D_mm2_per_h", "t_T_h", "h_mm_per_h", "k",
+PARAM_ORDER = ("i_T", "D0_mm2_per_h", "t_T0_h", "h0_mm_per_h", "gamma", "water_exp",
+               "size_exp", "sd_log_D", "sd_log_tT", "sd_log_h", "z_D", "z_tT", "z_h",
+               "D_mm2_per_h", "t_T_h", "h_mm_per_h", "k",
                "sigma_L_kPa", "sigma_Ic", "sigma_log", "clock_sd", "outlier_frac", "I_c_true")
 
 DIMS = {
@@ -27,6 +28,8 @@ DIMS = {
     "z_tT": ["series"],
     "D0_mm2_per_h": ["material"],
     "t_T0_h": ["material"],
+    "h0_mm_per_h": ["material"],
+    "z_h": ["series"],
     "I_c_true": ["latent_obs"],
     "Ic_obs": ["ic_obs"],
     "Ic_var_obs": ["ic_var_obs"],
@@ -116,6 +119,8 @@ def build_idata(result, *, log_lik: dict, post_pred: dict, attrs: dict):
         "strength_n": (data.st_n, "strength_obs"),
     }
     dims = dict(DIMS)
+    dims.update({k: ["material"] for k in ("i_T", "k")  # bonds per material (eq. H5)
+                 if k in posterior and np.ndim(posterior[k]) == 3})
     dims.update({k: [d] for k, (_, d) in constant.items()})
     used = {d for k, v in dims.items() for d in v}
     coords = {k: v for k, v in coords.items() if k in used}

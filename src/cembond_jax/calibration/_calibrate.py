@@ -21,7 +21,8 @@ TOML config (all sections optional; unknown sections or keys are errors)::
                 drying map of each series' conditions with series effects, eqs. H1-H3),
                 d_law (D's temperature law under "conditions": "vapour_pressure"
                 (default, eq. D8) | "vapour" | "drive" | "fixed"), size_exponent
-                (true: sample the exponent of R in eq. H2)
+                (true: sample the exponent of R in eq. H2), bonds ("shared" |
+                "material": one i_T and one k per material under "conditions", eq. H5)
     [campaign]  R_mm, T_C, RH, d_min_mm, d_max_mm, z, phi, friction_deg, gamma, theta_deg
     [priors.<name>]  see cembond_jax.calibration._priors
 """
@@ -55,7 +56,7 @@ CONFIG_CHECKS = {
     "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law",
                                                 "surface", "rtol", "atol", "clock_nodes",
                                                 "outliers", "hierarchy", "d_law",
-                                                "size_exponent")},
+                                                "size_exponent", "bonds")},
               **MODEL_CHECKS},
     "campaign": CAMPAIGN_CHECKS,
     "priors": None,
@@ -112,7 +113,8 @@ def check_config(cfg: dict, where: str = "config") -> None:
 
 _OPTION = {"chains": "--chains", "warmup": "--warmup", "draws": "--draws", "seed": "--seed",
            "solver": "--solver", "law": "--law", "surface": "--surface",
-           "chain_method": "--chain-method", "hierarchy": "--hierarchy", "d_law": "--d-law"}
+           "chain_method": "--chain-method", "hierarchy": "--hierarchy", "d_law": "--d-law",
+           "bonds": "--bonds"}
 
 
 def run_config(cfg: dict, **overrides) -> RunConfig:
@@ -317,7 +319,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
         "law": run.law,
         "surface": run.surface,
         "hierarchy": run.hierarchy,
-        **({"d_law": run.d_law, "size_exponent": run.size_exponent,
+        **({"d_law": run.d_law, "size_exponent": run.size_exponent, "bonds": run.bonds,
             "conditions": data.conditions.to_dict()} if data.conditions is not None else {}),
         "seed": run.seed,
         "chains": run.chains,

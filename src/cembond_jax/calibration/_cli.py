@@ -139,6 +139,9 @@ def calibrate_cmd(
     d_law: str = typer.Option(None, "--d-law", help="D's temperature law under --hierarchy "
                               "conditions: vapour_pressure (default) | vapour | drive | "
                               "fixed."),
+    bonds: str = typer.Option(None, "--bonds", help="shared (default: one i_T and one k) | "
+                              "material (one i_T and one k per material; --hierarchy "
+                              "conditions)."),
     figures: bool = typer.Option(True, "--figures/--no-figures", help="Write figures."),
     save_predictive: bool = typer.Option(
         False, "--save-predictive", help="Also store the pointwise log-likelihood (for "
@@ -172,7 +175,7 @@ def calibrate_cmd(
         ic_t, st_t, meta, cfg = load_inputs(campaign, ic, strength, samples, config)
         rc = run_config(cfg, chains=chains, warmup=warmup, draws=draws, seed=seed,
                         solver=solver, law=law, surface=surface, chain_method=chain_method,
-                        hierarchy=hierarchy, d_law=d_law)
+                        hierarchy=hierarchy, d_law=d_law, bonds=bonds)
         # JAX's CPU device count must be set before the backend starts (first computation).
         from ._runner import configure_devices
 

@@ -27,11 +27,19 @@ from .._errors import UserError
 HIERARCHIES = ("independent", "conditions")
 """``[model] hierarchy`` / ``calibrate --hierarchy``: free kinetics per series, or the
 drying map with series effects (this module)."""
+BONDS = ("shared", "material")
+"""``[model] bonds`` / ``calibrate --bonds``: one ``i_T`` and one ``k`` for all series, or one
+per material (conditions hierarchy only: it knows each series' material), eq. H5."""
+BOND_SITES = ("i_T", "k")
 W_REF = 0.05
 """Reference liquid content of the map (the coefficients ``D0``, ``t_T0`` are at it)."""
-PER_MATERIAL = ("D0_mm2_per_h", "t_T0_h")
-SHARED = ("gamma", "water_exp", "size_exp", "sd_log_D", "sd_log_tT")
-EFFECTS = ("z_D", "z_tT")
+PER_MATERIAL = ("D0_mm2_per_h", "t_T0_h", "h0_mm_per_h")
+SHARED = ("gamma", "water_exp", "size_exp", "sd_log_D", "sd_log_tT", "sd_log_h")
+EFFECTS = ("z_D", "z_tT", "z_h")
+SURFACE_MAP = {"dirichlet": ("t_T0_h", "sd_log_tT", "z_tT"),
+               "flux": ("h0_mm_per_h", "sd_log_h", "z_h")}
+"""The surface parameter's sites of each surface law: its value per material at the map's
+reference, its between-series spread, its series effect (eqs. H1, H6)."""
 MAP_SITES = PER_MATERIAL + SHARED
 """The coefficient sites of the map that a posterior keeps (``size_exp`` only with
 ``size_exponent``)."""
@@ -110,19 +118,22 @@ def conditions_for(series, per_series: dict, *, R_ref: float, where: str = "camp
     )
 
 
-def map_kinetics(coef: dict, cond: Conditions, *, d_law: str, z_D=0.0, z_tT=0.0):
-    """``(D, t_T)`` of every series of ``cond`` from the map coefficients (eqs. H1–H2).
+def map_kinetics(coef: dict, cond: Conditions, *, d_law: str, z_D=0.0, z_tT=0.0, z_h=0.0):
+    """``(D, t_T)`` — or ``(D, h)`` under the flux law — of every series of ``cond`` from the
+    map coefficients (eqs. H1–H2, H6).
 
     Args:
-        coef: ``D0_mm2_per_h``, ``t_T0_h`` (M,) per material; ``gamma``, ``water_exp``,
-            ``sd_log_D``, ``sd_log_tT`` scalars; ``size_exp`` optional (default 0: ``R``
+        coef: ``D0_mm2_per_h`` and ``t_T0_h`` (the paper's law) or ``h0_mm_per_h`` (the
+            flux law) (M,) per material; ``gamma``, ``water_exp``, ``sd_log_D`` and
+            ``sd_log_tT`` or ``sd_log_h`` scalars; ``size_exp`` optional (default 0: ``R``
             enters through ``s = D t/R²`` only).
         cond: the series' conditions.
         d_law: the temperature law of ``D`` (``physics.DryingMap.d_law``).
-        z_D, z_tT: the standardised series effects (S,); 0: the map itself.
+        z_D, z_tT, z_h: the standardised series effects (S,); 0: the map itself.
 
     Returns:
-        ``D`` (mm²/h) and ``t_T`` (h), arrays (S,). Differentiable in ``coef`` and ``z``.
+        ``D`` (mm²/h) and ``t_T`` (h) or ``h`` (mm/h), arrays (S,). Differentiable in
+        ``coef`` and ``z``.
     """
     import jax.numpy as jnp
 
@@ -134,45 +145,61 @@ def map_kinetics(coef: dict, cond: Conditions, *, d_law: str, z_D=0.0, z_tT=0.0)
     lR = jnp.log(jnp.asarray(cond.R_mm) / cond.R_ref)
     m = jnp.asarray(cond.material)
     size = coef.get("size_exp", 0.0)
-    ln_tT = (jnp.log(jnp.asarray(coef["t_T0_h"])[m]) - jnp.log(dm.rate_factor(T, RH, flow))
-             + coef["water_exp"] * lw + coef["sd_log_tT"] * z_tT)
     ln_D = (jnp.log(jnp.asarray(coef["D0_mm2_per_h"])[m])
             + jnp.log(dm.diffusion_factor(T, RH, flow))
             - coef["water_exp"] * lw + size * lR + coef["sd_log_D"] * z_D)
+    if "h0_mm_per_h" in coef:  # eq. H6: h follows the drive and the water like 1/t_T
+        ln_h = (jnp.log(jnp.asarray(coef["h0_mm_per_h"])[m])
+                + jnp.log(dm.rate_factor(T, RH, flow)) - coef["water_exp"] * lw
+                + coef["sd_log_h"] * z_h)
+        return jnp.exp(ln_D), jnp.exp(ln_h)
+    ln_tT = (jnp.log(jnp.asarray(coef["t_T0_h"])[m]) - jnp.log(dm.rate_factor(T, RH, flow))
+             + coef["water_exp"] * lw + coef["sd_log_tT"] * z_tT)
     return jnp.exp(ln_D), jnp.exp(ln_tT)
 
 
-def hierarchy_sites(cond: Conditions, priors: dict, *, d_law: str, size_exponent: bool):
-    """The NumPyro sites of eqs. H1–H3 inside :func:`~._model.calibration_model`; returns
-    the series' ``(D, t_T)`` (also recorded as deterministic ``D_mm2_per_h``, ``t_T_h``)."""
+def surface_sites(surface: str, size_exponent: bool = False) -> tuple[tuple, tuple, tuple]:
+    """``(per material, shared, per series)`` sites of the hierarchy under ``surface``."""
+    other = {n for s, names in SURFACE_MAP.items() if s != surface for n in names}
+    keep = lambda names: tuple(n for n in names if n not in other  # noqa: E731
+                               and (n != "size_exp" or size_exponent))
+    return keep(PER_MATERIAL), keep(SHARED), keep(EFFECTS)
+
+
+def hierarchy_sites(cond: Conditions, priors: dict, *, d_law: str, size_exponent: bool,
+                    surface: str = "dirichlet"):
+    """The NumPyro sites of eqs. H1–H3 (H6 under the flux law) inside
+    :func:`~._model.calibration_model`; returns the series' ``(D, t_T)`` or ``(D, h)``
+    (also recorded as deterministic ``D_mm2_per_h`` and ``t_T_h`` or ``h_mm_per_h``)."""
     import numpyro
 
+    from ._model import SURFACE_SITES
     from ._priors import numpyro_dist
 
+    per_m, shared, effects = surface_sites(surface, size_exponent)
     with numpyro.plate("material", len(cond.materials)):
-        coef = {n: numpyro.sample(n, numpyro_dist(priors[n])) for n in PER_MATERIAL}
-    for n in SHARED:
-        if n != "size_exp" or size_exponent:
-            coef[n] = numpyro.sample(n, numpyro_dist(priors[n]))
+        coef = {n: numpyro.sample(n, numpyro_dist(priors[n])) for n in per_m}
+    for n in shared:
+        coef[n] = numpyro.sample(n, numpyro_dist(priors[n]))
     with numpyro.plate("series", len(cond.series)):
-        z = {n: numpyro.sample(n, numpyro_dist(priors[n])) for n in EFFECTS}
-        D, t_T = map_kinetics(coef, cond, d_law=d_law, **z)
+        z = {n: numpyro.sample(n, numpyro_dist(priors[n])) for n in effects}
+        D, x = map_kinetics(coef, cond, d_law=d_law, **z)
         numpyro.deterministic("D_mm2_per_h", D)
-        numpyro.deterministic("t_T_h", t_T)
-    return D, t_T
+        numpyro.deterministic(SURFACE_SITES[surface], x)
+    return D, x
 
 
-def latent_names(size_exponent: bool) -> list[str]:
+def latent_names(size_exponent: bool, surface: str = "dirichlet") -> list[str]:
     """The sampled sites of the hierarchy, in model order."""
-    return [*PER_MATERIAL, *(n for n in SHARED if n != "size_exp" or size_exponent),
-            *EFFECTS]
+    return [n for names in surface_sites(surface, size_exponent) for n in names]
 
 
-def check_hierarchy(hierarchy: str, surface: str) -> None:
-    """The conditions hierarchy covers the paper's surface law (``t_T`` follows eq. D6)."""
-    if hierarchy == "conditions" and surface != "dirichlet":
-        raise UserError(f"hierarchy conditions works with surface dirichlet only (the map "
-                        f"of the flux law's h is not built), got surface {surface}")
+def check_hierarchy(hierarchy: str, surface: str, bonds: str = "shared") -> None:
+    """Bonds per material need the series' materials, which only the conditions hierarchy
+    reads; the hierarchy covers both surface laws (``t_T``: eq. H1, ``h``: eq. H6)."""
+    if bonds == "material" and hierarchy != "conditions":
+        raise UserError("bonds material needs hierarchy conditions (the materials of the "
+                        "series are read with their conditions)")
 
 
 # --------------------------------------------------------------------------- a new series
@@ -267,7 +294,7 @@ def condition_defaults(post) -> tuple[dict, dict]:
 
 def new_series_posterior(post, conditions: list[dict], *, seed: int = 0):
     """A :class:`~._posterior.Posterior` whose series are new, undried ones at
-    ``conditions``: per draw, ``D`` and ``t_T`` from the map (eqs. H1–H2) with a new
+    ``conditions``: per draw, ``D`` and ``t_T`` (``h``: eq. H6) from the map (eqs. H1–H2) with a new
     series effect ``z ~ N(0, 1)`` drawn per draw and series (eq. H4), so the bands carry
     the between-series spread. All conditions share one radius (the grid's ``R``)."""
     import jax.numpy as jnp
@@ -294,14 +321,19 @@ def new_series_posterior(post, conditions: list[dict], *, seed: int = 0):
     import jax
 
     coef = {k: jnp.asarray(v) for k, v in hier["draws"].items()}
-    D, t_T = jax.jit(jax.vmap(lambda c, a, b: map_kinetics(c, cond, d_law=hier["d_law"],
-                                                           z_D=a, z_tT=b)))(
-        coef, jnp.asarray(z["z_D"]), jnp.asarray(z["z_tT"]))
+    D, x = jax.jit(jax.vmap(lambda c, zz: map_kinetics(c, cond, d_law=hier["d_law"], **zz)))(
+        coef, {e: jnp.asarray(v) for e, v in z.items()})
+    flux = post.settings.surface == "flux"  # x is h (eq. H6), else t_T (eq. H1)
     settings = dataclasses.replace(post.settings, series=cond.series, R_mm=float(R_mm))
-    params = Params(i_T=post.i_T, D=np.asarray(D), t_T=np.asarray(t_T), k=post.k, R=R_mm)
+    # bonds per material (eq. H5): the new series takes its material's i_T and k
+    bonds = {b: (hier["draws"][b][:, cond.material] if b in hier["draws"] else getattr(post, b))
+             for b in BOND_SITES}
+    params = Params(i_T=bonds["i_T"], D=np.asarray(D), t_T=None if flux else np.asarray(x),
+                    k=bonds["k"], R=R_mm)
     # the per-series noise sites (sigma_Ic) belong to the calibrated series, not these
     noise = {k: v for k, v in post.noise.items() if np.ndim(v) == 1}
-    return dataclasses.replace(post, params=params, settings=settings, h=None, noise=noise)
+    return dataclasses.replace(post, params=params, settings=settings,
+                               h=np.asarray(x) if flux else None, noise=noise)
 
 
 def outside_calibrated(post, c: dict) -> list[str]:

@@ -246,22 +246,25 @@ def forward(i_T, D, x, k, t_h, *, R_mm, n_nodes, smoothing, solver, solver_opts=
 
     ``D`` and ``x`` have one entry per series: ``x`` is the surface parameter of
     ``surface`` (``t_T`` in h for ``"dirichlet"``, ``h`` in mm/h for ``"flux"``,
-    :func:`simulate_series`); ``i_T`` and ``k`` are shared; ``law`` and ``solver`` are names
+    :func:`simulate_series`); ``i_T`` and ``k`` are shared (scalars) or per series (S,)
+    (bonds per material, eq. H5); ``law`` and ``solver`` are names
     of the registries (``STRENGTH_LAWS``, ``SOLVERS``). One
     :func:`~cembond_jax.simulate` per series: the calibration, predict and their tests share
     it. Differentiable; jit/vmap friendly.
     """
     import jax
+    import jax.numpy as jnp
 
     opts = dict(solver_opts or {})
 
-    def one(D_s, x_s):
-        sim = simulate_series(i_T, D_s, x_s, k, t_h, R_mm=R_mm, surface=surface,
+    def one(D_s, x_s, i_s, k_s):
+        sim = simulate_series(i_s, D_s, x_s, k_s, t_h, R_mm=R_mm, surface=surface,
                               n_nodes=n_nodes, solver=solver, law=law, smoothing=smoothing,
                               **opts)
         return sim.I_c, sim.sigma_ratio, sim.r_T, sim.ok
 
-    return jax.vmap(one)(D, x)
+    D = jnp.asarray(D)
+    return jax.vmap(one)(D, x, jnp.broadcast_to(i_T, D.shape), jnp.broadcast_to(k, D.shape))
 
 
 def curve_grid(i_T, D, x, R_mm, surface="dirichlet"):
@@ -297,6 +300,7 @@ def calibration_model(
     hierarchy: str = "independent",
     d_law: str = "vapour_pressure",
     size_exponent: bool = False,
+    bonds: str = "shared",
     observe: bool = True,
     obs: dict | None = None,
 ):
@@ -321,7 +325,9 @@ def calibration_model(
     series' ``D`` and surface parameter from its prior; ``"conditions"`` makes them follow
     the drying map of the series' conditions (``data.conditions``) with calibrated
     coefficients and series effects (:func:`~._hierarchy.hierarchy_sites`, eqs. H1–H3,
-    ``d_law`` the temperature law of ``D``, ``size_exponent`` the optional ``ρ``).
+    ``d_law`` the temperature law of ``D``, ``size_exponent`` the optional ``ρ``);
+    ``bonds = "material"`` gives each material its own ``i_T`` and ``k`` (eq. H5, sites on
+    the ``material`` plate), shared by the series of that material.
 
     Errors in variables: when a strength sample's drying time is unknown, a latent true
     index ``I_c_true ~ U(0, 1)`` carries it along its series' parametric curve
@@ -344,13 +350,17 @@ def calibration_model(
     vr = data.var_rows
     o = {"Ic_obs": data.ic_obs, "Ic_var_obs": data.ic_row_sd[vr] ** 2,
          "samples_obs": sample_values(data), **(obs or {})}
-    i_T = numpyro.sample("i_T", numpyro_dist(priors["i_T"]))
+    if bonds == "material":  # eq. H5: one i_T and one k per material
+        with numpyro.plate("material", len(data.conditions.materials)):
+            i_T = numpyro.sample("i_T", numpyro_dist(priors["i_T"]))[data.conditions.material]
+    else:
+        i_T = numpyro.sample("i_T", numpyro_dist(priors["i_T"]))
     if hierarchy == "conditions":
         from ._hierarchy import check_hierarchy, hierarchy_sites
 
-        check_hierarchy(hierarchy, surface)
+        check_hierarchy(hierarchy, surface, bonds)
         D, x_surf = hierarchy_sites(data.conditions, priors, d_law=d_law,
-                                    size_exponent=size_exponent)
+                                    size_exponent=size_exponent, surface=surface)
     with numpyro.plate("series", S):
         if hierarchy != "conditions":
             D = numpyro.sample("D_mm2_per_h", numpyro_dist(priors["D_mm2_per_h"]))
@@ -360,7 +370,11 @@ def calibration_model(
             sigma_Ic = numpyro.sample("sigma_Ic", numpyro_dist(priors["sigma_Ic"]))
         else:
             sigma_Ic = jnp.full(S, data.sample_ic_sd or 0.0)
-    k = numpyro.sample("k", numpyro_dist(priors["k"]))
+    if bonds == "material":
+        with numpyro.plate("material", len(data.conditions.materials)):
+            k = numpyro.sample("k", numpyro_dist(priors["k"]))[data.conditions.material]
+    else:
+        k = numpyro.sample("k", numpyro_dist(priors["k"]))
     if data.unit == "kPa":
         sigma_L = numpyro.sample("sigma_L_kPa", numpyro_dist(priors["sigma_L_kPa"]))
     else:
@@ -423,8 +437,8 @@ def calibration_model(
             I_true = numpyro.sample("I_c_true", dist.Uniform(0.0, 1.0))
         tg = curve_grid(i_T, D, x_surf, data.R_mm, surface)
         Ig, rg, _, okg = jax.vmap(
-            lambda tt, Ds, xs: forward(i_T, Ds[None], xs[None], k, tt, **kw),
-        )(tg, D, x_surf)
+            lambda tt, Ds, xs, a, b: forward(a, Ds[None], xs[None], b, tt, **kw),
+        )(tg, D, x_surf, jnp.broadcast_to(i_T, D.shape), jnp.broadcast_to(k, D.shape))
         Ig, rg = Ig[:, 0], rg[:, 0]
         okg = jnp.all(okg) & jnp.all(jnp.isfinite(Ig)) & jnp.all(jnp.isfinite(rg))
         numpyro.factor("solver_ok_grid", jnp.where(okg, 0.0, -jnp.inf))

@@ -28,9 +28,10 @@ def _scalars(idata, max_rows: int = 16):
         if name not in post.data_vars or name == "I_c_true":
             continue
         v = post[name]
-        if "series" in v.dims:
-            for s in v.coords["series"].values:
-                out.append((f"{name}[{s}]", v.sel(series=s).values))
+        extra = [d for d in v.dims if d not in ("chain", "draw")]  # series or material
+        if extra:
+            for s in v.coords[extra[0]].values:
+                out.append((f"{name}[{s}]", v.sel({extra[0]: s}).values))
         else:
             out.append((name, v.values))
     return out[:max_rows]
@@ -222,6 +223,29 @@ def residual_figure(idata):
     return fig
 
 
+def _hierarchy_prior_draws(cond, pri: dict, rc: dict, n: int, rng) -> dict:
+    """Joint prior draws of the conditions hierarchy: the map's coefficients and new series
+    effects through :func:`~._hierarchy.map_kinetics` (eqs. H1–H3), bonds shared or per
+    material (eq. H5) given per series."""
+    import jax
+
+    from ._hierarchy import map_kinetics, surface_sites
+    from ._priors import numpy_draws
+
+    M, S = len(cond.materials), len(cond.series)
+    per_m, shared, effects = surface_sites(str(rc.get("surface", "dirichlet")),
+                                           bool(rc.get("size_exponent", False)))
+    coef = {name: numpy_draws(pri[name], (n, M) if name in per_m else (n,), rng)
+            for name in (*per_m, *shared)}
+    z = {e: rng.standard_normal((n, S)) for e in effects}
+    d_law = str(rc.get("d_law", "vapour_pressure"))
+    D, x = jax.jit(jax.vmap(lambda c, zz: map_kinetics(c, cond, d_law=d_law, **zz)))(coef, z)
+    per = rc.get("bonds") == "material"
+    bonds = {b: (numpy_draws(pri[b], (n, M), rng)[:, cond.material] if per
+                 else numpy_draws(pri[b], (n,), rng)) for b in ("i_T", "k")}
+    return {**bonds, "D": np.asarray(D), "x": np.asarray(x)}  # x: t_T, or h (flux law)
+
+
 def prior_predictive_figure(cal, n_draws: int = 200, seed: int = 0):
     """What the priors imply before the data (issue 16): I_c(t) and σ(t) of every series
     under ``n_draws`` joint draws of the priors (:data:`~._priors` table, the same
@@ -239,10 +263,13 @@ def prior_predictive_figure(cal, n_draws: int = 200, seed: int = 0):
     surface = str(rc.get("surface", "dirichlet"))
     rng = np.random.default_rng(seed)
     S = len(data.series)
-    th = {"i_T": numpy_draws(pri["i_T"], (n_draws,), rng),
-          "k": numpy_draws(pri["k"], (n_draws,), rng),
-          "D": numpy_draws(pri["D_mm2_per_h"], (n_draws, S), rng),
-          "x": numpy_draws(pri[SURFACE_SITES[surface]], (n_draws, S), rng)}  # t_T or h
+    if rc.get("hierarchy") == "conditions":  # D, t_T from the map's priors (eqs. H1–H5)
+        th = _hierarchy_prior_draws(data.conditions, pri, rc, n_draws, rng)
+    else:
+        th = {"i_T": numpy_draws(pri["i_T"], (n_draws,), rng),
+              "k": numpy_draws(pri["k"], (n_draws,), rng),
+              "D": numpy_draws(pri["D_mm2_per_h"], (n_draws, S), rng),
+              "x": numpy_draws(pri[SURFACE_SITES[surface]], (n_draws, S), rng)}  # t_T or h
     kpa = data.unit == "kPa"
     sL = numpy_draws(pri["sigma_L_kPa"], (n_draws,), rng) if kpa else np.ones(n_draws)
     t = jnp.linspace(0.0, 1.05 * _data_t_max(data), 100)

@@ -21,6 +21,7 @@ import numpy as np
 
 from .._errors import UserError
 from .._params import Params
+from ._hierarchy import BOND_SITES
 from ._model import DEFAULT_N_NODES, SURFACE_SITES
 
 REQUIRED = ("i_T", "D_mm2_per_h", "k")  # and the surface site of SURFACE_SITES
@@ -59,7 +60,8 @@ class Posterior:
     """Flattened posterior draws (chains × draws) with the run's settings.
 
     Attributes:
-        params: :class:`Params` of arrays: ``i_T``, ``k`` (n,), ``D``, ``t_T`` (n, S;
+        params: :class:`Params` of arrays: ``i_T``, ``k`` (n,) (or (n, S) with bonds per
+            material, eq. H5: each series its material's draws), ``D``, ``t_T`` (n, S;
             ``None`` under the flux law), ``R`` the radius (float).
         h: the flux law's mass-transfer coefficient (n, S) in mm/h, or ``None``.
         sigma_L: capillary strength σ^Y_L per draw (n,) in kPa, or ``None`` (ratio data).
@@ -189,7 +191,7 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
     def flat(name):
         v = post[name]
         extra = [d for d in v.dims if d not in ("chain", "draw")]
-        if extra not in ([], ["series"]):
+        if extra not in ([], ["series"]) and not (extra == ["material"] and name in BOND_SITES):
             raise UserError(f"{source}: variable {name} has unexpected dims {extra}")
         v = v.stack(sample=("chain", "draw")).transpose("sample", *extra)
         x = np.asarray(v.values, float)
@@ -201,7 +203,7 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
     if x["i_T"].size == 0:
         raise UserError(f"{source}: posterior has no draws")
     for v in ("i_T", "k", "sigma_L_kPa"):
-        if v in x and x[v].ndim != 1:
+        if v in x and x[v].ndim != 1 and "material" not in post[v].dims:
             raise UserError(f"{source}: variable {v} must not be per series")
     for v in ("D_mm2_per_h", site, "sigma_Ic"):
         if v in x and x[v].ndim == 1:  # a one-series file without the series dim
@@ -229,10 +231,19 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
         synthetic=bool(np.asarray(attrs.get("synthetic", False)).ravel()[0]),
         surface=surface,
     )
+    hier = _hierarchy(post, attrs, source)
+    for v in BOND_SITES:  # per material (eq. H5): each series takes its material's draws
+        if x[v].ndim == 2 and "material" in post[v].dims:
+            if hier is None:
+                raise UserError(f"{source}: {v} per material without the conditions hierarchy")
+            mats = list(hier["materials"])
+            idx = [mats.index(hier["series"][s]["material"]) for s in series]
+            hier["draws"][v] = x[v]
+            x[v] = x[v][:, idx]
     params = Params(i_T=x["i_T"], D=x["D_mm2_per_h"], t_T=x.get("t_T_h"), k=x["k"], R=R_mm)
     noise = {v: x[v] for v in NOISE_SITES if v in x}
     return Posterior(params, x.get("sigma_L_kPa"), w, settings, attrs, h=x.get("h_mm_per_h"),
-                     noise=noise, hierarchy=_hierarchy(post, attrs, source))
+                     noise=noise, hierarchy=hier)
 
 
 def _hierarchy(post, attrs: dict, source: str) -> dict | None:

@@ -151,13 +151,15 @@ def sigma_vs_ic_band(post: PosteriorDraws, ic_grid=None, *, n_draws: int | None 
     def one(args):
         a, b, c, d, tt = args
 
-        def per_series(bs, cs, ts):
-            I, r, _, _ = forward(a, bs[None], cs[None], d, ts, R_mm=post.R_mm,
+        def per_series(a_s, bs, cs, d_s, ts):
+            I, r, _, _ = forward(a_s, bs[None], cs[None], d_s, ts, R_mm=post.R_mm,
                                  n_nodes=post.n_nodes, smoothing=post.smoothing, solver="exact",
                                  law=post.law, surface=post.surface)
             return jnp.interp(jnp.asarray(ic_grid), I[0], r[0], right=jnp.nan)
 
-        return jax.vmap(per_series)(b, c, tt)
+        # i_T, k shared or per series (bonds per material, eq. H5)
+        return jax.vmap(per_series)(jnp.broadcast_to(a, b.shape), b, c,
+                                    jnp.broadcast_to(d, b.shape), tt)
 
     ratio = jax.jit(lambda *a: jax.lax.map(one, a, batch_size=500))(
         jnp.asarray(i_T), jnp.asarray(D), jnp.asarray(x), jnp.asarray(k), jnp.asarray(tg))
@@ -179,9 +181,10 @@ def profile_bands(post: PosteriorDraws, times) -> dict:
 
     def one(args, tt):
         a, b, c, d = args
-        return jax.vmap(lambda bs, cs: simulate_series(
-            a, bs, cs, d, tt, R_mm=post.R_mm, surface=post.surface, n_nodes=post.n_nodes,
-            smoothing=post.smoothing, law=post.law).field)(b, c)
+        return jax.vmap(lambda a_s, bs, cs, d_s: simulate_series(
+            a_s, bs, cs, d_s, tt, R_mm=post.R_mm, surface=post.surface, n_nodes=post.n_nodes,
+            smoothing=post.smoothing, law=post.law).field)(
+            jnp.broadcast_to(a, b.shape), b, c, jnp.broadcast_to(d, b.shape))
 
     fields = jax.jit(lambda tt, *x: jax.lax.map(lambda a: one(a, tt), x, batch_size=500))
     args = tuple(jnp.asarray(x) for x in (post.i_T, post.D, post.surface_values, post.k))

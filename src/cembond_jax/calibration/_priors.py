@@ -51,7 +51,7 @@ def _fmt(v) -> str:
 
 # Parameter names as they appear in the posterior (the design engineer reads these).
 PHYSICAL = ("i_T", "D_mm2_per_h", "t_T_h", "h_mm_per_h", "k")
-PER_SERIES = ("D_mm2_per_h", "t_T_h", "h_mm_per_h", "sigma_Ic", "z_D", "z_tT")
+PER_SERIES = ("D_mm2_per_h", "t_T_h", "h_mm_per_h", "sigma_Ic", "z_D", "z_tT", "z_h")
 SURFACE_PRIORS = {
     "t_T_h": Prior("lognormal", {"median": 5.0, "sd_log": 1.0, "low": 0.1, "high": 100.0},
                    "h", "surface reaches i_T; drying window 0.25 – 18 h"),
@@ -65,7 +65,7 @@ SURFACE_PRIORS = {
 for the paper's law, ``h_mm_per_h`` for the flux law; a table holds one of them."""
 D_PRIOR = Prior("lognormal", {"median": 12.0, "sd_log": 1.0, "low": 0.36, "high": 360.0},
                 "mm^2/h", "physics-notes §5: 3.6 – 36 mm²/h; bounds 10x wider")
-PER_MATERIAL = ("D0_mm2_per_h", "t_T0_h")
+PER_MATERIAL = ("D0_mm2_per_h", "t_T0_h", "h0_mm_per_h")
 _Z = Prior("normal", {"mean": 0.0, "sd": 1.0, "low": -10.0, "high": 10.0}, "-",
            "standardised series effect (non-centred, eq. H3)")
 HIERARCHY_PRIORS = {
@@ -75,6 +75,9 @@ HIERARCHY_PRIORS = {
     "t_T0_h": dataclasses.replace(
         SURFACE_PRIORS["t_T_h"], note="per material: t_T at the map's reference; the "
         "independent model's t_T prior"),
+    "h0_mm_per_h": dataclasses.replace(
+        SURFACE_PRIORS["h_mm_per_h"], note="flux law, per material: h at the map's "
+        "reference (eq. H6); the independent model's h prior"),
     "gamma": Prior("lognormal", {"median": 1.0, "sd_log": 0.5, "low": 0.05, "high": 5.0}, "-",
                    "drive exponent of eq. D6 (1: the isothermal flux; 90 % in 0.44–2.3)"),
     "water_exp": Prior("normal", {"mean": 1.0, "sd": 1.0, "low": -3.0, "high": 5.0}, "-",
@@ -87,8 +90,11 @@ HIERARCHY_PRIORS = {
                       "between-series log-sd of D around the map (eq. H3)"),
     "sd_log_tT": Prior("halfnormal", {"scale": 0.2}, "-",
                        "between-series log-sd of t_T around the map (eq. H3)"),
+    "sd_log_h": Prior("halfnormal", {"scale": 0.2}, "-",
+                      "flux law: between-series log-sd of h around the map (eq. H6)"),
     "z_D": _Z,
     "z_tT": _Z,
+    "z_h": _Z,
 }
 """The priors of the conditions hierarchy (eqs. H1–H3), in place of the per-series
 ``D_mm2_per_h`` and ``t_T_h`` of the independent model."""
@@ -139,9 +145,13 @@ def default_priors(sigma_L_center_kPa: float | None = None,
                               "prior mean 5 %)"),
     }
     if hierarchy == "conditions":
+        from ._hierarchy import surface_sites
+
         for name in ("D_mm2_per_h", site):
             table.pop(name)
-        table = {"i_T": table.pop("i_T"), **HIERARCHY_PRIORS, **table}
+        used = {n for names in surface_sites(surface, True) for n in names}
+        table = {"i_T": table.pop("i_T"),
+                 **{k: v for k, v in HIERARCHY_PRIORS.items() if k in used}, **table}
     return table
 
 

@@ -20,7 +20,7 @@ from ..kinetics import SOLVERS
 from ..physics import D_LAWS
 from ..strength import STRENGTH_LAWS
 from ._compiled import descender, pick_starts
-from ._hierarchy import HIERARCHIES, check_hierarchy, latent_names
+from ._hierarchy import BOND_SITES, BONDS, HIERARCHIES, check_hierarchy, latent_names
 from ._likelihood import CLOCK_NODES
 from ._model import DEFAULT_N_NODES, SURFACE_SITES, ModelData, calibration_model
 
@@ -79,6 +79,7 @@ FIELD_CHECKS = {
     "hierarchy": _choice(*HIERARCHIES),
     "d_law": _choice(*D_LAWS),
     "size_exponent": ((lambda v: isinstance(v, bool)), "true or false"),
+    "bonds": _choice(*BONDS),
     "init_candidates": _int(1),
     "init_steps": _int(0),
     "progress_bar": ((lambda v: v is None or isinstance(v, bool)), "true, false or unset"),
@@ -115,6 +116,7 @@ class RunConfig:
     hierarchy: str = "independent"  # _hierarchy.HIERARCHIES: "independent" | "conditions"
     d_law: str = "vapour_pressure"  # D's temperature law under "conditions" (eqs. D7-D8)
     size_exponent: bool = False  # sample ρ of eq. H2 (default: R only through s = Dt/R²)
+    bonds: str = "shared"  # _hierarchy.BONDS: i_T and k shared or per material (eq. H5)
     init_candidates: int = 256
     init_steps: int = 300
     progress_bar: bool | None = None  # None: sys.stderr.isatty()
@@ -130,7 +132,7 @@ class RunConfig:
             v = getattr(self, f.name)
             if not ok(v):
                 raise UserError(f"{f.name} must be {what}, got {v!r}")
-        check_hierarchy(self.hierarchy, self.surface)
+        check_hierarchy(self.hierarchy, self.surface, self.bonds)
         check_limit("chains", self.chains, "chains")
         check_limit("samples", self.warmup + self.draws, "warmup + draws")
         check_limit("n_nodes", self.n_nodes, "n_nodes")
@@ -146,7 +148,7 @@ class RunConfig:
                   outliers=self.outliers)
         if self.hierarchy != "independent":
             kw.update(hierarchy=self.hierarchy, d_law=self.d_law,
-                      size_exponent=self.size_exponent)
+                      size_exponent=self.size_exponent, bonds=self.bonds)
         if self.solver == "diffrax":
             kw["solver_opts"] = {"rtol": float(self.rtol), "atol": float(self.atol),
                                  "adjoint": "forward"}
@@ -258,7 +260,9 @@ def start_candidates(data: ModelData, priors: dict, n: int, rng,
             obs = np.clip(data.st_ic_obs[data.latent_rows], 0.02, 0.98)
             x = np.broadcast_to(obs, (n, obs.size)).copy()
         else:
-            shape = (n, S) if name in PER_SERIES else (n, M) if name in PER_MATERIAL else (n,)
+            per_material = name in PER_MATERIAL or (cfg is not None and cfg.bonds == "material"
+                                                    and name in BOND_SITES)
+            shape = (n, S) if name in PER_SERIES else (n, M) if per_material else (n,)
             x = numpy_draws(priors[name], shape, rng)
         out[name] = _unconstrain(name, priors, x)
     return out
@@ -272,7 +276,7 @@ def _log(msg: str) -> None:
 def _latent_sites(data: ModelData, cfg: RunConfig | None = None) -> list[str]:
     cfg = cfg or RunConfig()
     if cfg.hierarchy == "conditions":
-        names = ["i_T", *latent_names(cfg.size_exponent), "k"]
+        names = ["i_T", *latent_names(cfg.size_exponent, cfg.surface), "k"]
     else:
         names = ["i_T", "D_mm2_per_h", SURFACE_SITES[cfg.surface], "k"]
     if data.unit == "kPa":

@@ -334,8 +334,8 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
 
     j = post.series_index(series, source)
     p, st = post.params, post.settings
-    cols = [np.log(p.i_T) - np.log1p(-p.i_T), np.log(p.D[:, j]), np.log(p.t_T[:, j]),
-            np.log(p.k)]
+    i_T, k = (x if np.ndim(x) == 1 else x[:, j] for x in (p.i_T, p.k))  # eq. H5: per series
+    cols = [np.log(i_T) - np.log1p(-i_T), np.log(p.D[:, j]), np.log(p.t_T[:, j]), np.log(k)]
     names = PARAM_NAMES[:4]
     if post.sigma_L is not None:
         cols.append(np.log(post.sigma_L))

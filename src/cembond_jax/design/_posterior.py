@@ -75,6 +75,12 @@ def _calibrated(conditions) -> tuple:
                       max(float(c[k]) for c in conditions))) for v, k in CALIBRATED_KEYS)
 
 
+def _column(x, j: int) -> np.ndarray:
+    """Series ``j``'s draws of a bond parameter: shared (n,) or per series (n, S), eq. H5."""
+    x = np.asarray(x)
+    return x if x.ndim == 1 else x[:, j]
+
+
 def select_draws(
     post: Posterior, *, series: str | None = None, n_draws: int = 64, seed: int = 0,
     source: str = "posterior", condition: dict | None = None,
@@ -130,10 +136,10 @@ def select_draws(
             ref = hier["series"][name]
     p = post.params
     params = Params(
-        i_T=jnp.asarray(p.i_T[idx]),
+        i_T=jnp.asarray(_column(p.i_T, j)[idx]),
         D=jnp.asarray(p.D[idx, j]),
         t_T=jnp.asarray(p.t_T[idx, j]),
-        k=jnp.asarray(p.k[idx]),
+        k=jnp.asarray(_column(p.k, j)[idx]),
         R=jnp.full(n_draws, st.R_mm),
     )
     sL = None if post.sigma_L is None else jnp.asarray(post.sigma_L[idx])
