@@ -173,6 +173,8 @@ def flux_loss():
     return jax.jit(_flux_loss)
 
 
+@pytest.mark.slow  # ~35 s (the flux system's diffrax compile): the CI budget; the paper's
+# law at m = 0 (test_m0_through_simulate_equals_exact_field_and_strength) stays default
 def test_flux_m0_equals_exact_robin_propagator():
     # m = 0 is the constant-D flux system (M6): its eigen propagator (E3, E4, K10) is the
     # independent answer, field, onset and both strength laws.

@@ -145,7 +145,8 @@ def subset():
     return data, priors
 
 
-def test_log_density_and_gradient_finite_at_the_generators_values(subset):
+@pytest.mark.parametrize("law", ["field", pytest.param("front", marks=pytest.mark.slow)])
+def test_log_density_and_gradient_finite_at_the_generators_values(subset, law):
     import jax
     from numpyro.infer.util import log_density
 
@@ -153,16 +154,16 @@ def test_log_density_and_gradient_finite_at_the_generators_values(subset):
 
     data, priors = subset
     truth = {k: np.asarray(v, float) for k, v in _truth(data).items()}
-    for law in ("field", "front"):  # the hierarchy under either strength law
-        kw = dict(n_nodes=8, clock_nodes=1, hierarchy="conditions", d_law="vapour_pressure",
-                  law=law)
-        f = jax.jit(jax.value_and_grad(
-            lambda p, kw=kw: log_density(calibration_model, (data, priors), kw, p)[0]))
-        value, grad = f(truth)
-        assert np.isfinite(float(value)), law
-        assert all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree.leaves(grad)), law
-        # the drive exponent and the water exponent are informed by these series
-        assert float(grad["gamma"]) != 0.0 and float(grad["water_exp"]) != 0.0, law
+    # the hierarchy under either strength law (the front law's compile is in the slow suite)
+    kw = dict(n_nodes=8, clock_nodes=1, hierarchy="conditions", d_law="vapour_pressure",
+              law=law)
+    f = jax.jit(jax.value_and_grad(
+        lambda p: log_density(calibration_model, (data, priors), kw, p)[0]))
+    value, grad = f(truth)
+    assert np.isfinite(float(value))
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree.leaves(grad))
+    # the drive exponent and the water exponent are informed by these series
+    assert float(grad["gamma"]) != 0.0 and float(grad["water_exp"]) != 0.0
 
 
 def test_bonds_per_material_reduce_to_shared_bonds_and_separate_them(subset):
