@@ -25,6 +25,7 @@ from cembond_jax.cli import main
 from cembond_jax.design import DesignProblem, DesignSpace, grid_search, optimize_design
 from cembond_jax.design._cli import _figure as _cli_figure
 from cembond_jax.design._conditions import within_calibrated
+from cembond_jax.design._objectives import probability_mc_se
 from cembond_jax.design._posterior import select_draws
 
 N_DRAWS = 16
@@ -177,8 +178,11 @@ def test_design_inside_the_calibrated_range_matches_a_grid_search(post):
     assert min(res.loss_history) <= grid["loss"] + 1e-4
     assert res.outside_calibrated == [] and res.calibrated_range["T"] == [20.0, 35.0]
     c = res.report["constraints"][0]
-    assert c["holds"] and c["mc_se"] == pytest.approx(
-        np.sqrt((c["value"] * 16 + 1) / 18 * (1 - (c["value"] * 16 + 1) / 18) / 16))
+    assert c["holds"] and c["value"] >= 0.9
+    assert c["mc_se"] == probability_mc_se(c["value"], N_DRAWS)
+    # eq. O9 by hand: 9 of 10 draws, p~ = 10/12; all 16 of 16, p~ = 17/18 (not 0)
+    assert probability_mc_se(0.9, 10) == pytest.approx(np.sqrt(10 / 12 * 2 / 12 / 10))
+    assert probability_mc_se(1.0, 16) == pytest.approx(0.0572653, rel=1e-5)
     # the optimum is faster than the map's reference (20 °C, 43 %): hotter, drier
     assert res.report["value"] < res.reference["value"]
     # and a point outside is flagged by the same rule, with its range
@@ -210,6 +214,9 @@ def test_cli_flags_a_design_outside_the_calibrated_range(post, tmp_path, capsys,
     assert res["settings"]["new_series"] == NEW
     assert "T = " in cap.err and "lies outside the calibrated range 20-35 °C" in cap.err
     assert "Monte Carlo error" in cap.err  # 16 draws cannot give ±0.02
+    fresh = res["settings"]["fresh_draws"]  # the optimum checked on other draws (seed 1)
+    assert fresh["seed"] == 1 and 0.0 <= fresh["constraints"][0]["value"] <= 1.0
+    assert "check on other draws (seed 1)" in cap.err
     page = (out.parent / "design.html").read_text()
     assert 'id="outside-calibrated"' in page and "extrapolates the calibrated" in page
     texts = " ".join(t.get_text() for t in figures[0].axes[0].texts)  # and the figure
@@ -218,7 +225,9 @@ def test_cli_flags_a_design_outside_the_calibrated_range(post, tmp_path, capsys,
     # --d-law is the posterior's, not the user's; --within-calibrated refuses a fixed R
     # outside, with one line each
     for extra, msg in ((["--d-law", "vapour"], "calibrates the drying map"),
-                       (["--within-calibrated", "--vary", "T,R"], "R was calibrated at")):
+                       (["--sensitivity", "0.8"], "calibrates the drying map"),
+                       (["--within-calibrated", "--vary", "T,R"], "R was calibrated at"),
+                       (["--draws", "1"], "--draws must be >= 2")):
         rc = main(args[:-2] + extra + ["--out", str(tmp_path / "x.json")])
         err = capsys.readouterr().err
         assert rc == 2 and msg in err and err.count("\n") == 1, err

@@ -216,11 +216,14 @@ def test_bonds_per_material_are_read_per_series_and_for_a_new_series():
     dims = {"i_T": ["material"], "k": ["material"], "D_mm2_per_h": ["series"],
             "t_T_h": ["series"], "D0_mm2_per_h": ["material"], "t_T0_h": ["material"]}
     cond = {"materials": mats, "reference": ref, "series": series}
-    idata = az.from_dict(posterior=post, coords={"series": ["g", "s"], "material": mats},
+    weights = {"mode_weight": np.array([[1.0, 1.0, 1.0, 2.0, 2.0, 2.0]])}  # two modes
+    idata = az.from_dict(posterior=post, sample_stats=weights,
+                         coords={"series": ["g", "s"], "material": mats},
                          dims=dims, attrs={"R_mm": 12.5, "hierarchy": "conditions",
                                            "bonds": "material",
                                            "conditions": json.dumps(cond)})
     p = posterior_from_idata(idata, source="fake")
+    assert p.weights is not None and p.weights.shape == (6,)
     np.testing.assert_array_equal(p.i_T, np.tile([0.8, 0.9], (6, 1)))  # g: glass, s: sand
     np.testing.assert_array_equal(p.k, np.tile([50.0, 30.0], (6, 1)))
     d = select_draws(p, series="s", n_draws=3)
@@ -237,6 +240,29 @@ def test_bonds_per_material_are_read_per_series_and_for_a_new_series():
                        dims=dims, attrs={"R_mm": 12.5})
     with pytest.raises(UserError, match="i_T per material without the conditions"):
         posterior_from_idata(bad, source="fake")
+
+
+def test_kfold_refit_without_a_materials_only_series_keeps_the_materials(subset):
+    """Grouped K-fold under the hierarchy: a refit that lost a material's only series has
+    one material fewer; its per-material draws are matched by name and the missing
+    material's come from the prior (not shifted onto the other material)."""
+    from types import SimpleNamespace
+
+    from cembond_jax.calibration._compare import _heldout_draws
+
+    data, priors = subset
+    mats = data.conditions.materials  # ("Ventoux sand", "glass beads")
+    fit_data = SimpleNamespace(series=data.series[:2],
+                               conditions=SimpleNamespace(materials=("glass beads",)))
+    samp = {"i_T": np.full((1, 5), 0.9), "D0_mm2_per_h": np.full((1, 5, 1), 33.0),
+            "z_D": np.zeros((1, 5, 2))}
+    fit = SimpleNamespace(result=SimpleNamespace(samples=samp), data=fit_data)
+    out = _heldout_draws(["i_T", "D0_mm2_per_h", "z_D"], data, priors, fit, 0,
+                         np.random.default_rng(0))
+    g, sand = mats.index("glass beads"), mats.index("Ventoux sand")
+    assert out["D0_mm2_per_h"].shape == (5, 2) and np.all(out["D0_mm2_per_h"][:, g] == 33.0)
+    assert not np.any(out["D0_mm2_per_h"][:, sand] == 33.0)  # the prior's draws
+    assert out["z_D"].shape == (5, len(data.series))
 
 
 def test_bonds_per_material_need_the_conditions_hierarchy():

@@ -399,7 +399,16 @@ def _heldout_draws(names, data, priors, fit, n_latent: int, rng) -> dict:
                         x[:, j] = got[:, kept.index(t)]
         elif name == "I_c_true":
             x = rng.uniform(size=(n, n_latent))
-        elif name in samp:  # shared (n,) or per material (n, M)
+        elif name in samp and samp[name].ndim == 3 and data.conditions is not None:
+            # per material (n, M): by name, since a refit without a material's only series
+            # has fewer materials; a material the refit lacks takes its prior
+            mats, got = list(data.conditions.materials), samp[name].reshape(n, -1)
+            fit_mats = list(fit.data.conditions.materials)
+            x = numpy_draws(priors[name], (n, len(mats)), rng)
+            for m, mat in enumerate(mats):
+                if mat in fit_mats:
+                    x[:, m] = got[:, fit_mats.index(mat)]
+        elif name in samp:  # shared (n,)
             x = samp[name].reshape((n,) + samp[name].shape[2:])
         else:  # a shared site the refit's model does not have: its prior
             x = numpy_draws(priors[name], (n,), rng)
@@ -436,6 +445,9 @@ def kfold_pointwise(run_dir, *, seed: int = 0, log=None) -> np.ndarray:
                         f"(this run has {len(data.series)})")
     cfg = _refit_config(cfg, ic)
     names = [n for n in PARAM_ORDER if n in rf.idata.posterior.data_vars]
+    if data.conditions is not None:  # the hierarchy's D, t_T, h are deterministic: the map
+        # and the left-out series' new effect (drawn from its prior, eq. H4) give them
+        names = [n for n in names if n not in ("D_mm2_per_h", "t_T_h", "h_mm_per_h")]
     series, _, _ = _labels(rf.idata)
     rng = np.random.default_rng(seed)
     ic_ser, st_ser = np.asarray(ic.series).astype(str), np.asarray(st.series).astype(str)

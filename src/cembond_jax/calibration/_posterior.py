@@ -211,7 +211,7 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
     from ._arviz import draw_weights
 
     w = draw_weights(idata)
-    if w is not None and w.size != x["i_T"].size:
+    if w is not None and w.size != x["i_T"].shape[0]:
         raise UserError(f"{source}: sample_stats.mode_weight does not match the draws")
     S = x["D_mm2_per_h"].shape[1]
     if "series" in post["D_mm2_per_h"].dims:

@@ -26,6 +26,7 @@ from collections.abc import Callable
 import numpy as np
 
 from .._errors import UserError
+from ._hierarchy import EFFECTS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -194,7 +195,7 @@ def _check_prior(name: str, spec: dict, default: Prior | None) -> Prior:
         raise UserError(f"config [priors.{name}].low must be > 0 for dist {dist!r}, got {lo:g}")
     # physical bounds the model cannot leave
     phys = {"i_T": (0.0, 1.0), "k": (1.0, math.inf), "outlier_frac": (0.0, 1.0),
-            **{n: (-math.inf, math.inf) for n in ("water_exp", "size_exp", "z_D", "z_tT")}}
+            **{n: (-math.inf, math.inf) for n in ("water_exp", "size_exp", *EFFECTS)}}
     plo, phi = phys.get(name, (0.0, math.inf))
     if dist == "beta" and name not in ("i_T", "outlier_frac"):
         raise UserError(f"config [priors.{name}]: dist 'beta' is only for i_T and outlier_frac")

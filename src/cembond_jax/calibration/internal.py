@@ -10,6 +10,7 @@ from ._arviz import PARAM_ORDER as PARAM_ORDER
 from ._arviz import from_netcdf as from_netcdf
 from ._arviz import predictive_ranks as predictive_ranks
 from ._arviz import resample_index as resample_index
+from ._hierarchy import EFFECTS as EFFECTS
 from ._hierarchy import condition_defaults as condition_defaults
 from ._hierarchy import condition_label as condition_label
 from ._hierarchy import new_series_posterior as new_series_posterior
@@ -26,7 +27,8 @@ from ._predict import time_bands as time_bands
 from ._priors import Prior as Prior
 from ._priors import numpy_draws as numpy_draws
 
-__all__ = ["PARAM_ORDER", "Prior", "condition_defaults", "condition_label", "draws_from_idata",
-           "from_netcdf", "grid_axes", "label_synthetic", "new_series_posterior", "numpy_draws",
-           "outside_calibrated", "parse_condition", "plt", "prediction_figure", "predictive_ranks",
-           "resample_index", "sigma_vs_ic_band", "subsample", "time_bands"]
+__all__ = ["EFFECTS", "PARAM_ORDER", "Prior", "condition_defaults", "condition_label",
+           "draws_from_idata", "from_netcdf", "grid_axes", "label_synthetic",
+           "new_series_posterior", "numpy_draws", "outside_calibrated", "parse_condition", "plt",
+           "prediction_figure", "predictive_ranks", "resample_index", "sigma_vs_ic_band",
+           "subsample", "time_bands"]

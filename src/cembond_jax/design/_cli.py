@@ -112,8 +112,9 @@ def design_cmd(
     check_limit("iters", iters, "--iters")
     if draws is None:
         draws = 64 if objective == "next-experiment" else 256
-    if draws < 1:
-        raise UserError(f"--draws must be >= 1, got {draws}")
+    if draws < (1 if objective == "next-experiment" else 2):
+        raise UserError(f"--draws must be >= {1 if objective == 'next-experiment' else 2}, "
+                        f"got {draws}")
     check_limit("draws", draws, "--draws")
     if not (0.0 < prob < 1.0):
         raise UserError(f"--prob must be in (0, 1), got {prob}")
@@ -163,6 +164,8 @@ def design_cmd(
     import json
     import warnings
 
+    import equinox as eqx
+
     from .._io import strict_json
     from ..calibration import read_posterior
     from ..physics import DryingMap
@@ -201,6 +204,14 @@ def design_cmd(
         cost=cost_w,
     )
     res = optimize_design(problem, lr=lr, max_iter=iters)
+    res.outside_calibrated += _outside_water(post, new)
+    # O9's error is that of a fixed design; the optimum was chosen on these very draws, so
+    # its probability is checked again on another seeded selection (and new series effects)
+    fresh = select_draws(post, series=series, n_draws=draws, seed=seed + 1, source=posterior,
+                         condition=new)
+    x_opt = {"T": res.design["T_C"], "RH": res.design["RH"], "R": res.design["R_mm"],
+             "flow": res.design["flow"], "time": res.design["time_h"]}
+    check = eqx.tree_at(lambda q: q.draws, problem, fresh).report(x_opt)
     res.settings = {
         "posterior": os.path.abspath(posterior),
         "series": d.series,
@@ -218,6 +229,8 @@ def design_cmd(
         "cost": dict(problem.cost),
         "posterior_synthetic": bool(d.synthetic),
         "within_calibrated": within_calibrated,
+        "fresh_draws": {"seed": seed + 1, "value": check["value"],
+                        "constraints": check["constraints"]},
         "new_series": new,
         "mapping": {
             "T_ref_C": d.T_ref,
@@ -257,10 +270,19 @@ def design_cmd(
                 err=True,
             )
         if c.get("mc_se", 0.0) > 0.02:
-            need = math.ceil(c["value"] * (1 - c["value"]) / 0.02**2)
+            from ._objectives import probability_mc_se
+
+            need = next(n for n in range(draws + 1, 10**7)
+                        if probability_mc_se(c["value"], n) <= 0.02)
             typer.echo(f"warning: the probability {c['value']:.3g} has a Monte Carlo error of "
                        f"{c['mc_se']:.2g} with {draws} draws (±0.02 needs --draws >= "
-                       f"{max(need, draws + 1)})", err=True)
+                       f"{need})", err=True)
+    for c in check["constraints"]:
+        typer.echo(f"check on other draws (seed {seed + 1}): {c['name']}: {c['value']:.3g} "
+                   f"± {c['mc_se']:.2g}", err=True)
+    if draws > post.n:
+        typer.echo(f"warning: --draws {draws} exceeds the posterior's {post.n} draws: they "
+                   "repeat, so the Monte Carlo errors are those of fewer draws", err=True)
     for line in _outside_lines(res, calibrated=d.gamma is not None):
         typer.echo(f"warning: {line}", err=True)
     if not res.converged:
@@ -294,6 +316,17 @@ def _design_condition(post, condition) -> dict | None:
     row = parse_condition(text, defaults={**defaults, "w_L": hier["reference"]["w_L"]},
                           materials=hier["materials"], where=f"--condition {text!r}")
     return {"w_L": row["w_L"], "material": row["material"]}
+
+
+def _outside_water(post, new) -> list[dict]:
+    """A new series' water content outside the calibrated series' (the map's ω extrapolates)."""
+    if new is None:
+        return []
+    vals = [float(c["w_L"]) for c in post.hierarchy["series"].values()]
+    lo, hi = min(vals), max(vals)
+    if lo - 1e-12 <= new["w_L"] <= hi + 1e-12:
+        return []
+    return [{"variable": "w_L", "value": new["w_L"], "calibrated": [lo, hi], "unit": "-"}]
 
 
 def _outside_lines(res, *, calibrated: bool) -> list[str]:

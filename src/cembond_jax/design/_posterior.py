@@ -105,9 +105,9 @@ def select_draws(
     """
     if post.settings.surface != "dirichlet":
         raise UserError(f"{source}: design cannot use a posterior calibrated with surface "
-                        f"{post.settings.surface!r}: the schedule form of the flux law (h "
-                        "following T, RH and flow) is not built yet; calibrate with "
-                        "--surface dirichlet")
+                        f"{post.settings.surface!r}: the design's kinetics and schedule form "
+                        "of the flux law (h under designed T, RH and flow) are not built "
+                        "yet; calibrate with --surface dirichlet")
     hier = post.hierarchy
     if condition is not None and hier is None:
         raise UserError("--condition needs a posterior of the conditions hierarchy "

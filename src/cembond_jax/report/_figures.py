@@ -39,7 +39,13 @@ def prior_posterior_figure(idata, priors: dict, synthetic: bool, n_prior: int = 
     series (colours, mode-weighted like summary.csv); log axis for the positive ones."""
     from matplotlib.ticker import NullFormatter
 
-    from ..calibration.internal import PARAM_ORDER, label_synthetic, numpy_draws, resample_index
+    from ..calibration.internal import (
+        EFFECTS,
+        PARAM_ORDER,
+        label_synthetic,
+        numpy_draws,
+        resample_index,
+    )
     from ..calibration.internal import grid_axes as _grid_axes
     from ..calibration.internal import plt as _plt
 
@@ -47,7 +53,7 @@ def prior_posterior_figure(idata, priors: dict, synthetic: bool, n_prior: int = 
     post = idata.posterior
     # the standardised series effects (eq. H3) are N(0, 1) a priori: their panels say little
     names = [n for n in PARAM_ORDER if n in post.data_vars
-             and n not in ("I_c_true", "z_D", "z_tT")]
+             and n not in ("I_c_true", *EFFECTS)]
     idx = resample_index(idata)  # several modes: draws follow the mode weights (eq. W2)
 
     def flat(v):
