@@ -232,3 +232,22 @@ def test_cli_flags_a_design_outside_the_calibrated_range(post, tmp_path, capsys,
         err = capsys.readouterr().err
         assert rc == 2 and msg in err and err.count("\n") == 1, err
         assert not (tmp_path / "x.json").exists()
+
+
+def test_a_constant_schedule_uses_each_draws_map(post):
+    """Schedules take the per-draw map too (piecewise states, eqs. SC1–SC3): two equal steps
+    give the constant-condition curves of the same draws, which differ from those of one
+    shared γ."""
+    d = select_draws(post, condition=NEW, n_draws=4, seed=0)
+    t = np.array([2.0, 6.0, 12.0])
+    kw = dict(target_ratio=5.0, n_nodes=8)
+    const = DesignProblem(d, DesignSpace(("T",), fixed={"RH": 0.3}), "min-time", **kw)
+    sched = DesignProblem(d, DesignSpace(("T",), fixed={"RH": 0.3, "time": 12.0}, steps=2),
+                          "min-time", **kw)
+    x = {"T": 30.0, "RH": 0.3, "R": 12.5, "flow": 1.0, "time": 12.0}
+    S_const, S_sched = const.curves(x, t), sched.curves({**x, "T": [30.0, 30.0]}, t)
+    np.testing.assert_allclose(S_sched, S_const, rtol=1e-9, atol=1e-12)
+    shared = DesignProblem(eqx.tree_at(lambda q: q.gamma, d, None,
+                                       is_leaf=lambda v: v is None), const.space, "min-time",
+                           **kw)
+    assert np.max(np.abs(shared.curves(x, t) - S_const)) > 1e-3  # γ per draw matters here
