@@ -22,6 +22,9 @@ NUTS_TINY = ["--warmup", "5", "--draws", "5", "--chains", "1"]
 CHEAP = [
     ("inference/sbc_combine.py",
      ["inference/results/sbc_seed4", "--out", "{out}/sbc_combined"], "sbc_combined"),
+    ("inference/leave_one_series_out.py", ["--campaigns", "{out}/loso", "--series",
+                                           "glass-T20-RH30-w3"],
+     "loso/glass-T20-RH30-w3/heldout.json"),
 ]
 SLOW = [
     ("inference/identifiability.py", NUTS_TINY + ["--out", "{out}/ident"], "ident"),
@@ -52,6 +55,10 @@ SLOW = [
                                   "--out", "{out}/lab"], "lab/lab_coverage.json"),
     ("inference/lab_process.py", ["--n", "2", "--campaigns", "{out}/labc", "--clock-nodes",
                                   "1"], "labc/c1/truth.json"),
+    ("inference/leave_one_series_out.py", ["--series", "glass-T20-RH30-w3", *NUTS_TINY,
+                                           "--init-candidates", "4", "--init-steps", "5",
+                                           "--work", "{out}/lw", "--out", "{out}/loso"],
+     "loso/leave_one_series_out.json"),
 ]
 
 
