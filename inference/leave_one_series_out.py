@@ -53,6 +53,7 @@ import os
 import re
 import sys
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -360,7 +361,6 @@ def collect(campaigns: Path, runs: Path, names=None, *, seed: int = 0) -> dict:
 
     from cembond_jax.calibration import read_posterior
 
-    rng = np.random.default_rng(seed)
     pits, per, missing = {}, {}, []
     folders = sorted(p.parent for p in campaigns.glob(f"*/{HELDOUT_FILE}"))
     for d in folders:
@@ -374,6 +374,8 @@ def collect(campaigns: Path, runs: Path, names=None, *, seed: int = 0) -> dict:
         post = read_posterior(post_file).resampled()
         pred = heldout_predictive(post, info, seed=seed)
         I_obs, sig = np.asarray(info["I_c"], float), np.asarray(info["sigma"], float)
+        # the ties' uniforms per series: a series' PITs do not depend on the others collected
+        rng = np.random.default_rng([seed, zlib.crc32(info["series"].encode())])
         u = {"I_c": pit(pred["I_c"], I_obs, rng),
              "log_sigma": pit(np.log(pred["sigma"]), np.log(sig), rng)}
         pits[info["series"]] = u

@@ -155,7 +155,7 @@ def test_nearest_series_borrows_the_same_material_and_water(loso):
     assert got == "sand-T20-RH30-w5"  # same material and water, same T, nearest RH
 
 
-@pytest.mark.slow  # ~25 s alone on two cores (the predictive compiles the model)
+@pytest.mark.slow  # 15 s on the two shared cores at load 2.3, 50 s at load 5 (compiles the model)
 def test_heldout_predictive_is_the_map_and_the_borrowed_noise(loso, tmp_path):
     """A posterior of identical draws at the generator's map without spreads: the
     predictive of the held-out records is the simulated curve at the mapped D, t_T (eqs.
