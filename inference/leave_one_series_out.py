@@ -25,11 +25,10 @@ campaign, 24 series), the study
 4. scores each record's measured I_c and ln σ by its randomised PIT
    ``u = P(Y < y) + V·P(Y = y)``, ``V ~ U(0, 1)`` (a measured I_c clipped at 1 ties with
    the predictive draws clipped there; the uniforms seeded per series): the record lies
-   inside the central ``p`` predictive
-   interval when ``|u − ½| ≤ p/2``. Fractions inside the 50 % and 90 % intervals per series
-   and pooled (I_c, ln σ and both), with 95 % Clopper–Pearson bands; records of one series
-   share its effect and noise, so the pooled band is optimistic and the spread of the
-   per-series fractions is reported beside it.
+   inside the central ``p`` predictive interval when ``|u − ½| ≤ p/2``. Fractions inside
+   the 50 % and 90 % intervals per series and pooled (I_c, ln σ and both), with 95 %
+   Clopper–Pearson bands; records of one series share its effect and noise, so the pooled
+   band is optimistic and the spread of the per-series fractions is reported beside it.
 
 All data here are SYNTHETIC.
 
