@@ -48,7 +48,9 @@ def batch(src: Path, out: Path, workers: int, extra: list[str], env: dict) -> fl
 
 
 def done(out: Path) -> int:
-    return sum(1 for p in out.glob("*/run.json"))
+    """Finished jobs: their folders' run.json (not a job's hidden staging folder, which
+    pathlib's glob also matches)."""
+    return sum(1 for p in out.glob("*/run.json") if not p.parent.name.startswith("."))
 
 
 def main(argv=None) -> int:
