@@ -66,6 +66,7 @@ def test_m0_equals_constant_D_exact_propagator(index):
     assert np.max(np.abs(np.asarray(index(jnp.asarray(x))) - np.asarray(exact))) <= 1e-8
 
 
+@pytest.mark.slow  # test_m0_equals_constant_D_exact_propagator stays default (CI budget)
 def test_m0_through_simulate_equals_exact_field_and_strength():
     p = cj.Params(i_T=I_T, D=X0[0], t_T=X0[1], k=7.0, R=R)
     ex = cj.simulate(p, TIMES, n_nodes=N)
@@ -174,7 +175,7 @@ def flux_loss():
 
 
 @pytest.mark.slow  # ~35 s (the flux system's diffrax compile): the CI budget; the paper's
-# law at m = 0 (test_m0_through_simulate_equals_exact_field_and_strength) stays default
+# law at m = 0 (test_m0_equals_constant_D_exact_propagator) stays default
 def test_flux_m0_equals_exact_robin_propagator():
     # m = 0 is the constant-D flux system (M6): its eigen propagator (E3, E4, K10) is the
     # independent answer, field, onset and both strength laws.

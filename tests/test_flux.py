@@ -67,7 +67,8 @@ def test_robin_roots_solve_the_eigencondition():
     assert robin_roots(10.0, 1)[0] == pytest.approx(2.1795, abs=1e-4)
 
 
-@pytest.mark.parametrize("h", [0.3, 2.0, 30.0])  # Bi = 0.22, 1.47, 22
+# Bi = 0.22 (18 s: the slow suite, the CI budget), 1.47, 22
+@pytest.mark.parametrize("h", [pytest.param(0.3, marks=pytest.mark.slow), 2.0, 30.0])
 def test_mol_converges_to_series_at_order_two(h):
     params = _params()
     t = np.geomspace(0.05, 18.0, 40)
@@ -161,7 +162,8 @@ def _observables(solver, **options):
     return f
 
 
-@pytest.mark.parametrize("solver, rtol", [("exact", 1e-6), ("diffrax", 1e-4)])
+@pytest.mark.parametrize("solver, rtol", [  # diffrax's (20 s) in the slow suite: CI budget
+    ("exact", 1e-6), pytest.param("diffrax", 1e-4, marks=pytest.mark.slow)])
 def test_gradients_match_finite_differences(solver, rtol):
     options = TIGHT if solver == "diffrax" else {}
     f = _observables(solver, **options)

@@ -150,6 +150,7 @@ def diffrax_fd(diffrax_batch):
     return fd, ys[0]
 
 
+@pytest.mark.slow  # the reverse-mode check stays default (CI budget)
 def test_diffrax_forward_mode_vs_finite_differences(diffrax_fd, diffrax_jac_and_outputs, exact_fd):
     fd, y0 = diffrax_fd
     jac, y = diffrax_jac_and_outputs(X0)

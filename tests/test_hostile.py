@@ -351,7 +351,8 @@ def test_disjoint_tables_warn_in_one_line(capsys, tmp_path, tables):
 
 
 # ------------------------------------------------------------------ interrupts
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize("sig, code", [  # SIGTERM's twin in the slow suite (CI budget)
+    (signal.SIGINT, 130), pytest.param(signal.SIGTERM, 143, marks=pytest.mark.slow)])
 def test_interrupting_parallel_chains(tmp_path, sig, code):
     out = tmp_path / "runs" / "x"
     exe = Path(sys.executable).with_name("cembond")
