@@ -275,7 +275,7 @@ def test_interior_optimum_matches_grid_search(draws):
     free = grid["losses"] - cost["RH"] * rh - cost["flow"] * fl
     assert np.unravel_index(np.argmin(free), free.shape) == (0, n - 1)
     rep = res.report
-    print(  # shown with pytest -s: the numbers quoted in docs/design.md §5
+    print(  # shown with pytest -s -n 0: the numbers quoted in docs/design.md §5
         f"\ninterior: optimiser RH {opt['RH']:.4f}, flow {opt['flow']:.4f} "
         f"(cells {to_cells['RH'](opt['RH']):.2f}, {to_cells['flow'](opt['flow']):.2f}; "
         f"{res.iterations} steps, loss {min(res.loss_history):.6f}, t_0.9 {rep['value']:.3f} h, "
