@@ -158,6 +158,14 @@ def map_kinetics(coef: dict, cond: Conditions, *, d_law: str, z_D=0.0, z_tT=0.0,
     return jnp.exp(ln_D), jnp.exp(ln_tT)
 
 
+def map_kinetics_draws(coef: dict, cond: Conditions, z: dict, *, d_law: str):
+    """:func:`map_kinetics` for many draws at once (one compiled program): ``coef`` and the
+    effects ``z`` carry a leading draw axis; returns ``(D, t_T or h)``, each (n, S)."""
+    import jax
+
+    return jax.jit(jax.vmap(lambda c, zz: map_kinetics(c, cond, d_law=d_law, **zz)))(coef, z)
+
+
 def surface_sites(surface: str, size_exponent: bool = False) -> tuple[tuple, tuple, tuple]:
     """``(per material, shared, per series)`` sites of the hierarchy under ``surface``."""
     other = {n for s, names in SURFACE_MAP.items() if s != surface for n in names}
@@ -318,11 +326,10 @@ def new_series_posterior(post, conditions: list[dict], *, seed: int = 0):
     rng = np.random.default_rng(seed)
     n, S = post.n, len(conditions)
     z = {e: rng.standard_normal((n, S)) for e in EFFECTS}
-    import jax
 
     coef = {k: jnp.asarray(v) for k, v in hier["draws"].items()}
-    D, x = jax.jit(jax.vmap(lambda c, zz: map_kinetics(c, cond, d_law=hier["d_law"], **zz)))(
-        coef, {e: jnp.asarray(v) for e, v in z.items()})
+    D, x = map_kinetics_draws(coef, cond, {e: jnp.asarray(v) for e, v in z.items()},
+                              d_law=hier["d_law"])
     flux = post.settings.surface == "flux"  # x is h (eq. H6), else t_T (eq. H1)
     settings = dataclasses.replace(post.settings, series=cond.series, R_mm=float(R_mm))
     # bonds per material (eq. H5): the new series takes its material's i_T and k

@@ -227,9 +227,8 @@ def _hierarchy_prior_draws(cond, pri: dict, rc: dict, n: int, rng) -> dict:
     """Joint prior draws of the conditions hierarchy: the map's coefficients and new series
     effects through :func:`~._hierarchy.map_kinetics` (eqs. H1–H3), bonds shared or per
     material (eq. H5) given per series."""
-    import jax
 
-    from ._hierarchy import map_kinetics, surface_sites
+    from ._hierarchy import map_kinetics_draws, surface_sites
     from ._priors import numpy_draws
 
     M, S = len(cond.materials), len(cond.series)
@@ -239,7 +238,7 @@ def _hierarchy_prior_draws(cond, pri: dict, rc: dict, n: int, rng) -> dict:
             for name in (*per_m, *shared)}
     z = {e: rng.standard_normal((n, S)) for e in effects}
     d_law = str(rc.get("d_law", "vapour_pressure"))
-    D, x = jax.jit(jax.vmap(lambda c, zz: map_kinetics(c, cond, d_law=d_law, **zz)))(coef, z)
+    D, x = map_kinetics_draws(coef, cond, z, d_law=d_law)
     per = rc.get("bonds") == "material"
     bonds = {b: (numpy_draws(pri[b], (n, M), rng)[:, cond.material] if per
                  else numpy_draws(pri[b], (n,), rng)) for b in ("i_T", "k")}

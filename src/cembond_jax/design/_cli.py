@@ -172,7 +172,7 @@ def design_cmd(
     from ._conditions import DesignSpace
     from ._conditions import within_calibrated as _within
     from ._objectives import DesignProblem
-    from ._optimize import optimize_design
+    from ._optimize import design_from_json, optimize_design
     from ._posterior import select_draws
 
     post = read_posterior(posterior)
@@ -209,9 +209,7 @@ def design_cmd(
     # its probability is checked again on another seeded selection (and new series effects)
     fresh = select_draws(post, series=series, n_draws=draws, seed=seed + 1, source=posterior,
                          condition=new)
-    x_opt = {"T": res.design["T_C"], "RH": res.design["RH"], "R": res.design["R_mm"],
-             "flow": res.design["flow"], "time": res.design["time_h"]}
-    check = eqx.tree_at(lambda q: q.draws, problem, fresh).report(x_opt)
+    check = eqx.tree_at(lambda q: q.draws, problem, fresh).report(design_from_json(res.design))
     res.settings = {
         "posterior": os.path.abspath(posterior),
         "series": d.series,
@@ -355,9 +353,9 @@ def _figure(problem, res):
     from .._jax import jnp
 
     space = problem.space
-    dj = res.design
-    x = {"T": dj["T_C"], "RH": dj["RH"], "R": dj["R_mm"], "flow": dj["flow"], "time": dj["time_h"]}
-    x = {k: jnp.asarray(v, dtype=float) for k, v in x.items()}
+    from ._optimize import design_from_json
+
+    x = {k: jnp.asarray(v, dtype=float) for k, v in design_from_json(res.design).items()}
     t_end = max(res.report["time_h"], res.reference["time_h"])
     t_end = 1.3 * (t_end if np.isfinite(t_end) else space.bounds["time"][1])
     t = np.linspace(0.0, t_end, 64)

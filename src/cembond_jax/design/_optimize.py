@@ -55,17 +55,25 @@ class DesignResult:
         return dataclasses.asdict(self)
 
 
+JSON_KEYS = {"T": "T_C", "RH": "RH", "R": "R_mm", "flow": "flow", "time": "time_h"}
+"""Design variable → its key in ``design.json``."""
+
+
 def design_to_json(space, x: dict) -> dict:
     """Physical design as plain floats (T and RH as lists when scheduled)."""
     out = {}
-    names = {"T": "T_C", "RH": "RH", "R": "R_mm", "flow": "flow", "time": "time_h"}
-    for name, key in names.items():
+    for name, key in JSON_KEYS.items():
         v = np.asarray(x[name], float)
         out[key] = v.tolist() if (space.steps > 1 and name in ("T", "RH")) else float(v.ravel()[0])
     if space.steps > 1:
         H = float(np.asarray(x["time"]))
         out["schedule_breaks_h"] = [H * k / space.steps for k in range(1, space.steps)]
     return out
+
+
+def design_from_json(design: dict) -> dict:
+    """The inverse of :func:`design_to_json`: ``{variable: value}`` of a result's design."""
+    return {name: design[key] for name, key in JSON_KEYS.items()}
 
 
 # Module-level jitted functions take the problem as an argument: problems of the same
