@@ -167,6 +167,10 @@ def post_path(tmp_path_factory):
         (["--budget", "2", "--condition", "T_C=30", "--oven-runs", "2"],
          "more than the 1 candidate"),
         (["--budget", "2", "--oven-runs", "0"], "--oven-runs must be >= 1"),
+        (["--budget", "2", "--oven-days", "0"], "--oven-days must be >= 1"),
+        (["--budget", "2", "--oven-days", "1", "--bounds", "time=30:60"],
+         "start at 30 h, after the 24 h"),
+        (["--budget", "2", "--oven-days", "1", "--times", "3,30"], "a time after the 24 h"),
     ],
 )
 def test_cli_errors(post_path, tmp_path, capsys, args, msg):
@@ -257,3 +261,41 @@ def test_a_new_condition_borrows_the_noise_and_carries_the_between_series_spread
     assert 0.045 < var_lnD[1] - var_lnD[0] < 0.14, var_lnD
     # and the same three samples teach more about a series the population leaves open
     assert gains[1] > gains[0] > 0.0, gains
+
+
+# --- the oven budget (eq. X10) --------------------------------------------------------------
+def test_oven_days_of_a_run():
+    from cembond_jax.design._plan import run_days
+
+    assert [run_days(t) for t in ([3.0], [24.0], [24.5, 2.0], [71.0], [])] == [1, 1, 2, 3, 1]
+
+
+def test_plan_is_the_best_within_the_oven_budget():
+    import itertools
+
+    from cembond_jax.design._plan import choose_plan
+
+    rng = np.random.default_rng(4)
+    cands = {f"c{i}": [{"id": (i, j), "gain": float(rng.uniform(0, 2)),
+                        "days": int(rng.integers(1, 4))} for j in range(rng.integers(1, 4))]
+             for i in range(5)}
+    for runs, days in ((None, None), (1, None), (2, None), (None, 3), (2, 4), (None, 1)):
+        plan = choose_plan(cands, max_runs=runs, max_days=days)
+        # brute force over every subset of candidates, at most one per condition
+        best = 0.0
+        flat = [x for c in cands.values() for x in c]
+        for k in range(len(flat) + 1):
+            for sub in itertools.combinations(flat, k):
+                conds = [x["id"][0] for x in sub]
+                if len(set(conds)) < len(conds) or (runs is not None and len(sub) > runs) \
+                        or (days is not None and sum(x["days"] for x in sub) > days):
+                    continue
+                best = max(best, sum(x["gain"] for x in sub))
+        assert sum(x["gain"] for x in plan) == pytest.approx(best)
+        assert len({x["id"][0] for x in plan}) == len(plan)
+        assert days is None or sum(x["days"] for x in plan) <= days
+        assert runs is None or len(plan) <= runs
+    # without a day budget and one run: the best experiment of the best condition
+    (top,) = choose_plan(cands, max_runs=1, max_days=None)
+    assert top["gain"] == max(x["gain"] for c in cands.values() for x in c)
+    assert choose_plan({"a": [{"gain": 1.0, "days": 3}]}, max_runs=None, max_days=2) == []

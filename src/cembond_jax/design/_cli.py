@@ -89,8 +89,12 @@ def design_cmd(
         "'w_L=0.05,material=sand' (T, RH, R, flow are design variables). next-experiment: a "
         "candidate drying condition, e.g. 'T_C=30,RH=0.3,w_L=0.05,material=sand' (repeat "
         "for several).")] = None,
-    oven_runs: int = typer.Option(1, "--oven-runs", help="next-experiment with --condition: "
-                                  "how many conditions (one oven run each) the plan takes."),
+    oven_runs: int = typer.Option(None, "--oven-runs", help="next-experiment with "
+                                  "--condition: at most this many conditions (one oven run "
+                                  "each) in the plan (default 1 without --oven-days)."),
+    oven_days: int = typer.Option(None, "--oven-days", help="next-experiment: oven-days in "
+                                  "all; a run lasts until its latest sample (whole days). "
+                                  "Without --condition it caps the times at 24 h per day."),
 ) -> None:
     """Optimise drying conditions for a strength target under the calibration's posterior.
 
@@ -138,7 +142,7 @@ def design_cmd(
             target_kpa=target_kpa, prob=prob, series=series, draws=draws, mc_draws=mc_draws,
             seed=seed, iters=iters, lr=lr, starts=starts,
             n_nodes=n_nodes, out=out, overwrite=overwrite, figure=figure,
-            conditions=tuple(condition or ()), oven_runs=oven_runs)
+            conditions=tuple(condition or ()), oven_runs=oven_runs, oven_days=oven_days)
 
     plan = OutputPlan("design", overwrite=overwrite, inputs=[posterior])
     out_p = plan.file(out, "--out", suffixes=(".json",))

@@ -24,18 +24,22 @@ def _parse_times(text: str | None) -> tuple[float, ...]:
 
 def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix, target_ratio,
                     target_kpa, prob, series, draws, mc_draws, seed, iters, lr, starts,
-                    n_nodes, out, overwrite, figure, conditions=(), oven_runs=1) -> None:
+                    n_nodes, out, overwrite, figure, conditions=(), oven_runs=None,
+                    oven_days=None) -> None:
     """Rank candidate next experiments by their expected information gain and write them
     (the options common to every objective are checked by ``design_cmd``).
 
     ``conditions`` (``--condition``, conditions hierarchy only): candidate drying
     conditions of a new series; each gets its own optimised and uniform experiments, all are
-    ranked together, and ``oven_runs`` of them (the best experiment of each of the best
-    conditions) make the plan (docs/design.md §9.7)."""
+    ranked together, and the plan takes at most one experiment per condition, within
+    ``oven_runs`` conditions (default 1 without ``oven_days``) and ``oven_days`` oven-days
+    (eq. X10), of greatest total gain (docs/design.md §9.7). Without ``conditions``,
+    ``oven_days`` caps the drying times at ``24·oven_days`` h."""
     from .._limits import check_limit
     from .._outputs import OutputPlan
     from ._conditions import parse_assignments
     from ._eig import DEFAULT_TIMES, TIME_RANGE, check_times
+    from ._plan import HOURS_PER_DAY, choose_plan, run_days
 
     if budget is None:
         raise UserError("next-experiment needs --budget N (strength samples of the next "
@@ -59,6 +63,22 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
     if not tb[0] < tb[1]:
         raise UserError(f"--bounds time needs lo < hi, got {tb[0]:g}:{tb[1]:g}")
     own = _parse_times(times)
+    if oven_days is not None:
+        if oven_days < 1:
+            raise UserError(f"--oven-days must be >= 1, got {oven_days}")
+        # no run can last longer than all the days (with one condition: the run itself)
+        cap = HOURS_PER_DAY * oven_days
+        if tb[0] >= cap:
+            raise UserError(f"--oven-days {oven_days}: the time bounds start at "
+                            f"{tb[0]:g} h, after the {cap:g} h of the oven-days")
+        if any(t > cap for t in own):
+            raise UserError(f"--times: a time after the {cap:g} h of --oven-days {oven_days}")
+        tb = (tb[0], min(tb[1], cap))
+        if conditions and oven_runs is not None and oven_days < oven_runs:
+            raise UserError(f"--oven-days {oven_days} is fewer than --oven-runs {oven_runs} "
+                            "(each run takes at least a day)")
+    if oven_runs is None:
+        oven_runs = 1 if oven_days is None or not conditions else None
     check_times(own, tb, "--times")
     if own and len(own) != budget:
         raise UserError(f"--times: {len(own)} times for a --budget of {budget} samples")
@@ -66,9 +86,9 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
     if "time" in fx:
         raise UserError("--fix: next-experiment chooses the times itself; fix T, RH, R or "
                         "flow (the conditions of the design target)")
-    if oven_runs < 1:
+    if oven_runs is not None and oven_runs < 1:
         raise UserError(f"--oven-runs must be >= 1, got {oven_runs}")
-    if conditions and oven_runs > len(conditions):
+    if conditions and oven_runs is not None and oven_runs > len(conditions):
         raise UserError(f"--oven-runs {oven_runs} is more than the {len(conditions)} "
                         "candidate --condition")
     if conditions and series is not None:
@@ -103,6 +123,7 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
                                 n_nodes=n_nodes, source=posterior, noise_from=(post, nearest))
             ranked, phi, curve = _rank_one(model, post_c, **{**opts, "fx": {}})
             for r in ranked:
+                r["oven_days"] = run_days(r["t_strength_h"] + r["t_ic_h"])
                 r["condition"] = label
                 r["outside_calibrated"] = outside
                 r["noise_from_series"] = nearest
@@ -112,12 +133,19 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
             r["rank"] = i + 1
         best_cond = ranked[0]["condition"]
         label, _, phi, curve, model = next(r for r in runs if r[0] == best_cond)
-        plan_rows = sorted((run[1][0] for run in runs), key=lambda r: -r["mc_gain"])
-        plan_rows = plan_rows[:oven_runs]
+        plan_rows = choose_plan(
+            {run[0]: [{**r, "gain": r["mc_gain"], "days": r["oven_days"]} for r in run[1]]
+             for run in runs}, max_runs=oven_runs, max_days=oven_days)
+        if not plan_rows:
+            raise UserError(f"--oven-days {oven_days}: no candidate experiment fits (each "
+                            "needs the days of its latest sample, eq. X10); give more days "
+                            "or lower --bounds time")
     else:
         model = E.eig_model(post, series=series, n_draws=mc_draws, seed=seed, n_nodes=n_nodes,
                             source=posterior)
         ranked, phi, curve = _rank_one(model, post, **opts)
+        for r in ranked:
+            r["oven_days"] = run_days(r["t_strength_h"] + r["t_ic_h"])
         label = post.settings.series[post.series_index(series, posterior)]
         plan_rows = None
     t_grid = curve["t_h"]
@@ -127,7 +155,7 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
         "target_parameters": list(model.names),
         "series": label,
         "budget": {"strength_samples": budget, "ic_samples": ic_budget,
-                   "oven_runs": oven_runs if conditions else 1},
+                   "oven_runs": oven_runs if conditions else 1, "oven_days": oven_days},
         "candidates": ranked,
         "gain_vs_time": {"t_h": t_grid, "strength_sample": curve["record"],
                          "ic_sample": curve["ic"], "series": label},
@@ -145,10 +173,15 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
         "elapsed_s": time.perf_counter() - t0,
     }
     if plan_rows is not None:
-        result["plan"] = [{"condition": r["condition"], "t_strength_h": r["t_strength_h"],
-                           "t_ic_h": r.get("t_ic_h"), "mc_gain": r["mc_gain"],
-                           "mc_se": r["mc_se"], "outside_calibrated": r["outside_calibrated"]}
+        result["plan"] = [{"condition": r["condition"], "label": r["label"],
+                           "t_strength_h": r["t_strength_h"], "t_ic_h": r.get("t_ic_h"),
+                           "mc_gain": r["mc_gain"], "mc_se": r["mc_se"],
+                           "oven_days": r["oven_days"],
+                           "outside_calibrated": r["outside_calibrated"]}
                           for r in plan_rows]
+        result["plan_total"] = {"mc_gain": sum(r["mc_gain"] for r in plan_rows),
+                                "oven_runs": len(plan_rows),
+                                "oven_days": sum(r["oven_days"] for r in plan_rows)}
     if phi is not None:
         result["current_crossing_time_h"] = {
             "median": float(np.exp(np.median(phi))),
@@ -163,6 +196,12 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
                f"{', '.join(f'{t:.3g}' for t in best['t_strength_h'])} h; expected gain "
                f"{best['mc_gain']:.3f} ± {best['mc_se']:.3f} nats (Laplace "
                f"{best['laplace_gain']:.3f}); {len(ranked)} candidates; wrote {out}")
+    if "plan" in result:
+        tot = result["plan_total"]
+        typer.echo(f"plan: {tot['oven_runs']} oven run(s), {tot['oven_days']} oven-day(s), "
+                   f"expected gain {tot['mc_gain']:.3f} nats (conditions scored "
+                   "independently): " + "; ".join(
+                       f"{r['condition']} ({r['oven_days']} d)" for r in result["plan"]))
     for r in result.get("plan", []):
         if r["outside_calibrated"]:
             typer.echo(f"warning: {r['condition']} is outside the calibrated conditions: "

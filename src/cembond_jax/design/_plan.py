@@ -1,0 +1,63 @@
+"""The oven budget of a next-experiment plan (docs/design.md §9.7, eq. X10).
+
+An oven run dries the samples of one condition together and lasts until its latest sample
+is taken, so a candidate experiment ξ occupies the oven for
+
+    days(ξ) = max(1, ⌈max_j t_j / 24 h⌉)                                   (X10)
+
+(``t_j`` over its strength and its weighed-only samples). A plan takes at most one
+experiment per condition; within ``max_runs`` conditions and ``max_days`` oven-days in all it
+maximises the sum of the experiments' expected gains (the conditions are scored
+independently, §9.7). The candidates per condition are few, so the plan is found by exact
+enumeration (a multiple-choice knapsack), not a heuristic.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+HOURS_PER_DAY = 24.0
+MAX_PLANS = 2_000_000
+"""Largest number of plans enumerated; beyond it the search is refused (one-line error)."""
+
+
+def run_days(times_h) -> int:
+    """Eq. X10: whole days an oven run lasts whose latest sample is at ``max(times_h)``."""
+    t = max((float(x) for x in times_h), default=0.0)
+    return max(1, math.ceil(t / HOURS_PER_DAY - 1e-9))
+
+
+def choose_plan(candidates: dict[str, list[dict]], *, max_runs: int | None,
+                max_days: int | None) -> list[dict]:
+    """The plan of greatest total ``gain`` within the budget.
+
+    Args:
+        candidates: per condition, its candidate experiments, each a dict with ``gain``
+            (nats) and ``days`` (eq. X10).
+        max_runs: at most this many conditions (``None``: no limit).
+        max_days: at most this many oven-days in all (``None``: no limit).
+
+    Returns:
+        The chosen candidates (one per chosen condition), best gain first; ties go to the
+        plan with fewer oven-days, then fewer runs. Empty when no candidate fits.
+    """
+    from .._errors import UserError
+
+    conds = [c for c in candidates if candidates[c]]
+    n = math.prod(len(candidates[c]) + 1 for c in conds)
+    if n > MAX_PLANS:
+        raise UserError(f"the oven budget would compare {n} plans (more than {MAX_PLANS}): "
+                        "give fewer --condition or --starts")
+    best, best_key = (), (-math.inf, 0, 0)
+    for choice in itertools.product(*[[None, *candidates[c]] for c in conds]):
+        chosen = [x for x in choice if x is not None]
+        if max_runs is not None and len(chosen) > max_runs:
+            continue
+        days = sum(x["days"] for x in chosen)
+        if max_days is not None and days > max_days:
+            continue
+        key = (sum(x["gain"] for x in chosen) if chosen else -math.inf, -days, -len(chosen))
+        if key > best_key:
+            best, best_key = tuple(chosen), key
+    return sorted(best, key=lambda x: -x["gain"])
