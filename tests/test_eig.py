@@ -263,7 +263,7 @@ def test_a_new_condition_borrows_the_noise_and_carries_the_between_series_spread
     assert gains[1] > gains[0] > 0.0, gains
 
 
-# --- the oven budget (eq. X10) --------------------------------------------------------------
+# --- the oven budget (eq. X12) --------------------------------------------------------------
 def test_oven_days_of_a_run():
     from cembond_jax.design._plan import run_days
 

@@ -4,7 +4,7 @@ Conditions → kinetics (:class:`DryingMap`, eqs. D1–D7), piecewise schedules 
 diffrax or the exact piecewise propagator, objectives over fixed posterior draws (min-time,
 max-strength, uniform), an optax optimiser and a brute-force grid for checks; the expected
 information gain of the next experiment (drying times of new samples, eqs. X1–X9; the
-oven budget of a plan, X10).
+oven budget of a plan, X12).
 
 Names load on first use, so that ``cembond --help`` (which registers ``design._cli``) does
 not start JAX.

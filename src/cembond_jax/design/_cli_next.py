@@ -33,7 +33,7 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
     conditions of a new series; each gets its own optimised and uniform experiments, all are
     ranked together, and the plan takes at most one experiment per condition, within
     ``oven_runs`` conditions (default 1 without ``oven_days``) and ``oven_days`` oven-days
-    (eq. X10), of greatest total gain (docs/design.md §9.7). Without ``conditions``,
+    (eq. X12), of greatest total gain (docs/design.md §9.7). Without ``conditions``,
     ``oven_days`` caps the drying times at ``24·oven_days`` h."""
     from .._limits import check_limit
     from .._outputs import OutputPlan
@@ -138,7 +138,7 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
              for run in runs}, max_runs=oven_runs, max_days=oven_days)
         if not plan_rows:
             raise UserError(f"--oven-days {oven_days}: no candidate experiment fits (each "
-                            "needs the days of its latest sample, eq. X10); give more days "
+                            "needs the days of its latest sample, eq. X12); give more days "
                             "or lower --bounds time")
     else:
         model = E.eig_model(post, series=series, n_draws=mc_draws, seed=seed, n_nodes=n_nodes,

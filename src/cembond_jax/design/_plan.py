@@ -1,9 +1,9 @@
-"""The oven budget of a next-experiment plan (docs/design.md §9.7, eq. X10).
+"""The oven budget of a next-experiment plan (docs/design.md §9.7, eq. X12).
 
 An oven run dries the samples of one condition together and lasts until its latest sample
 is taken, so a candidate experiment ξ occupies the oven for
 
-    days(ξ) = max(1, ⌈max_j t_j / 24 h⌉)                                   (X10)
+    days(ξ) = max(1, ⌈max_j t_j / 24 h⌉)                                   (X12)
 
 (``t_j`` over its strength and its weighed-only samples). A plan takes at most one
 experiment per condition; within ``max_runs`` conditions and ``max_days`` oven-days in all it
@@ -23,7 +23,7 @@ MAX_PLANS = 2_000_000
 
 
 def run_days(times_h) -> int:
-    """Eq. X10: whole days an oven run lasts whose latest sample is at ``max(times_h)``."""
+    """Eq. X12: whole days an oven run lasts whose latest sample is at ``max(times_h)``."""
     t = max((float(x) for x in times_h), default=0.0)
     return max(1, math.ceil(t / HOURS_PER_DAY - 1e-9))
 
@@ -34,7 +34,7 @@ def choose_plan(candidates: dict[str, list[dict]], *, max_runs: int | None,
 
     Args:
         candidates: per condition, its candidate experiments, each a dict with ``gain``
-            (nats) and ``days`` (eq. X10).
+            (nats) and ``days`` (eq. X12).
         max_runs: at most this many conditions (``None``: no limit).
         max_days: at most this many oven-days in all (``None``: no limit).
 
