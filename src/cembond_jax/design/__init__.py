@@ -48,6 +48,7 @@ _API = {
     "PiecewiseStates": "._schedule",
     "piecewise_states": "._schedule",
     "schedule_clock": "._schedule",
+    "flux_schedule_clock": "._schedule",
     "solve_schedule": "._schedule",
     "solve_schedule_exact": "._schedule",
 }
@@ -86,6 +87,7 @@ if TYPE_CHECKING:
     from ._posterior import load_posterior as load_posterior
     from ._schedule import PiecewiseStates as PiecewiseStates
     from ._schedule import Schedule as Schedule
+    from ._schedule import flux_schedule_clock as flux_schedule_clock
     from ._schedule import piecewise_states as piecewise_states
     from ._schedule import schedule_clock as schedule_clock
     from ._schedule import solve_schedule as solve_schedule

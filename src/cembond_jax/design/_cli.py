@@ -226,6 +226,7 @@ def design_cmd(
         "n_nodes": int(problem.op.n),
         "cost": dict(problem.cost),
         "posterior_synthetic": bool(d.synthetic),
+        "surface": d.surface,
         "within_calibrated": within_calibrated,
         "fresh_draws": {"seed": seed + 1, "value": check["value"],
                         "constraints": check["constraints"]},
@@ -237,6 +238,8 @@ def design_cmd(
             "sensitivity": "calibrated (per draw)" if d.gamma is not None else sensitivity,
             "d_law": d_law,
             "calibrated": d.gamma is not None,
+            # what the conditions move: t_T (eq. D6) or, under the flux law, h (eq. D9)
+            "surface_parameter": "h (eq. D9)" if d.surface == "flux" else "t_T (eq. D6)",
         },
     }
     files = {out_p: strict_json(res.to_dict(), indent=2) + "\n"}
@@ -285,8 +288,9 @@ def design_cmd(
         typer.echo(f"warning: {line}", err=True)
     if not res.converged:
         typer.echo(f"warning: not converged in {res.iterations} steps (--iters)", err=True)
+    law = " (flux surface law: h and Bi per step, eqs. D9, SC4)" if d.surface == "flux" else ""
     typer.echo(
-        f"{objective}: {rep['name']} {rep['value']:.4g} {rep['unit']} "
+        f"{objective}{law}: {rep['name']} {rep['value']:.4g} {rep['unit']} "
         f"(band {rep['band'][0]:.3g}-{rep['band'][2]:.3g}; reference "
         f"{res.reference['value']:.4g}); steps {res.iterations}, "
         f"converged {res.converged}; wrote {out}"
@@ -375,7 +379,8 @@ def _figure(problem, res):
             ax.axvline(rep["time_h"], color=color, ls=":", lw=1.0)
     ax.set_xlabel("drying time t (h)")
     ax.set_ylabel("strength ratio σ/σ_L")
-    ax.set_title(f"design: {problem.objective}")
+    law = ", flux surface law" if problem.draws.surface == "flux" else ""
+    ax.set_title(f"design: {problem.objective}{law}")
     if res.outside_calibrated:  # the extrapolation, marked on the figure itself
         lines = [f"{o['variable']} = {o['value']:.4g} (calibrated {o['calibrated'][0]:g}-"
                  f"{o['calibrated'][1]:g})" for o in res.outside_calibrated]

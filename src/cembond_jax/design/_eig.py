@@ -327,8 +327,9 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
     which has no noise of its own (§9.7).
     """
     if post.settings.surface != "dirichlet":
-        raise UserError(f"{source}: the next experiment needs a posterior of the paper's "
-                        f"surface law, not {post.settings.surface!r}")
+        raise UserError(f"{source}: the next experiment (its block θ, eq. X1, holds t_T) is "
+                        f"not built yet for surface {post.settings.surface!r}; the design "
+                        "objectives (min-time, max-strength, uniform) take this posterior")
     from ..calibration._likelihood import clock_nodes
     from ..calibration._posterior import decode_attr
 

@@ -163,6 +163,9 @@ class DesignProblem(eqx.Module):
             )
         if solver not in SOLVERS:
             raise UserError(f"--solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+        if draws.h is not None and solver != "exact":
+            raise UserError(f"--solver {solver}: design on a flux-law posterior uses the exact "
+                            "propagator only (eqs. SC4, E5); use --solver exact")
         if strength_law(draws.law).needs_onset:
             raise UserError(f"design cannot evaluate law {draws.law!r} (it needs I_c(t_T) under "
                             f"the designed conditions); calibrate with a law such as 'field'")
@@ -246,28 +249,32 @@ class DesignProblem(eqx.Module):
         """``fn(p, dmap, *per_draw_i)`` vmapped over the draws, with each draw's own map.
 
         Under the conditions hierarchy the drive exponent ``γ`` is a posterior draw, so the
-        map of draw ``i`` is :attr:`dmap` with ``sensitivity = γ_i`` (eqs. H1, D6), and a
-        size exponent ``ρ_i`` scales its reference ``D`` by ``(R/R_ref)^ρ_i`` (eq. H2).
-        Without them every draw shares :attr:`dmap` (the design's assumption).
+        map of draw ``i`` is :attr:`dmap` with ``sensitivity = γ_i`` (eqs. H1, D6; under
+        the flux law eq. H6, through eq. D9), and a size exponent ``ρ_i`` scales its
+        reference ``D`` by ``(R/R_ref)^ρ_i`` (eq. H2). Without them every draw shares
+        :attr:`dmap` (the design's assumption). Under the flux law ``fn`` also gets the
+        draw's reference ``h=`` (mm/h).
         """
         d = self.draws
 
-        def one(p, g, rho, *e):
+        def one(p, g, rho, h, *e):
             dm = self.dmap if g is None else eqx.tree_at(lambda m: m.sensitivity, self.dmap, g)
             if rho is not None:
                 p = eqx.tree_at(lambda q: q.D, p, p.D * (x["R"] / d.R_ref) ** rho)
-            return fn(p, dm, *e)
+            return fn(p, dm, *e) if h is None else fn(p, dm, *e, h=h)
 
-        return jax.vmap(one)(d.params, d.gamma, d.size_exp, *per_draw)
+        return jax.vmap(one)(d.params, d.gamma, d.size_exp, d.h, *per_draw)
 
-    def prepare(self, p: Params, x: dict, dmap: DryingMap | None = None):
+    def prepare(self, p: Params, x: dict, dmap: DryingMap | None = None, h=None):
         """What the exact paths need to evaluate one draw at any time: the mapped
         :class:`Params` (constant conditions) or the :class:`PiecewiseStates` (schedule);
-        ``dmap``: the draw's map (default :attr:`dmap`)."""
+        ``dmap``: the draw's map (default :attr:`dmap`). Under the flux law (``h``: the
+        draw's reference value) always the :class:`PiecewiseStates` (eqs. D9, SC4, E5;
+        one piece at constant conditions)."""
         dm = self.dmap if dmap is None else dmap
-        if self.space.steps == 1:
+        if self.space.steps == 1 and h is None:
             return dm.kinetics(p, x["T"][0], x["RH"][0], x["flow"], x["R"])
-        return piecewise_states(p, self.schedule(x), dm, x["R"], self.op)
+        return piecewise_states(p, self.schedule(x), dm, x["R"], self.op, h)
 
     def field_at(self, prep, t):
         """Nodal fields (T, N + 1) from :meth:`prepare`'s output."""
@@ -276,10 +283,10 @@ class DesignProblem(eqx.Module):
             return exact_field(prep, t, self.op)
         return prep.field(t, self.op)
 
-    def fields(self, p: Params, x: dict, t, dmap: DryingMap | None = None):
+    def fields(self, p: Params, x: dict, t, dmap: DryingMap | None = None, h=None):
         """Nodal fields (T, N + 1) of one draw under design ``x`` at times ``t``."""
         if self.solver == "exact":
-            return self.field_at(self.prepare(p, x, dmap), t)
+            return self.field_at(self.prepare(p, x, dmap, h), t)
         opts = dict(self.diffrax_options)
         dm = self.dmap if dmap is None else dmap
         sol = solve_schedule(p, self.schedule(x), t, dmap=dm, R=x["R"], op=self.op, **opts)
@@ -293,7 +300,8 @@ class DesignProblem(eqx.Module):
     def strength_curves(self, x: dict, t) -> jax.Array:
         """``S_i(t)`` for all draws (n, T)."""
         t = jnp.atleast_1d(jnp.asarray(t, dtype=float))
-        return self.over_draws(lambda p, dm: self.strength(p, self.fields(p, x, t, dm)), x)
+        return self.over_draws(
+            lambda p, dm, **h: self.strength(p, self.fields(p, x, t, dm, **h)), x)
 
     def log_strength_ext(self, x: dict) -> jax.Array:
         """``ln S_i(t)`` at ``t = x["time"]``, extended before onset by ``−(i_T − i_c(R, t))``
@@ -301,8 +309,8 @@ class DesignProblem(eqx.Module):
         optimiser without a gradient; the extension is continuous at onset and rises with
         drying speed, and equals ``ln S`` once the surface has cemented."""
 
-        def one(p, dm):
-            u = self.fields(p, x, x["time"][None], dm)
+        def one(p, dm, **h):
+            u = self.fields(p, x, x["time"][None], dm, **h)
             S = self.strength(p, u)[0]
             return jnp.log(S) - jnp.maximum(p.i_T - u[0, -1], 0.0)
 
@@ -320,14 +328,16 @@ class DesignProblem(eqx.Module):
         lo, hi = math.log(T_MIN_H), math.log(self.t_max)
         if self.solver == "exact":
             return self.over_draws(
-                lambda p, dm, r: self._crossing_exact(p, r, x, lo, hi, dm), x, self.targets())
+                lambda p, dm, r, **h: self._crossing_exact(p, r, x, lo, hi, dm, **h), x,
+                self.targets())
         # From t_max/1000: earlier crossings are not a design question; keeps the grid fine.
         lt = jnp.linspace(hi - math.log(1e3), hi, self.n_grid)
         S = self.strength_curves(x, jnp.exp(lt))
         return jax.vmap(lambda s, r: _crossing_grid(s, r, lt))(S, self.targets())
 
-    def _crossing_exact(self, p, r, x, lo, hi, dmap=None, n_coarse: int = 24, iters: int = 22):
-        prep = self.prepare(p, x, dmap)  # once per draw; the bisection reuses it without gradient
+    def _crossing_exact(self, p, r, x, lo, hi, dmap=None, h=None, n_coarse: int = 24,
+                        iters: int = 22):
+        prep = self.prepare(p, x, dmap, h)  # once per draw; the bisection reuses it, no gradient
         prep_s = jax.lax.stop_gradient(prep)
 
         def S(lt, pr):
@@ -358,8 +368,8 @@ class DesignProblem(eqx.Module):
         """Radial spread of ``i_c`` at ``x["time"]`` per draw (n,) (eq. O5)."""
         w = self.op.weights
 
-        def one(p, dm):
-            u = self.fields(p, x, x["time"][None], dm)[0]
+        def one(p, dm, **h):
+            u = self.fields(p, x, x["time"][None], dm, **h)[0]
             m = u @ w
             return jnp.sqrt((u - m) ** 2 @ w + 1e-30)
 

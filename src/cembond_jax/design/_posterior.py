@@ -37,6 +37,8 @@ class PosteriorDraws(eqx.Module):
         calibrated: ``((name, (lo, hi)), ...)``: the range of the design variables ``T``,
             ``RH``, ``R``, ``flow`` over the calibrated series (one point for a single
             condition): a design outside it extrapolates the drying map.
+        h: under the flux law (eq. K8), each draw's mass-transfer coefficient (n_draws,)
+            (mm/h) at the reference conditions; then ``params.t_T`` is ``None``.
     """
 
     params: Params
@@ -54,6 +56,12 @@ class PosteriorDraws(eqx.Module):
     flow_ref: float = eqx.field(static=True, default=1.0)
     d_law: str | None = eqx.field(static=True, default=None)
     calibrated: tuple = eqx.field(static=True, default=())
+    h: jax.Array | None = None
+
+    @property
+    def surface(self) -> str:
+        """The calibration's surface law: ``"flux"`` or ``"dirichlet"``."""
+        return "dirichlet" if self.h is None else "flux"
 
     @property
     def n(self) -> int:
@@ -97,17 +105,13 @@ def select_draws(
       effect ``z ~ N(0, 1)`` per draw (eq. H4, seeded), so every design quantity holds
       the between-series spread.
 
+    Under the flux law (``--surface flux``) the draws carry ``h`` in place of ``t_T``
+    (their reference value; eq. D9 maps it, eq. H6 under the hierarchy).
+
     Raises:
-        UserError: a flux-law posterior (design needs the schedule form of the flux law,
-            docs/model.md eq. K10's note, which is not built yet); ``condition`` on an
-            independent-series posterior, or a hierarchical one without ``series`` or
-            ``condition``.
+        UserError: ``condition`` on an independent-series posterior, or a hierarchical one
+            without ``series`` or ``condition``.
     """
-    if post.settings.surface != "dirichlet":
-        raise UserError(f"{source}: design cannot use a posterior calibrated with surface "
-                        f"{post.settings.surface!r}: the design's kinetics and schedule form "
-                        "of the flux law (h under designed T, RH and flow) are not built "
-                        "yet; calibrate with --surface dirichlet")
     hier = post.hierarchy
     if condition is not None and hier is None:
         raise UserError("--condition needs a posterior of the conditions hierarchy "
@@ -135,10 +139,11 @@ def select_draws(
         if hier is not None:  # the series' D, t_T are those of its own conditions
             ref = hier["series"][name]
     p = post.params
+    flux = post.settings.surface == "flux"
     params = Params(
         i_T=jnp.asarray(_column(p.i_T, j)[idx]),
         D=jnp.asarray(p.D[idx, j]),
-        t_T=jnp.asarray(p.t_T[idx, j]),
+        t_T=None if flux else jnp.asarray(p.t_T[idx, j]),
         k=jnp.asarray(_column(p.k, j)[idx]),
         R=jnp.full(n_draws, st.R_mm),
     )
@@ -152,7 +157,8 @@ def select_draws(
                                if "size_exp" in dr else None))
     return PosteriorDraws(params, sL, float(ref["T_C"]), float(ref["RH"]), st.R_mm, name,
                           st.synthetic, st.n_nodes, st.smoothing, st.law,
-                          flow_ref=float(ref["flow"]), calibrated=calibrated, **extra)
+                          flow_ref=float(ref["flow"]), calibrated=calibrated,
+                          h=jnp.asarray(post.h[idx, j]) if flux else None, **extra)
 
 
 def draws_from_inference_data(

@@ -8,6 +8,10 @@ piecewise-constant rates ``b_k = β_k R²/D_k`` and breaks ``τ(t_k)`` (eq. SC2)
 kinetics layer's :class:`PiecewiseRateSurface`, integrated by :func:`mol_diffrax` (which
 steps exactly to the breaks). With one piece, ``τ = D t/R²`` and ``b = βR²/D``: the
 constant-condition solution, which the exact propagator computes too.
+
+Under the flux law (K8) the surface is not prescribed: each piece has a Biot number
+``Bi_k = h_k R/D_k`` in the same clock (eq. SC4, ``h_k`` by eq. D9), and the exact path
+propagates the Robin modes of each piece (eq. E5).
 """
 
 from __future__ import annotations
@@ -21,9 +25,11 @@ from ..kinetics import (
     KineticsSolution,
     ModalStates,
     PiecewiseRateSurface,
+    RobinStates,
     modal_states,
     mol_diffrax,
     radial_operator,
+    robin_states,
 )
 from ..physics import DryingMap, check_drying
 
@@ -73,12 +79,40 @@ def schedule_clock(params: Params, schedule: Schedule, dmap: DryingMap, R=None):
     """
     R = params.R if R is None else R
     f_beta = dmap.rate_factor(schedule.T_C, schedule.RH, schedule.flow)
-    f_D = dmap.diffusion_factor(schedule.T_C, schedule.RH, schedule.flow)
     beta = params.beta * f_beta
-    c = params.D * f_D / jnp.asarray(R) ** 2  # dτ/dt on each piece (1/h)
-    clock = PiecewiseRateSurface(schedule.t_breaks, c)
+    clock, c = _diffusion_clock(params, schedule, dmap, R)
     tau_breaks = clock.cumulative_rate(schedule.t_breaks)
     return clock, PiecewiseRateSurface(tau_breaks, beta / c)
+
+
+def _diffusion_clock(params: Params, schedule: Schedule, dmap: DryingMap, R):
+    """``τ(t)`` of eq. SC1 and its rate ``dτ/dt = D_k/R²`` on each piece (1/h)."""
+    f_D = dmap.diffusion_factor(schedule.T_C, schedule.RH, schedule.flow)
+    c = params.D * f_D / jnp.asarray(R) ** 2
+    return PiecewiseRateSurface(schedule.t_breaks, c), c
+
+
+def flux_schedule_clock(params: Params, h, schedule: Schedule, dmap: DryingMap, R=None):
+    """Diffusion clock and Biot numbers of a schedule under the flux law (eq. SC4).
+
+    On piece ``k`` the map gives ``h_k`` (eq. D9) and ``D_k`` (eq. D7); in the clock ``τ``
+    of eq. SC1 the flux law (K8) reads ``∂u/∂ρ = Bi_k (1 − u)`` with ``Bi_k = h_k R/D_k``
+    (the diffusion coefficient is uniform in the sample, so the clock removes it from the
+    interior and leaves the ratio at the surface).
+
+    Args:
+        params: ``i_T``, ``D``, ``R`` at the reference conditions of ``dmap`` (no ``t_T``).
+        h: the flux law's ``h`` (mm/h) at the same reference conditions.
+
+    Returns:
+        ``(clock, biots, tau_breaks)``: the clock (``cumulative_rate(t) = τ(t)``), ``Bi_k``
+        (K,) and the breaks in ``τ`` (K − 1,).
+    """
+    R = params.R if R is None else R
+    clock, c = _diffusion_clock(params, schedule, dmap, R)
+    h_k = dmap.transfer_coefficient(h, schedule.T_C, schedule.RH, schedule.flow)
+    biots = h_k / (c * jnp.asarray(R))  # h_k R/D_k with D_k = c_k R²
+    return clock, biots, clock.cumulative_rate(schedule.t_breaks)
 
 
 def solve_schedule(
@@ -117,11 +151,12 @@ class PiecewiseStates(eqx.Module):
 
     Attributes:
         clock: the diffusion clock ``τ(t)`` (a :class:`PiecewiseRateSurface` of ``D_k/R²``).
-        states: the kinetics layer's :class:`ModalStates` of the surface law in ``τ``.
+        states: the kinetics layer's :class:`ModalStates` of the surface law in ``τ``
+            (eq. SC3), or under the flux law its :class:`RobinStates` (eqs. SC4, E5).
     """
 
     clock: PiecewiseRateSurface
-    states: ModalStates
+    states: ModalStates | RobinStates
 
     def field(self, t_h, op) -> jax.Array:
         """Nodal field (T, N + 1) at times ``t_h`` (h), any order."""
@@ -129,17 +164,27 @@ class PiecewiseStates(eqx.Module):
         return self.states.field(tau, op)
 
 
-def piecewise_states(params: Params, schedule: Schedule, dmap: DryingMap, R, op) -> PiecewiseStates:
+def piecewise_states(
+    params: Params, schedule: Schedule, dmap: DryingMap, R, op, h=None
+) -> PiecewiseStates:
     """Propagate the modes exactly from piece to piece (eq. SC3, :func:`modal_states`).
+
+    With ``h`` (mm/h at the reference conditions) the flux law instead: a Biot number per
+    piece (eq. SC4) and the modes of eq. M7 per piece, the state carried across the breaks
+    (eq. E5, :func:`robin_states`). One piece is the constant-condition solution.
 
     See :func:`solve_schedule_exact`; ``.field(t, op)`` evaluates the result at any time.
     """
+    if h is not None:
+        clock, biots, tau_breaks = flux_schedule_clock(params, h, schedule, dmap, R)
+        return PiecewiseStates(clock, robin_states(biots, tau_breaks, op))
     clock, surface = schedule_clock(params, schedule, dmap, R)
     return PiecewiseStates(clock, modal_states(surface, op))
 
 
 def solve_schedule_exact(
-    params: Params, schedule: Schedule, t_h, *, dmap: DryingMap | None = None, R=None, op=None
+    params: Params, schedule: Schedule, t_h, *, dmap: DryingMap | None = None, R=None, op=None,
+    h=None,
 ) -> KineticsSolution:
     """Kinetics under a drying schedule by the exact piecewise eigen propagator (eq. SC3).
 
@@ -149,13 +194,14 @@ def solve_schedule_exact(
         ``v(σ) = v(τ_k) e^{−μσ} + a (1 − e^{−μσ}) − c_k μ a (e^{−b_k σ} − e^{−μσ})/(μ − b_k)``,
 
     exact for the semi-discrete system (the MOL steady state is ``u = 1``, so ``P⁻¹e = μ a``).
-    Same arguments as :func:`solve_schedule`.
+    Same arguments as :func:`solve_schedule`; ``h``: the flux law (eqs. SC4, E5) with this
+    reference mass-transfer coefficient (mm/h), ``params`` without ``t_T``.
     """
     dmap = DryingMap() if dmap is None else dmap
     op = radial_operator() if op is None else op
     R = params.R if R is None else R
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
-    field = piecewise_states(params, schedule, dmap, R, op).field(t, op)
+    field = piecewise_states(params, schedule, dmap, R, op, h).field(t, op)
     return KineticsSolution(
         t=t, I_c=field @ op.weights, field=field, r=op.rho * R, ok=jnp.asarray(True)
     )

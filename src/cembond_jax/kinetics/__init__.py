@@ -25,9 +25,11 @@ from ._exact import mol_field as mol_field
 from ._exact import solve_exact as solve_exact
 from ._flux import FluxSurface as FluxSurface
 from ._flux import RobinModes as RobinModes
+from ._flux import RobinStates as RobinStates
 from ._flux import robin_field as robin_field
 from ._flux import robin_matrix as robin_matrix
 from ._flux import robin_modes as robin_modes
+from ._flux import robin_states as robin_states
 from ._flux import solve_flux_exact as solve_flux_exact
 from ._flux_diffrax import solve_flux_diffrax as solve_flux_diffrax
 from ._operator import DEFAULT_N as DEFAULT_N

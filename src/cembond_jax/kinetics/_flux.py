@@ -135,6 +135,65 @@ def robin_field(biot, s, op: RadialOperator) -> jax.Array:
     return robin_modes(biot, op).field(s)
 
 
+class RobinStates(eqx.Module):
+    """The Robin MOL system under a piecewise-constant Biot number (eq. E5).
+
+    On piece ``k`` (``s_k ≤ s < s_{k+1}``, ``s_0 = 0``) the Biot number is ``Bi_k``, the
+    modes those of eq. M7 at ``Bi_k`` and ``1 − u(s) = P_k (e^{−μ_k (s − s_k)} ⊙ c_k)``.
+
+    Attributes:
+        s_breaks: interior breaks (K − 1,), ascending, dimensionless.
+        modes: the :class:`RobinModes` of every piece, stacked (leading axis K).
+        c_starts: modal coefficients of ``1 − u`` entering each piece, in that piece's
+            basis (K, N + 1); ``c_0 = a_0`` (``u = 0`` at ``s = 0``).
+    """
+
+    s_breaks: jax.Array
+    modes: RobinModes
+    c_starts: jax.Array
+
+    def field(self, s, op: RadialOperator | None = None) -> jax.Array:
+        """Nodal field (T, N + 1) at dimensionless times ``s`` (any order). ``op`` is not
+        needed (the modes carry the basis); accepted for the interface of
+        :class:`~cembond_jax.kinetics.ModalStates`."""
+        s = jnp.atleast_1d(jnp.asarray(s, dtype=float))
+        s_starts = jnp.concatenate([jnp.zeros(1), self.s_breaks])
+        k = jnp.searchsorted(self.s_breaks, s, side="right")  # (T,)
+        # Every piece at every time (σ ≥ 0, so nothing overflows), then each time's own
+        # piece: K matrix products instead of a gathered (T, N + 1, N + 1) basis.
+        sig = jnp.maximum(s[None, :] - s_starts[:, None], 0.0)  # (K, T)
+        e = jnp.exp(-sig[..., None] * self.modes.mu[:, None, :]) * self.c_starts[:, None, :]
+        w = jnp.einsum("kij,ktj->kti", self.modes.P, e)  # (K, T, N + 1)
+        return 1.0 - jnp.take_along_axis(w, k[None, :, None], axis=0)[0]
+
+
+def robin_states(biots, s_breaks, op: RadialOperator) -> RobinStates:
+    """Eq. E5: the modes of every piece (one ``eigh`` each, eq. M7) and the state carried
+    across each break in the nodal basis, ``c_{k+1} = P_{k+1}ᵀ M P_k (e^{−μ_k Δs_k} ⊙ c_k)``
+    (``P⁻¹ = PᵀM``): exact for the semi-discrete system M6, whose input ``Bi e_N`` and
+    steady state ``u = 1`` make ``1 − u`` obey ``M dw/ds = K_Bi w`` on every piece.
+
+    Args:
+        biots: ``Bi_k`` on the K pieces (K,), > 0.
+        s_breaks: interior breaks (K − 1,), ascending, dimensionless.
+        op: the MOL operator.
+    """
+    biots = jnp.atleast_1d(jnp.asarray(biots, dtype=float))
+    s_breaks = jnp.atleast_1d(jnp.asarray(s_breaks, dtype=float))
+    modes = jax.vmap(lambda b: robin_modes(b, op))(biots)
+    V = 0.5 * op.weights  # M = diag(V_j)
+    ds = jnp.diff(jnp.concatenate([jnp.zeros(1), s_breaks]))
+
+    def step(c, piece):
+        P, mu, P_next, d = piece
+        w = P @ (jnp.exp(-mu * d) * c)  # 1 − u at the break, nodal
+        c_next = P_next.T @ (V * w)
+        return c_next, c_next
+
+    _, c_next = jax.lax.scan(step, modes.a[0], (modes.P[:-1], modes.mu[:-1], modes.P[1:], ds))
+    return RobinStates(s_breaks, modes, jnp.concatenate([modes.a[:1], c_next], axis=0))
+
+
 def dense_onset(surface, level, s1, iters: int = 60):
     """Eq. K10 on a solver's dense output: ``surface(s_T) = level``, clipped to ``[0, s1]``.
 

@@ -1,4 +1,4 @@
-"""Drying conditions → kinetics (docs/design.md, section "Drying conditions", eqs. D1–D7).
+"""Drying conditions → kinetics (docs/design.md, section "Drying conditions", eqs. D1–D9).
 
 The paper calibrates its kinetics at one condition (20 °C, 43 % RH). To design drying we need
 how the surface rate ``β`` and the diffusion coefficient ``D`` change with temperature ``T``,
@@ -219,7 +219,23 @@ class DryingMap(eqx.Module):
         return Params(
             i_T=params.i_T,
             D=params.D * f_D,
-            t_T=params.t_T / f_beta,
+            t_T=None if params.t_T is None else params.t_T / f_beta,
             k=params.k,
             R=params.R if R is None else R,
         )
+
+    def transfer_coefficient(self, h, T_C, RH, flow=1.0) -> jax.Array:
+        """The flux law's mass-transfer coefficient at the conditions ``(T, RH, flow)``
+        from its reference value ``h`` (mm/h) (eq. D9).
+
+        ``h = h_ref · (J/J_ref)^γ``: it follows the evaporation drive as ``β`` does (eq.
+        D6, :meth:`rate_factor`); with :meth:`kinetics` (``D`` by
+        :meth:`diffusion_factor`; ``t_T = None`` stays ``None``) it gives the flux law's
+        kinetics at the conditions, ``Bi = hR/D`` (eq. K9).
+
+        Examples:
+            >>> round(float(DryingMap().transfer_coefficient(2.0, 30.0, 0.43)), 3)
+            3.706
+        """
+        check_drying(T_C, RH, flow)
+        return h * self.rate_factor(T_C, RH, flow)
