@@ -32,8 +32,9 @@ from cembond_jax.design import (
     load_posterior,
     solve_schedule_exact,
 )
+from cembond_jax.design._eig import eig_model
 from cembond_jax.design._posterior import select_draws
-from cembond_jax.kinetics import FluxSurface, robin_matrix
+from cembond_jax.kinetics import FluxSurface
 
 N_DRAWS = 4
 N_NODES = 8
@@ -47,18 +48,20 @@ def _az():
     return az
 
 
-def flux_idata(n_draw=6, seed=2):
+def flux_idata(n_draw=16, seed=2):
     rng = np.random.default_rng(seed)
     sh = (1, n_draw)
     post = {"i_T": rng.uniform(0.85, 0.92, sh), "k": rng.uniform(25.0, 40.0, sh),
             "D_mm2_per_h": rng.lognormal(np.log(17.0), 0.15, sh + (1,)),
             "h_mm_per_h": rng.lognormal(np.log(2.0), 0.1, sh + (1,)),
-            "sigma_L_kPa": rng.uniform(0.8, 1.2, sh)}
+            "sigma_L_kPa": rng.uniform(0.8, 1.2, sh),
+            "sigma_Ic": np.full(sh + (1,), 0.01), "sigma_log": np.full(sh, 0.15),
+            "clock_sd": np.full(sh, 0.05), "outlier_frac": np.full(sh, 0.05)}
     return _az().from_dict(
         posterior=post, coords={"series": ["s1"]},
-        dims={"D_mm2_per_h": ["series"], "h_mm_per_h": ["series"]},
+        dims={v: ["series"] for v in ("D_mm2_per_h", "h_mm_per_h", "sigma_Ic")},
         attrs={"R_mm": 12.5, "T_C": 20.0, "RH": 0.43, "surface": "flux", "n_nodes": N_NODES,
-               "synthetic": 1})
+               "synthetic": 1, "clock_nodes": 3})
 
 
 @pytest.fixture(scope="module")
@@ -84,15 +87,21 @@ def _fields(pr, x, t):
     return pr.over_draws(lambda p, dm, **h: pr.fields(p, x, t, dm, **h), x)
 
 
-@eqx.filter_jit
-def _simulated(p, h, t):
-    """The reference: ``simulate`` with the flux law, per draw (one compilation)."""
-    def one(i_T, D, R, hh):
-        return simulate(Params(i_T=i_T, D=D, R=R), t, surface=FluxSurface(hh),
+@jax.jit
+def _simulated_arrays(i_T, D, R, h, t):
+    def one(i_T, D, R, h):
+        return simulate(Params(i_T=i_T, D=D, R=R), t, surface=FluxSurface(h),
                         n_nodes=N_NODES).field
 
+    return jax.vmap(one)(i_T, D, R, h)
+
+
+def _simulated(p, h, t):
+    """The reference: ``simulate`` with the flux law, per draw (one compilation for the
+    shapes (N_DRAWS,), (5,) of every test here)."""
     n = np.shape(h)[0]
-    return jax.vmap(one)(p.i_T, p.D, np.broadcast_to(p.R, (n,)), h)
+    arr = lambda v: np.broadcast_to(np.asarray(v, float), (n,))  # noqa: E731
+    return _simulated_arrays(arr(p.i_T), arr(p.D), arr(p.R), arr(h), np.asarray(t, float))
 
 
 T_OUT = np.array([0.5, 2.0, 5.0, 9.0, 16.0])
@@ -127,10 +136,15 @@ def test_schedule_propagator_equals_the_piecewise_nodal_system():
     run = eqx.filter_jit(lambda s: solve_schedule_exact(p, s, t, dmap=dm, R=R, op=op,
                                                         h=h0).field)
 
+    factors = jax.jit(lambda T, RH: (dm.diffusion_factor(T, RH, flow),
+                                     dm.rate_factor(T, RH, flow)))
+    # eq. M1's conductances ρ_{j+1/2}/h = j + 1/2 on the N + 1 nodes, no imposed node
+    c = np.arange(op.n) + 0.5
+    K0 = np.diag(c, 1) + np.diag(c, -1) - np.diag(np.r_[0.0, c] + np.r_[c, 0.0])
+
     def ref(T, RH, t_end):
-        D_k = 17.0 * np.asarray(dm.diffusion_factor(np.array(T), np.array(RH), flow))
-        h_k = h0 * np.asarray(dm.rate_factor(np.array(T), np.array(RH), flow))
-        K0 = np.asarray(robin_matrix(0.0, op))  # the Robin term: −Bi on the surface node
+        f_D, f_h = (np.asarray(f) for f in factors(np.array(T), np.array(RH)))
+        D_k, h_k = 17.0 * f_D, h0 * f_h
         w, t0 = np.ones(op.n + 1), 0.0  # 1 − u, from u = 0
         for k, t1 in enumerate((3.0, 6.0, np.inf)):  # equal steps over 9 h, the last held
             Kb = K0.copy()
@@ -192,10 +206,27 @@ def test_flux_errors_are_one_line(post_path, tmp_path, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and "exact propagator only" in err and err.count("\n") == 1
     rc = main(["design", "--posterior", str(post_path), "--objective", "next-experiment",
-               "--budget", "2", "--out", str(out)])
+               "--budget", "2", "--target", "i_T,t_T", "--out", str(out)])
     err = capsys.readouterr().err
-    assert rc == 2 and "not built yet for surface 'flux'" in err and err.count("\n") == 1
+    assert rc == 2 and "i_T, D, h, k, sigma_L" in err and err.count("\n") == 1
     assert not out.exists()
+
+
+def test_next_experiment_block_holds_h(post_path):
+    """Eq. X1 under the flux law: ``ln h`` in place of ``ln t_T``; the curves are the flux
+    law's (the calibration's forward with ``surface="flux"``) at the clock nodes."""
+    post = read_posterior(post_path)
+    model = eig_model(post, n_draws=N_DRAWS, seed=0)
+    assert model.names == ("i_T", "D", "h", "k", "sigma_L") and model.surface == "flux"
+    np.testing.assert_allclose(np.exp(np.asarray(model.theta[:, 2])),
+                               np.asarray(load_posterior(post_path, n_draws=N_DRAWS).h))
+    t = T_OUT
+    I, _ = eqx.filter_jit(jax.vmap(lambda th: model.curves(th, t)))(model.theta)
+    p = model.physical(model.theta)
+    tk = (t[:, None] * np.exp(model.tau * np.asarray(model.nodes))).T  # (K, T)
+    ref = np.stack([np.asarray(_simulated(Params(p["i_T"], p["D"], R=12.5), p["h"], tk[k]))
+                    @ np.asarray(radial_operator(N_NODES).weights) for k in range(3)], -1)
+    np.testing.assert_allclose(np.asarray(I), ref, rtol=0, atol=1e-10)
 
 
 # --- the conditions hierarchy (eq. H6) ---------------------------------------------------
@@ -267,3 +298,19 @@ def test_reading_a_flux_posterior_keeps_h(post_path):
     assert d.h.shape == (3,) and set(np.asarray(d.h)) <= set(post.h[:, 0])
     with pytest.raises(UserError, match="needs either --series"):
         select_draws(posterior_from_idata(hier_idata(), source="fake"), n_draws=2)
+
+
+@pytest.mark.slow
+def test_next_experiment_cli_on_a_flux_posterior(post_path, tmp_path, capsys):
+    """The next experiment on the flux law: ranked candidates with finite gains, the
+    surface and the block (``h``) recorded; ``--target design`` through the flux design."""
+    for target in ("params", "design"):
+        out = tmp_path / f"next-{target}.json"
+        rc = main(["design", "--objective", "next-experiment", "--posterior", str(post_path),
+                   "--budget", "2", "--target", target, "--target-ratio", "5", "--draws", "4",
+                   "--mc-draws", "16", "--iters", "5", "--starts", "1", "--figure", "none",
+                   "--out", str(out)])
+        assert rc == 0, capsys.readouterr().err
+        res = json.loads(out.read_text())
+        assert res["surface"] == "flux" and res["target_parameters"][2] == "h"
+        assert all(np.isfinite(c["mc_gain"]) for c in res["candidates"])

@@ -78,7 +78,8 @@ def design_cmd(
     ic_budget: int = typer.Option(0, "--ic-budget", help="next-experiment: extra samples "
                                   "that are only weighed (I_c)."),
     target: str = typer.Option("params", "--target", help="next-experiment: params | design "
-                               "| a list such as 'i_T,k' (of i_T,D,t_T,k,sigma_L)."),
+                               "| a list such as 'i_T,k' (of i_T,D,t_T,k,sigma_L; h for t_T "
+                               "under the flux law)."),
     times: str = typer.Option(None, "--times", help="next-experiment: a candidate of your own "
                               "to rank with the others: strength times, e.g. '2,6,12' (h)."),
     starts: int = typer.Option(4, "--starts", help="next-experiment: optimiser starts."),

@@ -35,7 +35,10 @@ from .._jax import jax, jnp
 from ._conditions import DEFAULT_BOUNDS
 
 PARAM_NAMES = ("i_T", "D", "t_T", "k", "sigma_L")
-"""The target block of one series, in the unconstrained coordinates of eq. X1."""
+"""The target block of one series, in the unconstrained coordinates of eq. X1; under the
+flux law (``--surface flux``) ``h`` takes the place of ``t_T`` (:data:`SURFACE_NAMES`)."""
+SURFACE_NAMES = {"dirichlet": "t_T", "flux": "h"}
+"""The block's surface parameter of each surface law (eq. X1)."""
 TIME_RANGE = DEFAULT_BOUNDS["time"]
 """Drying times an experiment may ask for (h): the design's time bounds (eq. O1)."""
 DEFAULT_TIMES = (0.25, 24.0)
@@ -177,11 +180,14 @@ class EigModel(eqx.Module):
     Attributes:
         theta: draws in the coordinates of eq. X1 (n, d), ``d = len(names)``.
         C0: their covariance over the whole posterior (d, d): the Gaussian prior of X3.
-        names: the block's parameters (a prefix of :data:`PARAM_NAMES`).
+        names: the block's parameters (:data:`PARAM_NAMES`, ``h`` for ``t_T`` under the
+            flux law).
         s_I: sd of one measured I_c (replicate noise and balance floor, eq. L3).
         s_y: sd of ln σ in the load scatter; pi: outlier weight (eq. L4).
         tau: clock log-sd (eq. L1); nodes, weights: its Gauss–Hermite rule.
-        R_mm, n_nodes, smoothing, law: the calibration's forward model.
+        R_mm, n_nodes, smoothing, law, surface: the calibration's forward model
+            (``surface``: ``"dirichlet"`` or ``"flux"``; the block's third parameter is
+            then ``t_T`` or ``h``).
     """
 
     theta: jax.Array
@@ -197,6 +203,7 @@ class EigModel(eqx.Module):
     n_nodes: int = eqx.field(static=True)
     smoothing: float = eqx.field(static=True)
     law: str = eqx.field(static=True)
+    surface: str = eqx.field(static=True, default="dirichlet")
 
     @property
     def n(self) -> int:
@@ -218,9 +225,10 @@ class EigModel(eqx.Module):
         p = self.physical(th)
         t = jnp.atleast_1d(t)
         tk = (t[:, None] * jnp.exp(self.tau * self.nodes)[None, :]).ravel()
-        I, r, _, _ = forward(p["i_T"], p["D"][None], p["t_T"][None], p["k"], tk,
-                             R_mm=self.R_mm, n_nodes=self.n_nodes, smoothing=self.smoothing,
-                             solver="exact", law=self.law)
+        I, r, _, _ = forward(p["i_T"], p["D"][None], p[SURFACE_NAMES[self.surface]][None],
+                             p["k"], tk, R_mm=self.R_mm, n_nodes=self.n_nodes,
+                             smoothing=self.smoothing, solver="exact", law=self.law,
+                             surface=self.surface)
         shape = (t.shape[0], self.nodes.shape[0])
         return I[0].reshape(shape), jnp.log(p["sigma_L"] * jnp.maximum(r[0], 1e-12)).reshape(shape)
 
@@ -316,7 +324,8 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
               noise_from: tuple | None = None) -> EigModel:
     """The :class:`EigModel` of one series of a calibration :class:`Posterior`.
 
-    The block θ (eq. X1) is that series' ``i_T, D, t_T, k`` (and ``σ_L`` for kPa data); its
+    The block θ (eq. X1) is that series' ``i_T, D, t_T, k`` (``h`` in place of ``t_T``
+    under the flux law) and ``σ_L`` for kPa data; its
     ``n_draws`` draws are chosen with ``seed`` (following the mode weights) and ``C0`` is
     its covariance over all draws. The measurement model's sites (``sigma_Ic``,
     ``sigma_log``, ``clock_sd``, ``outlier_frac``) are fixed at their posterior medians.
@@ -326,21 +335,19 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
     conditions hierarchy (:func:`~cembond_jax.calibration.internal.new_series_posterior`),
     which has no noise of its own (§9.7).
     """
-    if post.settings.surface != "dirichlet":
-        raise UserError(f"{source}: the next experiment (its block θ, eq. X1, holds t_T) is "
-                        f"not built yet for surface {post.settings.surface!r}; the design "
-                        "objectives (min-time, max-strength, uniform) take this posterior")
     from ..calibration._likelihood import clock_nodes
     from ..calibration._posterior import decode_attr
 
     j = post.series_index(series, source)
     p, st = post.params, post.settings
     i_T, k = (x if np.ndim(x) == 1 else x[:, j] for x in (p.i_T, p.k))  # eq. H5: per series
-    cols = [np.log(i_T) - np.log1p(-i_T), np.log(p.D[:, j]), np.log(p.t_T[:, j]), np.log(k)]
-    names = PARAM_NAMES[:4]
+    surface = post.settings.surface
+    cols = [np.log(i_T) - np.log1p(-i_T), np.log(p.D[:, j]),
+            np.log(post.surface_values[:, j]), np.log(k)]
+    names = ("i_T", "D", SURFACE_NAMES[surface], "k")
     if post.sigma_L is not None:
         cols.append(np.log(post.sigma_L))
-        names = PARAM_NAMES
+        names = names + ("sigma_L",)
     th_all = np.stack(cols, axis=-1)
     w = post.weights
     C0 = np.cov(th_all.T, aweights=w)
@@ -374,7 +381,8 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
                         "a measured I_c")
     return EigModel(jnp.asarray(th_all[idx]), jnp.asarray(C0), jnp.asarray(x), jnp.asarray(wk),
                     names, s_I, s_y, med("outlier_frac", 0.0), med("clock_sd", 0.0), st.R_mm,
-                    int(st.n_nodes if n_nodes is None else n_nodes), st.smoothing, st.law)
+                    int(st.n_nodes if n_nodes is None else n_nodes), st.smoothing, st.law,
+                    surface)
 
 
 def crossing_target(model: EigModel, post, *, target_ratio=None, target_kPa=None,
@@ -396,21 +404,28 @@ def crossing_target(model: EigModel, post, *, target_ratio=None, target_kPa=None
     fixed = {"T": st.T_C, "RH": st.RH, "R": st.R_mm, "flow": 1.0, **(conditions or {})}
     space = DesignSpace(("T",), fixed=fixed)
 
+    flux = model.surface == "flux"
+
     def draws_at(th):
         p = model.physical(th)
         n = th.shape[0]
-        return Params(p["i_T"], p["D"], p["t_T"], p["k"], jnp.full(n, st.R_mm)), p["sigma_L"]
+        params = Params(p["i_T"], p["D"], None if flux else p["t_T"], p["k"],
+                        jnp.full(n, st.R_mm))
+        return params, p["sigma_L"], p["h"] if flux else None
 
-    params0, sL0 = draws_at(model.theta)
+    params0, sL0, h0 = draws_at(model.theta)
     draws = PosteriorDraws(params0, sL0 if "sigma_L" in model.names else None, st.T_C, st.RH,
-                           st.R_mm, "", st.synthetic, model.n_nodes, model.smoothing, model.law)
+                           st.R_mm, "", st.synthetic, model.n_nodes, model.smoothing, model.law,
+                           h=h0)
     problem = DesignProblem(draws, space, "min-time", target_ratio=target_ratio,
                             target_kPa=target_kPa)
     x = space.complete({})
 
     def phi(th):
-        params, sL = draws_at(th)
+        params, sL, h = draws_at(th)
         pr = eqx.tree_at(lambda q: q.draws.params, problem, params)
+        if flux:
+            pr = eqx.tree_at(lambda q: q.draws.h, pr, h)
         if problem.draws.sigma_L_kPa is not None:
             pr = eqx.tree_at(lambda q: q.draws.sigma_L_kPa, pr, sL)
         return pr.log_crossing_times(x)
