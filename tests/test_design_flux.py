@@ -314,3 +314,40 @@ def test_next_experiment_cli_on_a_flux_posterior(post_path, tmp_path, capsys):
         res = json.loads(out.read_text())
         assert res["surface"] == "flux" and res["target_parameters"][2] == "h"
         assert all(np.isfinite(c["mc_gain"]) for c in res["candidates"])
+
+
+@pytest.mark.slow
+def test_schedule_propagator_equals_diffrax_on_the_piecewise_system():
+    """Eq. E5 against diffrax (Kvaerno5, nodal, steps to the breaks) on the same piecewise
+    MOL system M6 in hours (the default suite checks it against SciPy's expm)."""
+    import diffrax
+    import jax.numpy as jnp
+
+    p = Params(i_T=0.9, D=17.0, R=12.5)
+    h0, R, flow = 2.0, 8.0, 1.5
+    dm = DryingMap(d_law="vapour_pressure")
+    op = radial_operator(16)
+    T, RH = np.array([15.0, 35.0, 25.0]), np.array([0.6, 0.2, 0.4])
+    sched = Schedule.equal_steps(9.0, T, RH, flow)
+    t = np.array([0.7, 3.0, 3.5, 6.0, 7.9, 12.0])
+    got = np.asarray(solve_schedule_exact(p, sched, t, dmap=dm, R=R, op=op, h=h0).field)
+    D_k = 17.0 * dm.diffusion_factor(T, RH, flow)
+    Bi_k = h0 * dm.rate_factor(T, RH, flow) * R / D_k
+    V = 0.5 * op.weights
+    c = jnp.arange(op.n) + 0.5
+    K0 = jnp.diag(c, 1) + jnp.diag(c, -1) - jnp.diag(jnp.r_[0.0, c] + jnp.r_[c, 0.0])
+    eN = jnp.zeros(op.n + 1).at[-1].set(1.0)
+    breaks = jnp.array([3.0, 6.0])
+
+    def rhs(tt, u, args):
+        k = jnp.searchsorted(breaks, tt, side="right")
+        Bi = Bi_k[k]
+        return D_k[k] / R**2 * ((K0 @ u - Bi * eN * u) + Bi * eN) / V
+
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(rhs), diffrax.Kvaerno5(), t0=0.0, t1=float(t[-1]), dt0=1e-4,
+        y0=jnp.zeros(op.n + 1), saveat=diffrax.SaveAt(ts=jnp.asarray(t)),
+        stepsize_controller=diffrax.PIDController(rtol=1e-11, atol=1e-13, jump_ts=breaks),
+        max_steps=100_000)
+    np.testing.assert_allclose(got, np.asarray(sol.ys), rtol=0, atol=1e-8)
+    print(f"\nE5 vs diffrax: max |du| = {np.abs(got - np.asarray(sol.ys)).max():.2e}")  # -s

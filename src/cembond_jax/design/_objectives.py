@@ -1,6 +1,7 @@
 """Design objectives over a fixed set of posterior draws (docs/design.md §4, eqs. O2–O6, O8).
 
-For every draw ``i`` the design ``x`` gives kinetics (eqs. D6–D7, SC1–SC3) and a strength curve
+For every draw ``i`` the design ``x`` gives kinetics (eqs. D6–D7, SC1–SC3; under the flux law
+eqs. D9, SC4 and model.md E5) and a strength curve
 ``S_i(t) = σ/σ_L`` (the exact field average, model.md eq. S1). Three objectives:
 
 - ``min-time``: the shortest drying time ``t`` with ``P(S(t) ≥ target) ≥ p``. Strength grows
