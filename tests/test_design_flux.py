@@ -351,3 +351,12 @@ def test_schedule_propagator_equals_diffrax_on_the_piecewise_system():
         max_steps=100_000)
     np.testing.assert_allclose(got, np.asarray(sol.ys), rtol=0, atol=1e-8)
     print(f"\nE5 vs diffrax: max |du| = {np.abs(got - np.asarray(sol.ys)).max():.2e}")  # -s
+
+
+@pytest.mark.slow
+def test_gradient_of_min_time_on_the_flux_law(draws):
+    """min-time (eq. O3: crossing times by bisection and the implicit-function step) over
+    constant (T, RH) on the flux law: gradient = finite differences."""
+    pr = DesignProblem(draws, DesignSpace(("T", "RH")), "min-time", target_ratio=5.0)
+    g = fd_check(pr, np.array([0.3, -0.4]))
+    assert g[0] < -1e-3 and g[1] > 1e-3  # warmer and drier is faster

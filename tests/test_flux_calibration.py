@@ -110,8 +110,7 @@ def test_predict_on_a_flux_posterior_reproduces_the_curve(flux_run, tmp_path):
 
 @pytest.mark.slow
 def test_design_on_a_flux_posterior(flux_run, tmp_path, capsys):
-    """Design takes the calibrated flux posterior (eqs. D9, SC4, E5; docs/design.md §11);
-    the next experiment still refuses it with one line."""
+    """Design takes the calibrated flux posterior (eqs. D9, SC4, E5; docs/design.md §11)."""
     from cembond_jax.design import load_posterior
 
     d = load_posterior(flux_run / "posterior.nc", n_draws=8)
@@ -123,10 +122,6 @@ def test_design_on_a_flux_posterior(flux_run, tmp_path, capsys):
     assert rc == 0, capsys.readouterr().err
     res = json.loads(out.read_text())
     assert res["settings"]["surface"] == "flux" and np.isfinite(res["report"]["value"])
-    rc = main(["design", "--posterior", str(flux_run / "posterior.nc"), "--objective",
-               "next-experiment", "--budget", "2", "--out", str(tmp_path / "n.json")])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and len(err) == 1 and "not built yet" in err[0], err
 
 
 @pytest.mark.slow
