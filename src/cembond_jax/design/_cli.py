@@ -285,7 +285,7 @@ def design_cmd(
     if draws > post.n:
         typer.echo(f"warning: --draws {draws} exceeds the posterior's {post.n} draws: they "
                    "repeat, so the Monte Carlo errors are those of fewer draws", err=True)
-    for line in _outside_lines(res, calibrated=d.gamma is not None):
+    for line in _outside_lines(res, calibrated=d.gamma is not None, surface=d.surface):
         typer.echo(f"warning: {line}", err=True)
     if not res.converged:
         typer.echo(f"warning: not converged in {res.iterations} steps (--iters)", err=True)
@@ -332,7 +332,7 @@ def _outside_water(post, new) -> list[dict]:
     return [{"variable": "w_L", "value": new["w_L"], "calibrated": [lo, hi], "unit": "-"}]
 
 
-def _outside_lines(res, *, calibrated: bool) -> list[str]:
+def _outside_lines(res, *, calibrated: bool, surface: str = "dirichlet") -> list[str]:
     """The terminal's warning per design variable outside the calibrated conditions."""
     out = []
     for o in res.outside_calibrated:
@@ -340,8 +340,9 @@ def _outside_lines(res, *, calibrated: bool) -> list[str]:
         unit = "" if o["unit"] == "-" else f" {o['unit']}"
         rng = f"{lo:g}{unit}" if lo == hi else f"{lo:g}-{hi:g}{unit}"
         where = ("the calibrated range " if lo != hi else "the calibrated condition ") + rng
+        eqs = "D7, D9" if surface == "flux" else "D6-D7"
         why = ("the design extrapolates the calibrated drying map" if calibrated else
-               "the drying map (eqs. D6-D7) is assumed there, not calibrated")
+               f"the drying map (eqs. {eqs}) is assumed there, not calibrated")
         out.append(f"{o['variable']} = {o['value']:.4g}{unit} lies outside {where}: {why} "
                    "(--within-calibrated keeps the design inside)")
     return out
