@@ -212,14 +212,23 @@ def test_flux_errors_are_one_line(post_path, tmp_path, capsys):
     assert not out.exists()
 
 
-def test_next_experiment_block_holds_h(post_path):
-    """Eq. X1 under the flux law: ``ln h`` in place of ``ln t_T``; the curves are the flux
-    law's (the calibration's forward with ``surface="flux"``) at the clock nodes."""
-    post = read_posterior(post_path)
-    model = eig_model(post, n_draws=N_DRAWS, seed=0)
-    assert model.names == ("i_T", "D", "h", "k", "sigma_L") and model.surface == "flux"
-    np.testing.assert_allclose(np.exp(np.asarray(model.theta[:, 2])),
+@pytest.fixture(scope="module")
+def eig(post_path):
+    return eig_model(read_posterior(post_path), n_draws=N_DRAWS, seed=0)
+
+
+def test_next_experiment_block_holds_h(post_path, eig):
+    """Eq. X1 under the flux law: ``ln h`` in place of ``ln t_T``."""
+    assert eig.names == ("i_T", "D", "h", "k", "sigma_L") and eig.surface == "flux"
+    np.testing.assert_allclose(np.exp(np.asarray(eig.theta[:, 2])),
                                np.asarray(load_posterior(post_path, n_draws=N_DRAWS).h))
+
+
+@pytest.mark.slow
+def test_next_experiment_curves_are_the_flux_law(eig):
+    """The next experiment's curves are the flux law's (the calibration's forward with
+    ``surface="flux"``) at the clock nodes."""
+    model = eig
     t = T_OUT
     I, _ = eqx.filter_jit(jax.vmap(lambda th: model.curves(th, t)))(model.theta)
     p = model.physical(model.theta)
