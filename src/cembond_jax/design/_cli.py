@@ -78,7 +78,8 @@ def design_cmd(
     ic_budget: int = typer.Option(0, "--ic-budget", help="next-experiment: extra samples "
                                   "that are only weighed (I_c)."),
     target: str = typer.Option("params", "--target", help="next-experiment: params | design "
-                               "| a list such as 'i_T,k' (of i_T,D,t_T,k,sigma_L)."),
+                               "| a list such as 'i_T,k' (of i_T,D,t_T,k,sigma_L; h for t_T "
+                               "under the flux law)."),
     times: str = typer.Option(None, "--times", help="next-experiment: a candidate of your own "
                               "to rank with the others: strength times, e.g. '2,6,12' (h)."),
     starts: int = typer.Option(4, "--starts", help="next-experiment: optimiser starts."),
@@ -230,6 +231,7 @@ def design_cmd(
         "n_nodes": int(problem.op.n),
         "cost": dict(problem.cost),
         "posterior_synthetic": bool(d.synthetic),
+        "surface": d.surface,
         "within_calibrated": within_calibrated,
         "fresh_draws": {"seed": seed + 1, "value": check["value"],
                         "constraints": check["constraints"]},
@@ -241,6 +243,8 @@ def design_cmd(
             "sensitivity": "calibrated (per draw)" if d.gamma is not None else sensitivity,
             "d_law": d_law,
             "calibrated": d.gamma is not None,
+            # what the conditions move: t_T (eq. D6) or, under the flux law, h (eq. D9)
+            "surface_parameter": "h (eq. D9)" if d.surface == "flux" else "t_T (eq. D6)",
         },
     }
     files = {out_p: strict_json(res.to_dict(), indent=2) + "\n"}
@@ -285,12 +289,13 @@ def design_cmd(
     if draws > post.n:
         typer.echo(f"warning: --draws {draws} exceeds the posterior's {post.n} draws: they "
                    "repeat, so the Monte Carlo errors are those of fewer draws", err=True)
-    for line in _outside_lines(res, calibrated=d.gamma is not None):
+    for line in _outside_lines(res, calibrated=d.gamma is not None, surface=d.surface):
         typer.echo(f"warning: {line}", err=True)
     if not res.converged:
         typer.echo(f"warning: not converged in {res.iterations} steps (--iters)", err=True)
+    law = " (flux surface law: h and Bi per step, eqs. D9, SC4)" if d.surface == "flux" else ""
     typer.echo(
-        f"{objective}: {rep['name']} {rep['value']:.4g} {rep['unit']} "
+        f"{objective}{law}: {rep['name']} {rep['value']:.4g} {rep['unit']} "
         f"(band {rep['band'][0]:.3g}-{rep['band'][2]:.3g}; reference "
         f"{res.reference['value']:.4g}); steps {res.iterations}, "
         f"converged {res.converged}; wrote {out}"
@@ -331,7 +336,7 @@ def _outside_water(post, new) -> list[dict]:
     return [{"variable": "w_L", "value": new["w_L"], "calibrated": [lo, hi], "unit": "-"}]
 
 
-def _outside_lines(res, *, calibrated: bool) -> list[str]:
+def _outside_lines(res, *, calibrated: bool, surface: str = "dirichlet") -> list[str]:
     """The terminal's warning per design variable outside the calibrated conditions."""
     out = []
     for o in res.outside_calibrated:
@@ -339,8 +344,9 @@ def _outside_lines(res, *, calibrated: bool) -> list[str]:
         unit = "" if o["unit"] == "-" else f" {o['unit']}"
         rng = f"{lo:g}{unit}" if lo == hi else f"{lo:g}-{hi:g}{unit}"
         where = ("the calibrated range " if lo != hi else "the calibrated condition ") + rng
+        eqs = "D7, D9" if surface == "flux" else "D6-D7"
         why = ("the design extrapolates the calibrated drying map" if calibrated else
-               "the drying map (eqs. D6-D7) is assumed there, not calibrated")
+               f"the drying map (eqs. {eqs}) is assumed there, not calibrated")
         out.append(f"{o['variable']} = {o['value']:.4g}{unit} lies outside {where}: {why} "
                    "(--within-calibrated keeps the design inside)")
     return out
@@ -379,7 +385,8 @@ def _figure(problem, res):
             ax.axvline(rep["time_h"], color=color, ls=":", lw=1.0)
     ax.set_xlabel("drying time t (h)")
     ax.set_ylabel("strength ratio σ/σ_L")
-    ax.set_title(f"design: {problem.objective}")
+    law = ", flux surface law" if problem.draws.surface == "flux" else ""
+    ax.set_title(f"design: {problem.objective}{law}")
     if res.outside_calibrated:  # the extrapolation, marked on the figure itself
         lines = [f"{o['variable']} = {o['value']:.4g} (calibrated {o['calibrated'][0]:g}-"
                  f"{o['calibrated'][1]:g})" for o in res.outside_calibrated]
