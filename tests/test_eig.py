@@ -19,6 +19,8 @@ from cembond_jax.cli import main
 from cembond_jax.design import (
     eig_model,
     gaussian_fisher,
+    knn_entropy,
+    knn_kl,
     laplace_gain,
     nested_mc,
     reweighted_gain,
@@ -94,6 +96,58 @@ def test_nested_mc_matches_closed_form_within_its_error():
     t = [lp.logpdf(y[i] - mean[i]) - (np.log(np.mean(np.exp(
         norm.logpdf(y[i], inner[i] @ A.T, s).sum(-1))))) for i in range(200)]
     assert abs(np.mean(t) - r["nmc"]) < 3 * np.hypot(np.std(t) / np.sqrt(200), r["nmc_se"])
+
+
+# --- realised gains: kNN entropy and KL (eqs. X10-X11) against known entropies --------------
+def _banana(rng, n, C, b):
+    """Draws of N(0, C) bent by x₂ += b(x₁² − 1): volume-preserving, so the entropy is the
+    Gaussian's, but the covariance (and ½ ln det(2πe Cov)) grows with b."""
+    x = rng.multivariate_normal(np.zeros(C.shape[0]), C, size=n)
+    x[:, 1] += b * (x[:, 0] ** 2 - C[0, 0])
+    return x
+
+
+def test_knn_entropy_recovers_known_entropies_where_the_gaussian_proxy_fails():
+    rng = np.random.default_rng(5)
+    d = 5  # the validation's block
+    C = _spd(rng, d, 0.1)
+    H = 0.5 * np.linalg.slogdet(2 * np.pi * np.e * C)[1]
+    assert knn_entropy(rng.multivariate_normal(np.zeros(d), C, size=400)) == pytest.approx(
+        H, abs=0.2)
+    # curved: the proxy is ≈ 1.07 nats too high; kNN ≈ 0.2 (biased up when curved, so a
+    # negentropy it finds is if anything too small; measured over 10 seeds, 2000 draws)
+    x = _banana(rng, 2000, C, 1.5 / np.sqrt(C[0, 0]))
+    proxy = 0.5 * np.linalg.slogdet(2 * np.pi * np.e * np.cov(x.T))[1]
+    assert proxy - H > 0.9
+    assert knn_entropy(x) == pytest.approx(H, abs=0.45)
+
+
+def test_knn_window_removes_the_bias_of_autocorrelated_draws():
+    rng = np.random.default_rng(6)
+    d, n, phi = 5, 1500, 0.9
+    e = rng.normal(size=(n, d))
+    z = np.empty((n, d))
+    z[0] = e[0]
+    for i in range(1, n):  # an AR(1) "chain" with unit marginal variance
+        z[i] = phi * z[i - 1] + np.sqrt(1 - phi**2) * e[i]
+    H = 0.5 * d * np.log(2 * np.pi * np.e)
+    assert knn_entropy(z) < H - 0.25  # neighbours along the chain: entropy too small
+    assert knn_entropy(z, window=40) == pytest.approx(H, abs=0.15)
+
+
+def test_knn_kl_matches_the_gaussian_closed_form():
+    rng = np.random.default_rng(7)
+    d, n = 5, 400
+    C1 = _spd(rng, d)
+    C2 = 0.2 * _spd(rng, d)
+    mu = 0.3 * rng.normal(size=d)
+    C1i = np.linalg.inv(C1)
+    kl = 0.5 * (np.trace(C1i @ C2) + mu @ C1i @ mu - d + np.linalg.slogdet(C1)[1]
+                - np.linalg.slogdet(C2)[1])
+    p = rng.multivariate_normal(mu, C2, size=n)
+    q = rng.multivariate_normal(np.zeros(d), C1, size=n)
+    assert knn_kl(p, q) == pytest.approx(kl, abs=0.4)
+    assert abs(knn_kl(q, q[::-1])) < 0.3  # a distribution against itself
 
 
 # --- the calibration's forward model: gradient in the times ---------------------------------

@@ -34,6 +34,8 @@ _API = {
     "laplace_gain": "._eig",
     "nested_mc": "._eig",
     "reweighted_gain": "._eig",
+    "knn_entropy": "._eig",
+    "knn_kl": "._eig",
     "optimize_experiment": "._eig",
     "uniform_experiment": "._eig",
     "rank_experiments": "._eig",
@@ -68,6 +70,8 @@ if TYPE_CHECKING:
     from ._eig import eig_model as eig_model
     from ._eig import gain_curve as gain_curve
     from ._eig import gaussian_fisher as gaussian_fisher
+    from ._eig import knn_entropy as knn_entropy
+    from ._eig import knn_kl as knn_kl
     from ._eig import laplace_gain as laplace_gain
     from ._eig import nested_mc as nested_mc
     from ._eig import optimize_experiment as optimize_experiment

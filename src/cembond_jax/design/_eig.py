@@ -144,6 +144,77 @@ def reweighted_gain(L, phi):
             "ess_min": jnp.min(ess)}
 
 
+def _whitener(ref):
+    """Affine map ``x ↦ L⁻¹(x − mean)`` with ``L Lᵀ = Cov(ref)``, and ``ln |det L|``."""
+    ref = np.asarray(ref, float)
+    L = np.linalg.cholesky(np.atleast_2d(np.cov(ref.T)))
+    mu = ref.mean(0)
+    return (lambda x: np.linalg.solve(L, (np.asarray(x, float) - mu).T).T,
+            float(np.sum(np.log(np.diag(L)))))
+
+
+def _knn_self(z, k, window=0):
+    """Distance of each draw ``z_i`` (n, d) to its k-th neighbour among the other draws;
+    neighbours fewer than ``window + 1`` positions apart in the chain do not count."""
+    from scipy.spatial import cKDTree
+
+    w = max(int(window), 0)
+    dist, idx = cKDTree(z).query(z, k + 2 * w + 1)
+    far = np.abs(idx - np.arange(z.shape[0])[:, None]) > w  # the draw itself is never far
+    kth = np.argmax(np.cumsum(far, axis=1) == k, axis=1)
+    return np.take_along_axis(dist, kth[:, None], axis=1)[:, 0]
+
+
+def knn_entropy(x, k: int = 5, window: int = 0) -> float:
+    """Differential entropy (nats) of the distribution of draws ``x`` (n, d) by the
+    Kozachenko–Leonenko k-nearest-neighbour estimate (eq. X10), on the whitened draws:
+
+        H = ψ(n) − ψ(k) + ln V_d + (d/n) Σ_i ln ε_i + ½ ln det Cov(x),
+
+    ``ε_i`` the distance of draw i to its k-th neighbour, ``V_d`` the unit ball's volume.
+    ``window``: ignore neighbours fewer than ``window + 1`` positions apart in the chain
+    (MCMC draws are autocorrelated; neighbours along the chain make ``ε`` too small), and
+    ``n`` becomes the ``n − 2·window`` draws a neighbour may be. Unlike
+    the Gaussian ``½ ln det(2πe Cov)``, an upper bound, it sees skew and curvature; on
+    Gaussian draws (d = 5, n = 200) it is within ≈ 0.1 nats (tests/test_eig.py).
+    """
+    from scipy.special import digamma, gammaln
+
+    x = np.asarray(x, float)
+    n, d = x.shape
+    white, half_logdet = _whitener(x)
+    z = white(x)
+    eps = _knn_self(z, k, window)
+    log_vd = 0.5 * d * math.log(math.pi) - float(gammaln(0.5 * d + 1.0))
+    n_pool = n - 2 * max(int(window), 0)  # the draws a neighbour may be (interior draws)
+    return float(digamma(n_pool) - digamma(k) + log_vd + d * np.mean(np.log(eps))
+                 + half_logdet)
+
+
+def knn_kl(p, q, k: int = 5, window: int = 0) -> float:
+    """``KL(p ‖ q)`` (nats) from draws ``p`` (n, d) and ``q`` (m, d) by the k-nearest-
+    neighbour estimate of Wang, Kulkarni and Verdú (2009) (eq. X11):
+
+        KL = (d/n) Σ_i ln(ν_i/ρ_i) + ln(m/(n − 1)),
+
+    ``ρ_i`` the distance of ``p_i`` to its k-th neighbour among the other ``p`` draws,
+    ``ν_i`` to its k-th neighbour among the ``q`` draws, both whitened by ``q``'s
+    covariance. With ``p`` the posterior after an experiment and ``q`` the one before, it is
+    the realised information gain, whose expectation over the experiment's data is the EIG
+    (X5–X6). ``window``: as :func:`knn_entropy`, for ``p``'s own chain.
+    """
+    from scipy.spatial import cKDTree
+
+    p, q = np.asarray(p, float), np.asarray(q, float)
+    (n, d), m = p.shape, q.shape[0]
+    white, _ = _whitener(q)
+    zp, zq = white(p), white(q)
+    rho = _knn_self(zp, k, window)
+    nu = cKDTree(zq).query(zp, k)[0].reshape(n, -1)[:, k - 1]
+    n_pool = n - 1 - 2 * max(int(window), 0)
+    return float(d * np.mean(np.log(nu / rho)) + math.log(m / n_pool))
+
+
 # --------------------------------------------------------------------------- the model
 @dataclasses.dataclass(frozen=True)
 class Experiment:
