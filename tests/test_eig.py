@@ -150,6 +150,25 @@ def test_knn_kl_matches_the_gaussian_closed_form():
     assert abs(knn_kl(q, q[::-1])) < 0.3  # a distribution against itself
 
 
+def test_knn_kl_bias_at_the_validations_sizes():
+    """The validation's sizes (2000 draws of p₁, 800 of p₂, d = 5), p₁ bent (eq. X11 is
+    invariant under the volume-preserving bend, so the Gaussians' KL 1.72 is exact): the
+    estimate is biased up by ≈ 0.1–0.2 nats (docs/design.md §9.6)."""
+    d, shrink = 5, 0.5
+    mu = np.zeros(d)
+    mu[0] = 0.5
+    kl = 0.5 * (d * shrink**2 + mu @ mu - d - 2 * d * np.log(shrink))
+    err = []
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        p1 = rng.normal(size=(2000, d))
+        p2 = mu + shrink * rng.normal(size=(800, d))
+        for x in (p1, p2):
+            x[:, 1] += 1.5 * (x[:, 0] ** 2 - 1.0)
+        err.append(knn_kl(p2, p1) - kl)
+    assert 0.0 < np.mean(err) < 0.3
+
+
 # --- the calibration's forward model: gradient in the times ---------------------------------
 def _idata(n_chain=2, n_draw=24, seed=1):
     with warnings.catch_warnings():
