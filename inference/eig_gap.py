@@ -62,6 +62,9 @@ def main() -> None:
                       np.log(NE.TRUTH["t_T"]), np.log(NE.TRUTH["k"]),
                       np.log(NE.TRUTH["sigma_L_kPa"])])
     dev = truth - th0.mean(0)
+    from scipy.stats import skew
+
+    res["first_skewness"] = [float(x) for x in skew(th0, axis=0)]
     res["truth_mahalanobis2"] = float(dev @ np.linalg.solve(np.cov(th0.T), dev))
     s0 = NE._summary(th0)
     cfg = cal.RunConfig(chains=1, warmup=300, draws=2000, seed=0, clock_nodes=1,
