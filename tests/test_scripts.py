@@ -25,6 +25,7 @@ CHEAP = [
     ("inference/leave_one_series_out.py", ["--campaigns", "{out}/loso", "--series",
                                            "glass-T20-RH30-w3"],
      "loso/glass-T20-RH30-w3/heldout.json"),
+    ("inference/eig_gap.py", ["--out", "{out}/eig_gap.json"], "eig_gap.json"),
 ]
 SLOW = [
     ("inference/identifiability.py", NUTS_TINY + ["--out", "{out}/ident"], "ident"),

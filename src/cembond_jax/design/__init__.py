@@ -3,7 +3,7 @@
 Conditions → kinetics (:class:`DryingMap`, eqs. D1–D7), piecewise schedules solved with
 diffrax or the exact piecewise propagator, objectives over fixed posterior draws (min-time,
 max-strength, uniform), an optax optimiser and a brute-force grid for checks; the expected
-information gain of the next experiment (drying times of new samples, eqs. X1–X9; the
+information gain of the next experiment (drying times of new samples, eqs. X1–X11; the
 oven budget of a plan, X12).
 
 Names load on first use, so that ``cembond --help`` (which registers ``design._cli``) does
@@ -35,6 +35,8 @@ _API = {
     "laplace_gain": "._eig",
     "nested_mc": "._eig",
     "reweighted_gain": "._eig",
+    "knn_entropy": "._eig",
+    "knn_kl": "._eig",
     "optimize_experiment": "._eig",
     "uniform_experiment": "._eig",
     "rank_experiments": "._eig",
@@ -70,6 +72,8 @@ if TYPE_CHECKING:
     from ._eig import eig_model as eig_model
     from ._eig import gain_curve as gain_curve
     from ._eig import gaussian_fisher as gaussian_fisher
+    from ._eig import knn_entropy as knn_entropy
+    from ._eig import knn_kl as knn_kl
     from ._eig import laplace_gain as laplace_gain
     from ._eig import nested_mc as nested_mc
     from ._eig import optimize_experiment as optimize_experiment
