@@ -66,6 +66,16 @@ def test_diffrax_solver_agrees(capsys):
         (["--n-nodes", "1"], "--n-nodes"),
         (["--t-end", "5", "--times", "1"], "exactly one"),
         (["--profile-times", "1"], "--profile-out"),
+        (["--diffusion", "sticky"], "--diffusion must be one of constant, clogging"),
+        (["--diffusion", "clogging", "--i-max", "2", "--m", "1", "--solver", "exact"],
+         "no exact solution"),
+        (["--i-max", "2"], "--i-max need --diffusion clogging"),
+        (["--m", "1", "--diffusion", "constant"], "--m need --diffusion clogging"),
+        (["--diffusion", "clogging", "--m", "1"], "needs --i-max"),
+        (["--diffusion", "clogging", "--i-max", "1", "--m", "1"], "--i-max must be > 1, got 1"),
+        (["--diffusion", "clogging", "--i-max", "2", "--m", "-0.5"], "--m must be >= 0, got -0.5"),
+        (["--rtol", "1e-8"], "--rtol needs --solver diffrax"),
+        (["--solver", "diffrax", "--atol", "2"], "--atol must be in (0, 1)"),
     ],
 )
 def test_bad_input_rejected(tmp_path, capsys, args, needle):

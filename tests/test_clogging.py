@@ -67,14 +67,25 @@ def test_m0_equals_constant_D_exact_propagator(index):
 
 
 @pytest.mark.slow  # test_m0_equals_constant_D_exact_propagator stays default (CI budget)
-def test_m0_through_simulate_equals_exact_field_and_strength():
+def test_m0_through_the_cli_equals_exact_field_and_strength(tmp_path):
+    # `cembond simulate --diffusion clogging --m 0` (diffrax, eq. M8) against the API's
+    # exact path (E1, constant D): the curves and the profiles.
+    from cembond_jax.cli import main
+
     p = cj.Params(i_T=I_T, D=X0[0], t_T=X0[1], k=7.0, R=R)
     ex = cj.simulate(p, TIMES, n_nodes=N)
-    dx = cj.simulate(p, TIMES, n_nodes=N, solver="diffrax",
-                     diffusion=CloggingDiffusion(1.5, 0.0), **TIGHT)
-    assert bool(dx.ok)
-    assert np.max(np.abs(np.asarray(dx.field) - np.asarray(ex.field))) <= 1e-8
-    assert np.max(np.abs(np.asarray(dx.sigma_ratio) - np.asarray(ex.sigma_ratio))) <= 1e-6
+    times = ",".join(f"{t:.17g}" for t in np.asarray(TIMES))
+    out, prof = tmp_path / "c.csv", tmp_path / "p.csv"
+    assert main(["simulate", "--iT", str(I_T), "--D", str(X0[0]), "--tT", str(X0[1]),
+                 "--k", "7", "--R", str(R), "--n-nodes", str(N), "--times", times,
+                 "--diffusion", "clogging", "--i-max", "1.5", "--m", "0",
+                 "--rtol", str(TIGHT["rtol"]), "--atol", str(TIGHT["atol"]),
+                 "--out", str(out), "--profile-times", times, "--profile-out", str(prof)]) == 0
+    rows = np.loadtxt(out, delimiter=",", skiprows=1)
+    field = np.loadtxt(prof, delimiter=",", skiprows=1)[:, 2].reshape(TIMES.size, N + 1)
+    assert np.max(np.abs(field - np.asarray(ex.field))) <= 1e-8
+    assert np.max(np.abs(rows[:, 1] - np.asarray(ex.I_c))) <= 1e-8
+    assert np.max(np.abs(rows[:, 2] - np.asarray(ex.sigma_ratio))) <= 1e-6
 
 
 def _assert_central_differences(g, loss, x0, rel, floor):

@@ -78,6 +78,55 @@ def _check_surface(surface: str, tT, h) -> None:
             raise UserError("--surface dirichlet needs --tT (surface onset time, h)")
 
 
+DIFFUSIONS = ("constant", "clogging")
+"""``--diffusion``: constant ``D`` (eq. K1) or pore clogging (eq. K11, ``--i-max``, ``--m``);
+the names of :data:`cembond_jax.kinetics.DIFFUSION_LAWS`."""
+
+
+def check_diffusion(diffusion: str, solver: str | None, where: str = "--diffusion") -> str:
+    """The solver a diffusion law runs on: ``solver`` or, when not given, the default
+    (``exact``; ``diffrax`` for a law the exact path cannot solve, eq. K11). A
+    :class:`UserError` for an unknown law or ``exact`` with pore clogging."""
+    if diffusion not in DIFFUSIONS:
+        raise UserError(f"{where} must be one of {', '.join(DIFFUSIONS)}, got {diffusion!r}")
+    if diffusion == "constant":
+        return "exact" if solver is None else solver
+    if solver == "exact":
+        raise UserError(f"{where} {diffusion} has no exact solution (its MOL system, eq. M8, "
+                        "is nonlinear): use --solver diffrax or leave --solver out")
+    return "diffrax" if solver is None else solver
+
+
+def _clogging_law(diffusion: str, i_max, m):
+    """``--i-max`` and ``--m`` belong to ``--diffusion clogging`` (eq. K11): both, checked."""
+    if diffusion != "clogging":
+        given = [o for o, v in (("--i-max", i_max), ("--m", m)) if v is not None]
+        if given:
+            raise UserError(f"{' and '.join(given)} need --diffusion clogging")
+        return None
+    if i_max is None or m is None:
+        raise UserError("--diffusion clogging needs --i-max (index at which the pores "
+                        "close, > 1) and --m (cementation exponent, >= 0)")
+    if not math.isfinite(i_max) or i_max <= 1:
+        raise UserError(f"--i-max must be > 1, got {i_max}")
+    if not math.isfinite(m) or m < 0:
+        raise UserError(f"--m must be >= 0, got {m}")
+    from .kinetics import CloggingDiffusion
+
+    return CloggingDiffusion(i_max=i_max, m=m)
+
+
+def _tolerances(solver: str, **tol) -> dict:
+    """``--rtol``/``--atol``: the diffrax step control's tolerances, each in (0, 1)."""
+    tol = {k: v for k, v in tol.items() if v is not None}
+    for k, v in tol.items():
+        if solver != "diffrax":
+            raise UserError(f"--{k} needs --solver diffrax (the exact path has no tolerance)")
+        if not (math.isfinite(v) and 0 < v < 1):
+            raise UserError(f"--{k} must be in (0, 1), got {v}")
+    return tol
+
+
 def _format_rows(header: str, rows) -> str:
     lines = [header]
     lines += [",".join(f"{v:.10g}" for v in row) for row in rows]
@@ -102,7 +151,22 @@ def simulate_cmd(
     t_end: float = typer.Option(None, "--t-end", help="End of an even time grid (h)."),
     n_times: int = typer.Option(50, "--n-times", help="Points of the even grid (with --t-end)."),
     n_nodes: int = typer.Option(64, "--n-nodes", help="Radial cells N of the MOL grid."),
-    solver: str = typer.Option("exact", "--solver", help="exact | diffrax"),
+    solver: str = typer.Option(
+        None, "--solver", help="exact (default) | diffrax (the default under --diffusion "
+        "clogging)"),
+    diffusion: str = typer.Option(
+        "constant", "--diffusion", help="constant (eq. K1) | clogging (pore clogging, eq. "
+        "K11: D = D0 (1 - i/i_max)^m, with --i-max and --m; diffrax only)"),
+    i_max: float = typer.Option(
+        None, "--i-max", help="Index at which the pores would close, > 1 (--diffusion "
+        "clogging)."),
+    m: float = typer.Option(
+        None, "--m", help="Cementation exponent m, >= 0 (--diffusion clogging; 0 is "
+        "constant D)."),
+    rtol: float = typer.Option(None, "--rtol", help="diffrax relative tolerance (default "
+                               "1e-7; --solver diffrax)."),
+    atol: float = typer.Option(None, "--atol", help="diffrax absolute tolerance (default "
+                               "1e-10; --solver diffrax)."),
     law: str = typer.Option("field", "--law", help="field (exact average) | front (paper)"),
     smoothing: float = typer.Option(
         0.002, "--smoothing", help="Heaviside smoothing width eps (0 = sharp)."
@@ -121,7 +185,8 @@ def simulate_cmd(
     Writes columns t_h,I_c,sigma_ratio,r_T_mm (one row per time); with --profile-times and
     --profile-out also t_h,r_mm,i_c. The surface follows the paper's law (--surface
     dirichlet, with --tT) or exchanges with the air (--surface flux, with --h; the onset
-    time then follows from the model).
+    time then follows from the model). --diffusion clogging lets D fall as crystals fill
+    the pores (eq. K11, with --i-max and --m; --D is then D0, solved by diffrax).
     """
     if (times is None) == (t_end is None):
         raise UserError("give exactly one of --times or --t-end")
@@ -138,11 +203,14 @@ def simulate_cmd(
     from .kinetics import SOLVERS
     from .strength import STRENGTH_LAWS
 
+    solver = check_diffusion(diffusion, solver)
     if solver not in SOLVERS:
         raise UserError(f"--solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
     if law not in STRENGTH_LAWS:
         raise UserError(f"--law must be one of {', '.join(STRENGTH_LAWS)}, got {law!r}")
     _check_surface(surface, tT, h)
+    law_d = _clogging_law(diffusion, i_max, m)
+    tolerances = _tolerances(solver, rtol=rtol, atol=atol)
     if not math.isfinite(smoothing) or smoothing < 0:
         raise UserError(f"--smoothing must be >= 0, got {smoothing}")
     check_n_nodes(n_nodes)
@@ -163,14 +231,18 @@ def simulate_cmd(
     from ._simulate import simulate
 
     params = Params(i_T=iT, D=D, t_T=tT, k=k, R=R)
-    opts = dict(n_nodes=n_nodes, solver=solver, law=law, smoothing=smoothing)
+    opts = dict(n_nodes=n_nodes, solver=solver, law=law, smoothing=smoothing, **tolerances)
     if surface == "flux":
         from .kinetics import FluxSurface
 
         opts["surface"] = FluxSurface(h=h)
+    if law_d is not None:
+        opts["diffusion"] = law_d
     sim = simulate(params, np.asarray(t), **opts)
     if not bool(sim.ok):
-        raise UserError("the diffrax solve failed (step budget exceeded); try --solver exact")
+        raise UserError("the diffrax solve failed (step budget exceeded); try "
+                        + ("a smaller --m or a larger --i-max" if law_d is not None
+                           else "--solver exact"))
     rows = np.column_stack([sim.t, sim.I_c, sim.sigma_ratio, sim.r_T])
     text = _format_rows("t_h,I_c,sigma_ratio,r_T_mm", rows)
 
