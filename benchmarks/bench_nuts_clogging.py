@@ -1,7 +1,8 @@
 """NUTS on the pore-clogging law (eq. K11) on the bundled campaign: how long would it take?
 
-A standalone NumPyro model of the campaign's I_c(t) table (the calibration's own model is
-not used: it has no diffusion-law sites yet): shared ``i_T``, ``i_max`` (> 1) and ``m``,
+A standalone NumPyro model of the campaign's I_c(t) table (only the I_c rows: the
+calibration's own model, with its clock nodes and strength records, is timed by
+``--calibration``): shared ``i_T``, ``i_max`` (> 1) and ``m``,
 per-series ``D₀`` and ``t_T``, Normal likelihood with the table's standard errors. The
 forward model is ``kinetics.mol_clogging`` (eq. M8, gradients by eq. M9) vmapped over the
 six series at N = 32 cells (the calibration's default grid).
@@ -13,6 +14,11 @@ steps per iteration: a projection, not a measurement of the full run.
 
 Run: ``python benchmarks/bench_nuts_clogging.py [--warmup 50 --draws 50]
 [--max-tree-depth 10]``; it starts at the generator's values.
+
+``--calibration``: instead, time one gradient of the calibration's own potential
+(``cembond calibrate --diffusion clogging`` at the CLI defaults: the bundled campaign, N =
+32, 5 clock nodes, forward mode as NUTS runs it) at ``--starts`` prior draws, the unit
+of cost for projecting a real run from its steps per iteration (benchmarks/README.md).
 """
 
 from __future__ import annotations
@@ -63,6 +69,43 @@ def model(times, s_idx, t_idx, obs, sd, R, n_series, op):
     numpyro.sample("obs", dist.Normal(I_c[s_idx, t_idx], sd), obs=obs)
 
 
+def calibration_gradient(n_starts: int, seed: int) -> None:
+    """Time one forward-mode gradient of the calibration model's potential (CLI defaults)."""
+    from numpyro.infer.util import potential_energy
+
+    from cembond_jax.calibration._calibrate import model_inputs, run_config
+    from cembond_jax.calibration._cli import load_inputs
+    from cembond_jax.calibration._model import calibration_model
+    from cembond_jax.calibration._runner import start_candidates
+
+    ic, st, meta, cfg = load_inputs(None, None, None, None, None)  # the bundled campaign
+    rc = run_config(cfg, diffusion="clogging")
+    data, priors, _, _ = model_inputs(ic, st, metadata=meta, config=cfg, diffusion="clogging")
+    kw = rc.model_kwargs()
+    print(f"{len(data.series)} series, {data.ic_obs.size} I_c rows, {data.st_sigma.size} "
+          f"strength rows, {data.times.size} times; N = {rc.n_nodes}, clock nodes "
+          f"{rc.clock_nodes}, solver {rc.solver}; load average {os.getloadavg()[0]:.1f}")
+    unc = start_candidates(data, priors, n_starts, np.random.default_rng(seed), rc)
+
+    def pe(u):
+        return potential_energy(calibration_model, (data, priors), kw, u)
+
+    grad = jax.jit(jax.jacfwd(pe))  # NUTS(forward_mode_differentiation=True)
+    for i in range(n_starts):
+        u = {k: jnp.asarray(v[i]) for k, v in unc.items()}
+        t0 = time.perf_counter()
+        jax.block_until_ready(grad(u))
+        first = time.perf_counter() - t0
+        reps = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            jax.block_until_ready(grad(u))
+            reps.append(time.perf_counter() - t0)
+        print(f"start {i}: first call {first:.1f} s; one gradient best "
+              f"{1e3 * min(reps):.0f} ms, median {1e3 * float(np.median(reps)):.0f} ms; "
+              f"load average {os.getloadavg()[0]:.1f}", flush=True)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--warmup", type=int, default=50)
@@ -70,7 +113,12 @@ def main():
     ap.add_argument("--n-nodes", type=int, default=32)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-tree-depth", type=int, default=10)
+    ap.add_argument("--calibration", action="store_true",
+                    help="time the calibration model's gradient instead (see the docstring)")
+    ap.add_argument("--starts", type=int, default=3)
     args = ap.parse_args()
+    if args.calibration:
+        return calibration_gradient(args.starts, args.seed)
     names, times, s_idx, t_idx, obs, sd, R = campaign()
     op = cj.radial_operator(args.n_nodes)
     print(f"{len(names)} series, {len(obs)} I_c rows, {len(times)} times; N = {op.n}; "

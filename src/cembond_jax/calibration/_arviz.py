@@ -16,7 +16,7 @@ import numpy as np
 SUMMARY_COLUMNS = ("mean", "sd", "hdi_5%", "hdi_95%", "r_hat", "ess_bulk", "ess_tail")
 PARAM_ORDER = ("i_T", "D0_mm2_per_h", "t_T0_h", "h0_mm_per_h", "gamma", "water_exp",
                "size_exp", "sd_log_D", "sd_log_tT", "sd_log_h", "z_D", "z_tT", "z_h",
-               "D_mm2_per_h", "t_T_h", "h_mm_per_h", "k",
+               "D_mm2_per_h", "t_T_h", "h_mm_per_h", "i_max", "m", "k",
                "sigma_L_kPa", "sigma_Ic", "sigma_log", "clock_sd", "outlier_frac", "I_c_true")
 
 DIMS = {

@@ -8,7 +8,9 @@ TOML config (all sections optional; unknown sections or keys are errors)::
     [model]     n_nodes, smoothing, solver ("exact" | "diffrax"), law ("field" |
                 "front": the strength law, cembond_jax.STRENGTH_LAWS), surface
                 ("dirichlet" | "flux": the surface law, eq. K2 with t_T_h or eq. K8 with
-                h_mm_per_h), rtol, atol,
+                h_mm_per_h), diffusion ("constant" | "clogging": constant D, eq. K1, or
+                pore clogging, eq. K11, with shared i_max and m; solved by diffrax, the
+                default solver then), rtol, atol,
                 clock_nodes (Gauss–Hermite nodes of the sample clocks, 1: none),
                 outliers (true/false: the outlier component of the strength),
                 sample_ic_sd (sd of one strength sample's measured I_c),
@@ -54,7 +56,8 @@ CONFIG_CHECKS = {
         "chains", "warmup", "draws", "seed", "target_accept", "max_tree_depth", "dense_mass",
         "chain_method", "init_candidates", "init_steps")},
     "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law",
-                                                "surface", "rtol", "atol", "clock_nodes",
+                                                "surface", "diffusion", "rtol", "atol",
+                                                "clock_nodes",
                                                 "outliers", "hierarchy", "d_law",
                                                 "size_exponent", "bonds")},
               **MODEL_CHECKS},
@@ -113,6 +116,7 @@ def check_config(cfg: dict, where: str = "config") -> None:
 
 _OPTION = {"chains": "--chains", "warmup": "--warmup", "draws": "--draws", "seed": "--seed",
            "solver": "--solver", "law": "--law", "surface": "--surface",
+           "diffusion": "--diffusion",
            "chain_method": "--chain-method", "hierarchy": "--hierarchy", "d_law": "--d-law",
            "bonds": "--bonds"}
 
@@ -122,6 +126,8 @@ def run_config(cfg: dict, **overrides) -> RunConfig:
 
     The config's own values are checked even where an override replaces them, and each
     override is checked like the config value it replaces (its message names the option).
+    A diffusion law that only diffrax solves (pore clogging, eq. K11) makes ``diffrax`` the
+    default solver; ``exact`` with it is an error.
     """
     check_config(cfg)
     kw = {}
@@ -136,6 +142,10 @@ def run_config(cfg: dict, **overrides) -> RunConfig:
         if not ok(v):
             raise UserError(f"{_OPTION.get(k, k)} must be {what}, got {v!r}")
         kw[k] = v
+    if kw.get("diffusion", "constant") != "constant":
+        from .._cli_simulate import check_diffusion
+
+        kw["solver"] = check_diffusion(kw["diffusion"], kw.get("solver"))
     try:
         return RunConfig(**kw)
     except UserError as exc:
@@ -228,14 +238,17 @@ def _versions() -> dict:
 
 
 def model_inputs(ic, strength, *, metadata: dict | None = None, config: dict | None = None,
-                 surface: str | None = None, hierarchy: str | None = None):
+                 surface: str | None = None, hierarchy: str | None = None,
+                 diffusion: str | None = None):
     """The model's data and priors from the tables, the campaign metadata and the config:
     ``(ModelData, priors, metadata with the config's [campaign], σ_L prior centre or None)``.
 
     ``surface`` (a key of :data:`~._model.SURFACE_SITES`; default the config's ``[model]
     surface``, else ``"dirichlet"``) picks the per-series surface prior (``t_T_h`` or
     ``h_mm_per_h``); pass the run's ``RunConfig.surface`` when an option overrode it.
-    ``hierarchy`` likewise (default the config's ``[model] hierarchy``): under
+    ``diffusion`` likewise (default the config's ``[model] diffusion``; ``"clogging"`` adds
+    the priors of ``i_max`` and ``m``, eq. K11). ``hierarchy`` likewise (default the
+    config's ``[model] hierarchy``): under
     ``"conditions"`` the data carry each series' conditions (``ModelData.conditions``,
     from the campaign's ``[series.X]`` tables, ``data.series_conditions``).
 
@@ -249,7 +262,8 @@ def model_inputs(ic, strength, *, metadata: dict | None = None, config: dict | N
     mcfg = config.get("model", {})
     surface = surface or mcfg.get("surface", "dirichlet")
     hierarchy = hierarchy or mcfg.get("hierarchy", "independent")
-    priors = build_priors(config.get("priors"), center, surface, hierarchy)
+    diffusion = diffusion or mcfg.get("diffusion", "constant")
+    priors = build_priors(config.get("priors"), center, surface, hierarchy, diffusion)
     warn_disjoint(ic, strength)
     floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
     data = prepare_data(ic, strength, R_mm=float(meta.get("R_mm", 12.5)),
@@ -290,7 +304,8 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     config = dict(config or {})
     run = run or run_config(config)
     data, priors, meta, center = model_inputs(ic, strength, metadata=metadata, config=config,
-                                              surface=run.surface, hierarchy=run.hierarchy)
+                                              surface=run.surface, hierarchy=run.hierarchy,
+                                              diffusion=run.diffusion)
     mcfg = config.get("model", {})
     floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
     res = run_nuts(data, priors, run)
@@ -318,6 +333,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
         "solver": run.solver,
         "law": run.law,
         "surface": run.surface,
+        "diffusion": run.diffusion,
         "hierarchy": run.hierarchy,
         **({"d_law": run.d_law, "size_exponent": run.size_exponent, "bonds": run.bonds,
             "conditions": data.conditions.to_dict()} if data.conditions is not None else {}),

@@ -125,12 +125,16 @@ def calibrate_cmd(
     warmup: int = sampler_option("warmup"),
     draws: int = sampler_option("draws"),
     seed: int = sampler_option("seed"),
-    solver: str = typer.Option(None, "--solver", help="exact (default) | diffrax"),
+    solver: str = typer.Option(None, "--solver", help="exact (default) | diffrax (the "
+                               "default under --diffusion clogging)"),
     law: str = typer.Option(None, "--law", help="Strength law: field (default, the exact "
                             "field average) | front (the paper's front law)."),
     surface: str = typer.Option(None, "--surface", help="Surface law: dirichlet (default, "
                                 "the paper's law, per-series t_T_h) | flux (the flux law, "
                                 "per-series h_mm_per_h; the onset follows)."),
+    diffusion: str = typer.Option(None, "--diffusion", help="Diffusion law: constant "
+                                  "(default) | clogging (pore clogging, D = D0 (1 - "
+                                  "i/i_max)^m, shared i_max and m; solved by diffrax)."),
     chain_method: str = typer.Option(None, "--chain-method",
                                      help="auto | parallel | vectorized | sequential"),
     hierarchy: str = typer.Option(None, "--hierarchy", help="independent (default: free D, "
@@ -152,8 +156,8 @@ def calibrate_cmd(
                                    "folder even if files in it changed (never a folder "
                                    "cembond did not write)."),
 ) -> None:
-    """Bayesian calibration (NUTS) of i_T, D, t_T (or h, --surface flux), k (and sigma_L) on
-    drying + strength data.
+    """Bayesian calibration (NUTS) of i_T, D, t_T (or h, --surface flux), k (and sigma_L;
+    i_max and m with --diffusion clogging) on drying + strength data.
 
     With no data option it calibrates the bundled synthetic reference campaign. Writes
     posterior.nc (ArviZ), summary.csv, diagnostics.txt, run.json and figures into --out.
@@ -174,7 +178,8 @@ def calibrate_cmd(
     with _recorded_warnings() as data_warnings:
         ic_t, st_t, meta, cfg = load_inputs(campaign, ic, strength, samples, config)
         rc = run_config(cfg, chains=chains, warmup=warmup, draws=draws, seed=seed,
-                        solver=solver, law=law, surface=surface, chain_method=chain_method,
+                        solver=solver, law=law, surface=surface, diffusion=diffusion,
+                        chain_method=chain_method,
                         hierarchy=hierarchy, d_law=d_law, bonds=bonds)
         # JAX's CPU device count must be set before the backend starts (first computation).
         from ._runner import configure_devices

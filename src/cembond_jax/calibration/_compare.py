@@ -203,7 +203,8 @@ def run_model(rf: RunFolder, inputs=None):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DataWarning)
         data, priors, _, _ = model_inputs(ic, strength, metadata=meta, config=cfg,
-                                          surface=run.surface, hierarchy=run.hierarchy)
+                                          surface=run.surface, hierarchy=run.hierarchy,
+                                          diffusion=run.diffusion)
     return data, priors, run.model_kwargs(), run
 
 

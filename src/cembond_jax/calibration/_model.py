@@ -7,6 +7,9 @@ Sites (docs/calibration.md §1):
   paper's law, ``h_mm_per_h`` under the flux law: :data:`SURFACE_SITES`) and ``sigma_Ic``
   (the replicate noise of one measured I_c, above the balance resolution) live on the
   ``series`` plate.
+* ``i_max``, ``m`` (``diffusion = "clogging"`` only, :data:`DIFFUSION_SITES`): the
+  pore-clogging law ``D(i) = D₀ (1 − i/i_max)^m`` of eq. K11, shared by all series (same
+  grains, same brine); ``D_mm2_per_h`` is then ``D₀``.
 * ``clock_sd``: log-sd of the sample-to-sample drying clock (eq. L1), integrated out by
   Gauss–Hermite quadrature; ``sigma_log``: the lognormal load scatter of the strength;
   ``outlier_frac``: the weight of the outlier component (eq. L4).
@@ -39,6 +42,21 @@ SURFACE_SITES = {"dirichlet": "t_T_h", "flux": "h_mm_per_h"}
 """The surface laws the calibration takes (``RunConfig.surface``, ``--surface``) and the
 per-series site of each: the paper's prescribed surface (eq. K2, the onset time ``t_T``) or
 the flux law (eq. K8, the mass-transfer coefficient ``h``; the onset follows, eq. K10)."""
+DIFFUSION_SITES = {"constant": (), "clogging": ("i_max", "m")}
+"""The diffusion laws the calibration takes (``RunConfig.diffusion``, ``--diffusion``; the
+names of ``kinetics.DIFFUSION_LAWS``) and their shared sites, in the order the law takes
+them: constant ``D`` (eq. K1, none) or pore clogging (eq. K11, ``i_max`` and ``m``)."""
+
+
+def diffusion_of(name: str, values=()):
+    """The :class:`~cembond_jax.kinetics.DiffusionLaw` ``name`` of
+    :data:`DIFFUSION_SITES` with its sites' ``values`` (eq. K11), or ``None`` for constant
+    ``D`` (the exact path then solves it)."""
+    if not DIFFUSION_SITES[name]:
+        return None
+    from ..kinetics import diffusion_law
+
+    return diffusion_law(name, *values)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -228,7 +246,8 @@ def resolution_floor(samples, resolution_g: float, T_C: float = 20.0) -> dict:
 def simulate_series(i_T, D, x, k, t_h, *, R_mm, surface="dirichlet", **options):
     """One series' :func:`~cembond_jax.simulate` under a surface law of
     :data:`SURFACE_SITES`: ``x`` is ``t_T`` (h) for ``"dirichlet"`` (eq. K2), ``h`` (mm/h)
-    for ``"flux"`` (eq. K8: ``FluxSurface(h)``, ``Params`` without ``t_T``)."""
+    for ``"flux"`` (eq. K8: ``FluxSurface(h)``, ``Params`` without ``t_T``). ``options``
+    go to ``simulate`` (``diffusion=`` a diffusion law, eq. K11, with ``D`` its ``D₀``)."""
     from .._params import Params
     from .._simulate import simulate
 
@@ -241,14 +260,16 @@ def simulate_series(i_T, D, x, k, t_h, *, R_mm, surface="dirichlet", **options):
 
 
 def forward(i_T, D, x, k, t_h, *, R_mm, n_nodes, smoothing, solver, solver_opts=None,
-            law="field", surface="dirichlet"):
+            law="field", surface="dirichlet", diffusion=None):
     """I_c, σ/σ_L and r_T of every series at times ``t_h``: arrays (S, T) and ok (S,).
 
     ``D`` and ``x`` have one entry per series: ``x`` is the surface parameter of
     ``surface`` (``t_T`` in h for ``"dirichlet"``, ``h`` in mm/h for ``"flux"``,
     :func:`simulate_series`); ``i_T`` and ``k`` are shared (scalars) or per series (S,)
     (bonds per material, eq. H5); ``law`` and ``solver`` are names
-    of the registries (``STRENGTH_LAWS``, ``SOLVERS``). One
+    of the registries (``STRENGTH_LAWS``, ``SOLVERS``); ``diffusion`` a
+    :class:`~cembond_jax.kinetics.DiffusionLaw` shared by the series (eq. K11, ``D`` then
+    ``D₀``; :func:`diffusion_of`) or ``None`` (constant ``D``). One
     :func:`~cembond_jax.simulate` per series: the calibration, predict and their tests share
     it. Differentiable; jit/vmap friendly.
     """
@@ -256,6 +277,8 @@ def forward(i_T, D, x, k, t_h, *, R_mm, n_nodes, smoothing, solver, solver_opts=
     import jax.numpy as jnp
 
     opts = dict(solver_opts or {})
+    if diffusion is not None:
+        opts["diffusion"] = diffusion
 
     def one(D_s, x_s, i_s, k_s):
         sim = simulate_series(i_s, D_s, x_s, k_s, t_h, R_mm=R_mm, surface=surface,
@@ -267,14 +290,19 @@ def forward(i_T, D, x, k, t_h, *, R_mm, n_nodes, smoothing, solver, solver_opts=
     return jax.vmap(one)(D, x, jnp.broadcast_to(i_T, D.shape), jnp.broadcast_to(k, D.shape))
 
 
-def curve_grid(i_T, D, x, R_mm, surface="dirichlet"):
+def curve_grid(i_T, D, x, R_mm, surface="dirichlet", diffusion=None):
     """A time grid per series (S, GRID) spanning the whole I_c rise (to I_c ≈ 1): the slowest
     diffusion time ``R²/(j₁² D)`` plus the surface time: ``1/β`` (β of eq. K2, ``x = t_T``)
     for the paper's law, ``R/h`` for the flux law (``x = h``; the slowest Robin mode decays
-    at ``2Bi·D/R² = 2h/R`` for small Bi, eq. M7)."""
+    at ``2Bi·D/R² = 2h/R`` for small Bi, eq. M7). Under a diffusion law (eq. K11) the
+    diffusion time uses ``D₀ · D(0.9)/D₀`` (at least ``D₀/1000``): the late rise is slowed by
+    the clogged pores."""
     import jax.numpy as jnp
 
     from .._params import Params
+
+    if diffusion is not None:
+        D = D * jnp.maximum(diffusion.relative(0.9), 1e-3)
 
     if surface == "flux":
         t_surface = R_mm / x
@@ -301,6 +329,7 @@ def calibration_model(
     d_law: str = "vapour_pressure",
     size_exponent: bool = False,
     bonds: str = "shared",
+    diffusion: str = "constant",
     observe: bool = True,
     obs: dict | None = None,
 ):
@@ -320,6 +349,8 @@ def calibration_model(
 
     ``surface`` (a key of :data:`SURFACE_SITES`) picks the surface law and its per-series
     site: ``t_T_h`` (eq. K2) or ``h_mm_per_h`` (eq. K8); the rest of the model is the same.
+    ``diffusion`` (a key of :data:`DIFFUSION_SITES`) likewise adds the diffusion law's shared
+    sites (``"clogging"``: ``i_max``, ``m`` of eq. K11, solved by eq. M8 on diffrax).
 
     ``hierarchy`` (:data:`~._hierarchy.HIERARCHIES`): ``"independent"`` samples each
     series' ``D`` and surface parameter from its prior; ``"conditions"`` makes them follow
@@ -375,6 +406,8 @@ def calibration_model(
             k = numpyro.sample("k", numpyro_dist(priors["k"]))[data.conditions.material]
     else:
         k = numpyro.sample("k", numpyro_dist(priors["k"]))
+    law_d = diffusion_of(diffusion, [numpyro.sample(n, numpyro_dist(priors[n]))
+                                     for n in DIFFUSION_SITES[diffusion]])
     if data.unit == "kPa":
         sigma_L = numpyro.sample("sigma_L_kPa", numpyro_dist(priors["sigma_L_kPa"]))
     else:
@@ -394,7 +427,7 @@ def calibration_model(
     tk = (jnp.asarray(data.times)[:, None] * jnp.exp(tau_c * jnp.asarray(x))[None, :]).ravel()
     order = jnp.argsort(tk)  # diffrax saves at ascending times
     kw = dict(R_mm=data.R_mm, n_nodes=n_nodes, smoothing=smoothing, solver=solver,
-              solver_opts=solver_opts, law=law, surface=surface)
+              solver_opts=solver_opts, law=law, surface=surface, diffusion=law_d)
     I_f, r_f, _, ok = forward(i_T, D, x_surf, k, tk[order], **kw)
     inv = jnp.argsort(order)
     I_all = I_f[:, inv].reshape(S, T, K)
@@ -435,7 +468,7 @@ def calibration_model(
         L = data.latent_rows.size
         with numpyro.plate("latent_obs", L):
             I_true = numpyro.sample("I_c_true", dist.Uniform(0.0, 1.0))
-        tg = curve_grid(i_T, D, x_surf, data.R_mm, surface)
+        tg = curve_grid(i_T, D, x_surf, data.R_mm, surface, law_d)
         Ig, rg, _, okg = jax.vmap(
             lambda tt, Ds, xs, a, b: forward(a, Ds[None], xs[None], b, tt, **kw),
         )(tg, D, x_surf, jnp.broadcast_to(i_T, D.shape), jnp.broadcast_to(k, D.shape))

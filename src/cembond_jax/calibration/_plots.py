@@ -253,7 +253,8 @@ def prior_predictive_figure(cal, n_draws: int = 200, seed: int = 0):
     import jax
     import jax.numpy as jnp
 
-    from ._model import SURFACE_SITES, forward
+    from ._model import DIFFUSION_SITES, SURFACE_SITES, forward
+    from ._predict import draw_law
     from ._priors import numpy_draws
 
     plt = _plt()
@@ -271,12 +272,15 @@ def prior_predictive_figure(cal, n_draws: int = 200, seed: int = 0):
               "x": numpy_draws(pri[SURFACE_SITES[surface]], (n_draws, S), rng)}  # t_T or h
     kpa = data.unit == "kPa"
     sL = numpy_draws(pri["sigma_L_kPa"], (n_draws,), rng) if kpa else np.ones(n_draws)
+    diffusion = str(rc.get("diffusion", "constant"))  # eq. K11: each draw its i_max, m
+    dv = [numpy_draws(pri[n], (n_draws,), rng) for n in DIFFUSION_SITES[diffusion]]
     t = jnp.linspace(0.0, 1.05 * _data_t_max(data), 100)
     kw = dict(R_mm=data.R_mm, n_nodes=int(rc.get("n_nodes", 32)),
-              smoothing=float(rc.get("smoothing", 0.002)), solver="exact",
+              smoothing=float(rc.get("smoothing", 0.002)),
               law=str(rc.get("law", "field")), surface=surface)
-    I, r, _, ok = jax.jit(jax.vmap(lambda a, b, c, d: forward(a, b, c, d, t, **kw)))(
-        *(jnp.asarray(th[k]) for k in ("i_T", "D", "x", "k")))
+    I, r, _, ok = jax.jit(jax.vmap(lambda a, b, c, d, *v: forward(
+        a, b, c, d, t, **kw, **{"solver": "exact", **draw_law(diffusion, v)})))(
+        *(jnp.asarray(th[k]) for k in ("i_T", "D", "x", "k")), *map(jnp.asarray, dv))
     I, sig = np.asarray(I), np.asarray(r) * sL[:, None, None]
     good = np.asarray(ok).all(axis=1) & np.isfinite(I).all(axis=(1, 2))
     I, sig = I[good], sig[good]

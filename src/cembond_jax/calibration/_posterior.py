@@ -2,10 +2,11 @@
 
 ``posterior.nc`` is ArviZ InferenceData. Its ``posterior`` group holds ``i_T``, ``k``,
 ``D_mm2_per_h`` and the surface site (``t_T_h`` under the paper's law, ``h_mm_per_h`` under
-the flux law; these two on the ``series`` dim) and optionally ``sigma_L_kPa``;
+the flux law; these two on the ``series`` dim), under pore clogging (eq. K11) the shared
+``i_max`` and ``m``, and optionally ``sigma_L_kPa``;
 ``sample_stats.mode_weight`` weighs the draws when the chains found several modes (eq. W2);
 the attrs hold the run's settings (grid, smoothing, law, surface, solver, R, drying
-conditions). :func:`read_posterior` returns all of it as a :class:`Posterior`: the
+conditions, diffusion law). :func:`read_posterior` returns all of it as a :class:`Posterior`: the
 parameters as a :class:`~cembond_jax.Params` pytree of arrays and the settings as a
 :class:`RunSettings`, so that every consumer evaluates the model the calibration fitted.
 """
@@ -22,7 +23,7 @@ import numpy as np
 from .._errors import UserError
 from .._params import Params
 from ._hierarchy import BOND_SITES
-from ._model import DEFAULT_N_NODES, SURFACE_SITES
+from ._model import DEFAULT_N_NODES, DIFFUSION_SITES, SURFACE_SITES, diffusion_of
 
 REQUIRED = ("i_T", "D_mm2_per_h", "k")  # and the surface site of SURFACE_SITES
 NOISE_SITES = ("sigma_Ic", "sigma_log", "clock_sd", "outlier_frac")
@@ -40,6 +41,7 @@ class RunSettings:
         n_nodes: MOL cells; smoothing: Heaviside width (eq. B2).
         law, solver: names of ``STRENGTH_LAWS`` and ``SOLVERS``.
         surface: a key of ``SURFACE_SITES`` (``"dirichlet"``: older files).
+        diffusion: a key of ``DIFFUSION_SITES`` (``"constant"``: older files).
         synthetic: calibrated on synthetic data (labelled in every output).
     """
 
@@ -53,6 +55,7 @@ class RunSettings:
     solver: str = "exact"
     synthetic: bool = False
     surface: str = "dirichlet"
+    diffusion: str = "constant"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +74,8 @@ class Posterior:
         noise: draws of the measurement model's sites present in the file
             (:data:`NOISE_SITES`: ``sigma_Ic`` (n, S), the others (n,)); empty for files
             without them.
+        diffusion_draws: the diffusion law's sites (``DIFFUSION_SITES``: ``i_max``, ``m``
+            (n,) under pore clogging, eq. K11); empty for constant ``D``.
         hierarchy: under the conditions hierarchy (eqs. H1–H3), ``{"d_law", "materials",
             "reference", "series": {name: conditions}, "draws": {site: (n,) or (n, M)}}``
             (the map's coefficient draws); ``None`` for independent series.
@@ -84,6 +89,7 @@ class Posterior:
     h: np.ndarray | None = None
     noise: dict = dataclasses.field(default_factory=dict)
     hierarchy: dict | None = None
+    diffusion_draws: dict = dataclasses.field(default_factory=dict)
 
     # views used by the prediction code
     i_T = property(lambda self: self.params.i_T)
@@ -96,6 +102,18 @@ class Posterior:
     smoothing = property(lambda self: self.settings.smoothing)
     law = property(lambda self: self.settings.law)
     surface = property(lambda self: self.settings.surface)
+    diffusion = property(lambda self: self.settings.diffusion)
+
+    @property
+    def diffusion_values(self) -> tuple:
+        """The diffusion law's draws in the order the law takes them (each (n,)): ``()``
+        for constant ``D``, ``(i_max, m)`` under pore clogging (eq. K11)."""
+        return tuple(self.diffusion_draws[n] for n in DIFFUSION_SITES[self.diffusion])
+
+    def diffusion_law(self, i: int):
+        """Draw ``i``'s :class:`~cembond_jax.kinetics.DiffusionLaw` (``None``: constant
+        ``D``)."""
+        return diffusion_of(self.diffusion, [float(v[i]) for v in self.diffusion_values])
 
     @property
     def surface_values(self) -> np.ndarray:
@@ -120,6 +138,7 @@ class Posterior:
             weights=w,
             h=None if self.h is None else self.h[idx],
             noise={k: v[idx] for k, v in self.noise.items()},
+            diffusion_draws={k: v[idx] for k, v in self.diffusion_draws.items()},
             hierarchy=None if self.hierarchy is None else {
                 **self.hierarchy,
                 "draws": {k: v[idx] for k, v in self.hierarchy["draws"].items()}},
@@ -182,7 +201,11 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
         raise UserError(f"{source}: unknown surface {surface!r} (known: "
                         f"{', '.join(SURFACE_SITES)})")
     site = SURFACE_SITES[surface]
-    required = REQUIRED[:2] + (site,) + REQUIRED[2:]
+    diffusion = str(attrs.get("diffusion", run.get("diffusion", "constant")))
+    if diffusion not in DIFFUSION_SITES:
+        raise UserError(f"{source}: unknown diffusion {diffusion!r} (known: "
+                        f"{', '.join(DIFFUSION_SITES)})")
+    required = REQUIRED[:2] + (site,) + REQUIRED[2:] + DIFFUSION_SITES[diffusion]
     missing = [v for v in required if v not in post.data_vars]
     if missing:
         raise UserError(f"{source}: posterior lacks variable(s) {', '.join(missing)} "
@@ -202,7 +225,7 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
     x = {v: flat(v) for v in required + ("sigma_L_kPa",) + NOISE_SITES if v in post.data_vars}
     if x["i_T"].size == 0:
         raise UserError(f"{source}: posterior has no draws")
-    for v in ("i_T", "k", "sigma_L_kPa"):
+    for v in ("i_T", "k", "sigma_L_kPa", *DIFFUSION_SITES[diffusion]):
         if v in x and x[v].ndim != 1 and "material" not in post[v].dims:
             raise UserError(f"{source}: variable {v} must not be per series")
     for v in ("D_mm2_per_h", site, "sigma_Ic"):
@@ -230,6 +253,7 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
         solver=str(attrs.get("solver", run.get("solver", "exact"))),
         synthetic=bool(np.asarray(attrs.get("synthetic", False)).ravel()[0]),
         surface=surface,
+        diffusion=diffusion,
     )
     hier = _hierarchy(post, attrs, source)
     for v in BOND_SITES:  # per material (eq. H5): each series takes its material's draws
@@ -243,7 +267,8 @@ def posterior_from_idata(idata, *, source: str = "posterior") -> Posterior:
     params = Params(i_T=x["i_T"], D=x["D_mm2_per_h"], t_T=x.get("t_T_h"), k=x["k"], R=R_mm)
     noise = {v: x[v] for v in NOISE_SITES if v in x}
     return Posterior(params, x.get("sigma_L_kPa"), w, settings, attrs, h=x.get("h_mm_per_h"),
-                     noise=noise, hierarchy=hier)
+                     noise=noise, hierarchy=hier,
+                     diffusion_draws={v: x[v] for v in DIFFUSION_SITES[diffusion]})
 
 
 def _hierarchy(post, attrs: dict, source: str) -> dict | None:

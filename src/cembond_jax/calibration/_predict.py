@@ -29,14 +29,26 @@ def draws_from_idata(idata) -> Posterior:
 def load_posterior(path) -> Posterior:
     """Read ``posterior.nc`` (:func:`read_posterior`) for predictions (resampled draws).
 
-    Predictions always use the exact path (same model, ~µs per curve) on the calibration's
-    grid, smoothing, strength law and surface law.
+    Predictions use the exact path (same model, ~µs per curve) on the calibration's grid,
+    smoothing, strength law and surface law; under a diffusion law that only diffrax solves
+    (pore clogging, eq. K11) diffrax with that law, each draw its own ``i_max`` and ``m``
+    (:func:`draw_law`).
     """
     return read_posterior(path).resampled()
 
 
+def draw_law(diffusion: str, values) -> dict:
+    """``simulate``'s options for one draw's diffusion law (eq. K11): ``{}`` (exact path)
+    for constant ``D``, else ``solver="diffrax"`` and ``diffusion=`` the law of ``values``
+    (the draw's sites, :data:`~._model.DIFFUSION_SITES`)."""
+    from ._model import diffusion_of
+
+    law = diffusion_of(diffusion, values)
+    return {} if law is None else {"solver": "diffrax", "diffusion": law}
+
+
 def _curves_fn(n_nodes: int, smoothing: float, R_mm: float, law: str, surface: str,
-               batch: int):
+               diffusion: str, batch: int):
     """jit-compiled: draws → I_c, ratio, r_T (n, S, T), by the calibration's :func:`forward`
     (one ``simulate`` per series), ``batch`` draws at a time (the fields, n × S × T × (N + 1),
     are never all in memory)."""
@@ -45,16 +57,17 @@ def _curves_fn(n_nodes: int, smoothing: float, R_mm: float, law: str, surface: s
     from ._model import forward
 
     def one(args, t):
-        i_T, D, x, k = args  # D, x (t_T or h): (S,)
+        i_T, D, x, k, *dv = args  # D, x (t_T or h): (S,); dv: the diffusion law's sites
         I, ratio, rT, _ = forward(i_T, D, x, k, t, R_mm=R_mm, n_nodes=n_nodes,
-                                  smoothing=smoothing, solver="exact", law=law,
-                                  surface=surface)
+                                  smoothing=smoothing, law=law, surface=surface,
+                                  **{"solver": "exact", **draw_law(diffusion, dv)})
         return I, ratio, rT
 
     @jax.jit
-    def run(i_T, D, x, k, t):
+    def run(t, i_T, D, x, k, *dv):
         m = max(1, batch // D.shape[1])
-        return jax.lax.map(lambda a: one(a, t), (i_T, D, x, k), batch_size=min(m, i_T.shape[0]))
+        return jax.lax.map(lambda a: one(a, t), (i_T, D, x, k, *dv),
+                           batch_size=min(m, i_T.shape[0]))
 
     return run
 
@@ -66,13 +79,14 @@ def curves(post: PosteriorDraws, t_h, *, batch: int = 500):
     """Model curves of every draw and series at ``t_h``: I_c, ratio, r_T as NumPy (n, S, T)."""
     import jax.numpy as jnp
 
-    key = (post.n_nodes, post.smoothing, post.R_mm, post.law, post.surface, batch)
+    key = (post.n_nodes, post.smoothing, post.R_mm, post.law, post.surface, post.diffusion,
+           batch)
     fn = _CACHE.get(key)
     if fn is None:
         fn = _CACHE[key] = _curves_fn(*key)
     t = jnp.asarray(np.atleast_1d(np.asarray(t_h, float)))
-    out = fn(jnp.asarray(post.i_T), jnp.asarray(post.D), jnp.asarray(post.surface_values),
-             jnp.asarray(post.k), t)
+    out = fn(t, jnp.asarray(post.i_T), jnp.asarray(post.D), jnp.asarray(post.surface_values),
+             jnp.asarray(post.k), *map(jnp.asarray, post.diffusion_values))
     return tuple(np.asarray(o) for o in out)
 
 
@@ -142,19 +156,23 @@ def sigma_vs_ic_band(post: PosteriorDraws, ic_grid=None, *, n_draws: int | None 
     ic_grid = np.linspace(0.0, 0.99, 100) if ic_grid is None else np.asarray(ic_grid, float)
     sel = slice(None) if n_draws is None else slice(0, n_draws)
     i_T, D, x, k = post.i_T[sel], post.D[sel], post.surface_values[sel], post.k[sel]
+    dv = tuple(jnp.asarray(v[sel]) for v in post.diffusion_values)
     n, S = D.shape
+    from ._model import diffusion_of, forward
+
     # one time grid per (draw, series); the forward runs per draw on an (S, G) grid
-    tg = np.asarray(jax.vmap(lambda a, b, c: curve_grid(a, b, c, post.R_mm, post.surface))(
-        jnp.asarray(i_T), jnp.asarray(D), jnp.asarray(x)))  # (n, S, G)
-    from ._model import forward
+    tg = np.asarray(jax.vmap(lambda a, b, c, *v: curve_grid(
+        a, b, c, post.R_mm, post.surface, diffusion_of(post.diffusion, v)))(
+        jnp.asarray(i_T), jnp.asarray(D), jnp.asarray(x), *dv))  # (n, S, G)
 
     def one(args):
-        a, b, c, d, tt = args
+        a, b, c, d, tt, *v = args
+        opts = {"solver": "exact", **draw_law(post.diffusion, v)}
 
         def per_series(a_s, bs, cs, d_s, ts):
             I, r, _, _ = forward(a_s, bs[None], cs[None], d_s, ts, R_mm=post.R_mm,
-                                 n_nodes=post.n_nodes, smoothing=post.smoothing, solver="exact",
-                                 law=post.law, surface=post.surface)
+                                 n_nodes=post.n_nodes, smoothing=post.smoothing,
+                                 law=post.law, surface=post.surface, **opts)
             return jnp.interp(jnp.asarray(ic_grid), I[0], r[0], right=jnp.nan)
 
         # i_T, k shared or per series (bonds per material, eq. H5)
@@ -162,7 +180,7 @@ def sigma_vs_ic_band(post: PosteriorDraws, ic_grid=None, *, n_draws: int | None 
                                     jnp.broadcast_to(d, b.shape), tt)
 
     ratio = jax.jit(lambda *a: jax.lax.map(one, a, batch_size=500))(
-        jnp.asarray(i_T), jnp.asarray(D), jnp.asarray(x), jnp.asarray(k), jnp.asarray(tg))
+        jnp.asarray(i_T), jnp.asarray(D), jnp.asarray(x), jnp.asarray(k), jnp.asarray(tg), *dv)
     ratio = np.asarray(ratio)
     out = {"I_c": ic_grid, "sigma_ratio": quantiles(ratio)}
     if post.sigma_L is not None:
@@ -180,14 +198,16 @@ def profile_bands(post: PosteriorDraws, times) -> dict:
     t = check_times(times)
 
     def one(args, tt):
-        a, b, c, d = args
+        a, b, c, d, *v = args
+        opts = draw_law(post.diffusion, v)
         return jax.vmap(lambda a_s, bs, cs, d_s: simulate_series(
             a_s, bs, cs, d_s, tt, R_mm=post.R_mm, surface=post.surface, n_nodes=post.n_nodes,
-            smoothing=post.smoothing, law=post.law).field)(
+            smoothing=post.smoothing, law=post.law, **opts).field)(
             jnp.broadcast_to(a, b.shape), b, c, jnp.broadcast_to(d, b.shape))
 
     fields = jax.jit(lambda tt, *x: jax.lax.map(lambda a: one(a, tt), x, batch_size=500))
-    args = tuple(jnp.asarray(x) for x in (post.i_T, post.D, post.surface_values, post.k))
+    args = tuple(jnp.asarray(x) for x in (post.i_T, post.D, post.surface_values, post.k,
+                                          *post.diffusion_values))
     per_time = post.n * len(post.series) * (post.n_nodes + 1)
     q = [quantiles(np.asarray(fields(jnp.asarray(c), *args))[:, :, :n])
          for c, n in _time_chunks(t, per_time)]

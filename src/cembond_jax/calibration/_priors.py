@@ -66,6 +66,21 @@ SURFACE_PRIORS = {
 for the paper's law, ``h_mm_per_h`` for the flux law; a table holds one of them."""
 D_PRIOR = Prior("lognormal", {"median": 12.0, "sd_log": 1.0, "low": 0.36, "high": 360.0},
                 "mm^2/h", "physics-notes §5: 3.6 – 36 mm²/h; bounds 10x wider")
+DIFFUSION_PRIORS = {
+    "i_max": Prior(
+        "lognormal", {"median": 3.0, "sd_log": 1.0, "low": 1.0, "high": 100.0}, "-",
+        "pore clogging (eq. K11): index at which the pores would close, > 1; the crystals of "
+        "a saturated NaCl brine fill ~15 % of its volume, so pores full of brine close near "
+        "i ≈ 7 and the throats where the bonds form sooner; 90 % in 1.2 – 17 (truncated at "
+        "1)"),
+    "m": Prior(
+        "normal", {"mean": 0.0, "sd": 2.0, "low": 0.0, "high": 10.0}, "-",
+        "pore clogging (eq. K11): cementation exponent of Archie's law (sandstones 1.3 – "
+        "2.5); a half-normal(2) with its mode at 0, the constant-D model (in its support), "
+        "so the data must show the slowing; 90 % below 3.3; truncated at 10"),
+}
+"""The shared priors of each diffusion law's sites (``_model.DIFFUSION_SITES``): none for
+constant ``D``, ``i_max`` and ``m`` for pore clogging (eq. K11)."""
 PER_MATERIAL = ("D0_mm2_per_h", "t_T0_h", "h0_mm_per_h")
 _Z = Prior("normal", {"mean": 0.0, "sd": 1.0, "low": -10.0, "high": 10.0}, "-",
            "standardised series effect (non-centred, eq. H3)")
@@ -103,7 +118,8 @@ HIERARCHY_PRIORS = {
 
 def default_priors(sigma_L_center_kPa: float | None = None,
                    surface: str = "dirichlet",
-                   hierarchy: str = "independent") -> dict[str, Prior]:
+                   hierarchy: str = "independent",
+                   diffusion: str = "constant") -> dict[str, Prior]:
     """The default priors table (docs/calibration.md §2 reproduces it).
 
     Args:
@@ -113,8 +129,10 @@ def default_priors(sigma_L_center_kPa: float | None = None,
         surface: ``"dirichlet"`` (the table has ``t_T_h``) or ``"flux"`` (``h_mm_per_h``).
         hierarchy: ``"independent"`` or ``"conditions"`` (the map's coefficients and
             series effects, :data:`HIERARCHY_PRIORS`, replace ``D_mm2_per_h`` and ``t_T_h``).
+        diffusion: ``"constant"`` or ``"clogging"`` (the table adds ``i_max`` and ``m``,
+            :data:`DIFFUSION_PRIORS`, eq. K11; ``D_mm2_per_h`` is then ``D₀``).
     """
-    from ._model import SURFACE_SITES
+    from ._model import DIFFUSION_SITES, SURFACE_SITES
 
     site = SURFACE_SITES[surface]
     if sigma_L_center_kPa is None:
@@ -133,6 +151,7 @@ def default_priors(sigma_L_center_kPa: float | None = None,
         "k": Prior("lognormal", {"median": 35.0, "sd_log": 0.5, "low": 1.0, "high": 300.0}, "-",
                    "effective f_S/f_L: the paper's 30–40x rises need k ≳ 35 "
                    "(physics-notes §2.4; 90 % in 15–80)"),
+        **{n: DIFFUSION_PRIORS[n] for n in DIFFUSION_SITES[diffusion]},
         "sigma_L_kPa": sl,
         "sigma_Ic": Prior("halfnormal", {"scale": 0.02}, "-",
                           "per series: sd of one measured I_c above the balance resolution "
@@ -195,6 +214,7 @@ def _check_prior(name: str, spec: dict, default: Prior | None) -> Prior:
         raise UserError(f"config [priors.{name}].low must be > 0 for dist {dist!r}, got {lo:g}")
     # physical bounds the model cannot leave
     phys = {"i_T": (0.0, 1.0), "k": (1.0, math.inf), "outlier_frac": (0.0, 1.0),
+            "i_max": (1.0, math.inf),
             **{n: (-math.inf, math.inf) for n in ("water_exp", "size_exp", *EFFECTS)}}
     plo, phi = phys.get(name, (0.0, math.inf))
     if dist == "beta" and name not in ("i_T", "outlier_frac"):
@@ -208,7 +228,7 @@ def _check_prior(name: str, spec: dict, default: Prior | None) -> Prior:
             f"config [priors.{name}]: bounds [{lo:g}, {hi:g}] leave the physical range "
             f"[{plo:g}, {phi:g}]"
         )
-    if dist == "halfnormal" and name in ("i_T", "k"):
+    if dist == "halfnormal" and name in ("i_T", "k", "i_max"):
         raise UserError(f"config [priors.{name}]: dist 'halfnormal' is not bounded for {name}")
     if lo is not None and default is not None and dist == "lognormal":
         if not lo < args["median"] < hi:
@@ -217,13 +237,18 @@ def _check_prior(name: str, spec: dict, default: Prior | None) -> Prior:
 
 
 def build_priors(overrides: dict | None, sigma_L_center_kPa: float | None = None,
-                 surface: str = "dirichlet", hierarchy: str = "independent") -> dict:
-    """The default table of ``surface`` and ``hierarchy`` with the TOML ``[priors]``
-    overrides applied (checked; a prior of the other surface law's site is an error)."""
+                 surface: str = "dirichlet", hierarchy: str = "independent",
+                 diffusion: str = "constant") -> dict:
+    """The default table of ``surface``, ``hierarchy`` and ``diffusion`` with the TOML
+    ``[priors]`` overrides applied (checked; a prior of the other surface law's site, or of
+    a diffusion law the run does not use, is an error)."""
     from ._model import SURFACE_SITES
 
-    table = default_priors(sigma_L_center_kPa, surface, hierarchy)
+    table = default_priors(sigma_L_center_kPa, surface, hierarchy, diffusion)
     for name, spec in (overrides or {}).items():
+        if name in DIFFUSION_PRIORS and name not in table:
+            raise UserError(f"config [priors.{name}] is for diffusion clogging; this run has "
+                            f"diffusion {diffusion}")
         if name in SURFACE_PRIORS and name != SURFACE_SITES[surface]:
             law = next(k for k, v in SURFACE_SITES.items() if v == name)
             raise UserError(f"config [priors.{name}] is for surface {law}; this run has "

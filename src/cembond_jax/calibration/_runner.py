@@ -22,7 +22,13 @@ from ..strength import STRENGTH_LAWS
 from ._compiled import descender, pick_starts
 from ._hierarchy import BOND_SITES, BONDS, HIERARCHIES, check_hierarchy, latent_names
 from ._likelihood import CLOCK_NODES
-from ._model import DEFAULT_N_NODES, SURFACE_SITES, ModelData, calibration_model
+from ._model import (
+    DEFAULT_N_NODES,
+    DIFFUSION_SITES,
+    SURFACE_SITES,
+    ModelData,
+    calibration_model,
+)
 
 CHAIN_METHODS = ("auto", "parallel", "vectorized", "sequential")
 
@@ -72,6 +78,7 @@ FIELD_CHECKS = {
     "solver": (_OneOf(SOLVERS), _OneOf(SOLVERS)),
     "law": (_OneOf(STRENGTH_LAWS), _OneOf(STRENGTH_LAWS)),
     "surface": (_OneOf(SURFACE_SITES), _OneOf(SURFACE_SITES)),
+    "diffusion": (_OneOf(DIFFUSION_SITES), _OneOf(DIFFUSION_SITES)),
     "rtol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
     "atol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
     "clock_nodes": _int(1, 21),
@@ -109,6 +116,7 @@ class RunConfig:
     solver: str = "exact"
     law: str = "field"  # a name of strength.STRENGTH_LAWS
     surface: str = "dirichlet"  # a key of _model.SURFACE_SITES: "dirichlet" | "flux"
+    diffusion: str = "constant"  # a key of _model.DIFFUSION_SITES: "constant" | "clogging"
     rtol: float = 1e-7
     atol: float = 1e-10
     clock_nodes: int = CLOCK_NODES  # Gauss–Hermite nodes of the sample clocks (1: none)
@@ -133,6 +141,7 @@ class RunConfig:
             if not ok(v):
                 raise UserError(f"{f.name} must be {what}, got {v!r}")
         check_hierarchy(self.hierarchy, self.surface, self.bonds)
+        check_diffusion(self.diffusion, self.solver, self.hierarchy)
         check_limit("chains", self.chains, "chains")
         check_limit("samples", self.warmup + self.draws, "warmup + draws")
         check_limit("n_nodes", self.n_nodes, "n_nodes")
@@ -149,10 +158,26 @@ class RunConfig:
         if self.hierarchy != "independent":
             kw.update(hierarchy=self.hierarchy, d_law=self.d_law,
                       size_exponent=self.size_exponent, bonds=self.bonds)
-        if self.solver == "diffrax":
+        if self.diffusion != "constant":  # eq. M8: gradients by its sensitivities (eq. M9)
+            kw["diffusion"] = self.diffusion
+            kw["solver_opts"] = {"rtol": float(self.rtol), "atol": float(self.atol)}
+        elif self.solver == "diffrax":
             kw["solver_opts"] = {"rtol": float(self.rtol), "atol": float(self.atol),
                                  "adjoint": "forward"}
         return kw
+
+
+def check_diffusion(diffusion: str, solver: str, hierarchy: str = "independent") -> None:
+    """A diffusion law other than constant ``D`` (pore clogging, eq. K11) is solved by
+    diffrax only (eq. M8 is nonlinear) and is not built into the conditions hierarchy."""
+    if diffusion == "constant":
+        return
+    if solver == "exact":
+        raise UserError(f"diffusion {diffusion!r} has no exact solution (its MOL system, eq. "
+                        "M8, is nonlinear): use solver 'diffrax' (the default under it)")
+    if hierarchy != "independent":
+        raise UserError(f"diffusion {diffusion!r} is not built into the {hierarchy} "
+                        "hierarchy yet: calibrate it with independent series")
 
 
 def configure_devices(chains: int, solver: str = "exact") -> int:
@@ -279,6 +304,7 @@ def _latent_sites(data: ModelData, cfg: RunConfig | None = None) -> list[str]:
         names = ["i_T", *latent_names(cfg.size_exponent, cfg.surface), "k"]
     else:
         names = ["i_T", "D_mm2_per_h", SURFACE_SITES[cfg.surface], "k"]
+    names += DIFFUSION_SITES[cfg.diffusion]
     if data.unit == "kPa":
         names.append("sigma_L_kPa")
     if data.infer_sigma_Ic:

@@ -326,6 +326,9 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
     conditions hierarchy (:func:`~cembond_jax.calibration.internal.new_series_posterior`),
     which has no noise of its own (§9.7).
     """
+    from ._posterior import refuse_diffusion_law
+
+    refuse_diffusion_law(post, source)
     if post.settings.surface != "dirichlet":
         raise UserError(f"{source}: the next experiment needs a posterior of the paper's "
                         f"surface law, not {post.settings.surface!r}")

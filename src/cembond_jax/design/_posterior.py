@@ -81,6 +81,16 @@ def _column(x, j: int) -> np.ndarray:
     return x if x.ndim == 1 else x[:, j]
 
 
+def refuse_diffusion_law(post, source: str = "posterior") -> None:
+    """Design's kinetics are the constant-``D`` exact paths (E1, SC3): a posterior
+    calibrated with another diffusion law (pore clogging, eq. K11) is refused."""
+    if post.settings.diffusion != "constant":
+        raise UserError(f"{source}: design cannot use a posterior calibrated with diffusion "
+                        f"{post.settings.diffusion!r}: its kinetics (eq. M8, diffrax) under "
+                        "designed conditions and schedules are not built yet; calibrate with "
+                        "--diffusion constant")
+
+
 def select_draws(
     post: Posterior, *, series: str | None = None, n_draws: int = 64, seed: int = 0,
     source: str = "posterior", condition: dict | None = None,
@@ -98,7 +108,8 @@ def select_draws(
       the between-series spread.
 
     Raises:
-        UserError: a flux-law posterior (design needs the schedule form of the flux law,
+        UserError: a pore-clogging posterior (:func:`refuse_diffusion_law`); a flux-law
+            posterior (design needs the schedule form of the flux law,
             docs/model.md eq. K10's note, which is not built yet); ``condition`` on an
             independent-series posterior, or a hierarchical one without ``series`` or
             ``condition``.
@@ -108,6 +119,7 @@ def select_draws(
                         f"{post.settings.surface!r}: the design's kinetics and schedule form "
                         "of the flux law (h under designed T, RH and flow) are not built "
                         "yet; calibrate with --surface dirichlet")
+    refuse_diffusion_law(post, source)
     hier = post.hierarchy
     if condition is not None and hier is None:
         raise UserError("--condition needs a posterior of the conditions hierarchy "
