@@ -1,10 +1,10 @@
 """Pore clogging (docs/model.md eq. K11) in calibrate, predict, compare and design (issue 10
 item 4): ``--diffusion clogging``, the shared sites ``i_max`` and ``m``.
 
-Default: the model's log density at ``m = 0`` against the constant-D model's (one diffrax
-compile), the error paths and the priors table (no compile). Slow: the one-draw band
-against ``simulate`` and one tiny end-to-end run (calibrate → predict → compare), both on
-diffrax.
+Default: the error paths, the run settings and design's refusal (nothing compiled). Slow
+(each compiles diffrax): the model's log density and its gradient at ``m = 0`` against the
+constant-D model's, the one-draw band against ``simulate``, and one tiny end-to-end run
+(calibrate → predict → compare → design's refusal).
 """
 
 import json
@@ -55,9 +55,13 @@ def _write_inputs(folder, tables, config=TINY):
             "--config", str(cfg)]
 
 
+@pytest.mark.slow  # two forward-mode compiles, one of diffrax with its sensitivities: 204 s
+# on the 2 shared cores (load 6-9); the error paths below stay default
 def test_log_density_at_m0_is_the_constant_model_plus_the_new_priors(tables):
     """At ``m = 0`` eq. K11 is eq. K1: the clogging model's log density (diffrax, eq. M8) is
-    the constant-D model's (exact path, E1) plus the priors of ``i_max`` and ``m``."""
+    the constant-D model's (exact path, E1) plus the priors of ``i_max`` and ``m``, and so
+    is its gradient (forward mode, as NUTS runs it; ``clock_sd`` moves the output times of
+    the solve, eq. L1, so their tangent is checked too)."""
     import jax
     import jax.numpy as jnp
     from numpyro.infer.util import log_density
@@ -70,18 +74,28 @@ def test_log_density_at_m0_is_the_constant_model_plus_the_new_priors(tables):
     assert data.latent_rows.size == 1
     const, clog = build_priors(None, 1.0), build_priors(None, 1.0, diffusion="clogging")
     assert [k for k in clog if k not in const] == ["i_max", "m"]
-    base = dict(clock_nodes=1, outliers=False, n_nodes=N)
+    base = dict(clock_nodes=3, outliers=False, n_nodes=N)
     tight = dict(base, solver="diffrax", diffusion="clogging",
                  solver_opts=dict(rtol=1e-11, atol=1e-14))
     p = {"i_T": TRUTH["i_T"], "D_mm2_per_h": jnp.array([TRUTH["D"]]),
          "t_T_h": jnp.array([TRUTH["t_T"]]), "k": TRUTH["k"],
          "sigma_L_kPa": TRUTH["sigma_L_kPa"], "sigma_Ic": jnp.array([0.01]), "sigma_log": 0.1,
-         "I_c_true": jnp.array([0.9])}
-    a = jax.jit(lambda q: log_density(calibration_model, (data, const), base, q)[0])(p)
-    b = jax.jit(lambda q: log_density(calibration_model, (data, clog), tight, q)[0])(
-        {**p, "i_max": 1.7, "m": 0.0})
+         "clock_sd": 0.1, "I_c_true": jnp.array([0.9])}
+    p = {k: jnp.asarray(v, dtype=float) for k, v in p.items()}
+
+    def value_and_jacfwd(priors, kw):
+        f = lambda q: log_density(calibration_model, (data, priors), kw, q)[0]  # noqa: E731
+        return jax.jit(lambda q: (f(q), jax.jacfwd(f)(q)))
+
+    a, ga = value_and_jacfwd(const, base)(p)
+    b, gb = value_and_jacfwd(clog, tight)({**p, "i_max": jnp.asarray(1.7), "m": jnp.asarray(0.0)})
     extra = numpyro_dist(clog["i_max"]).log_prob(1.7) + numpyro_dist(clog["m"]).log_prob(0.0)
     assert np.isfinite(float(a)) and abs(float(b) - float(a) - float(extra)) <= 1e-8
+    for k in p:
+        np.testing.assert_allclose(gb[k], ga[k], rtol=1e-6, atol=1e-6, err_msg=k)
+    assert abs(float(ga["clock_sd"])) > 1.0  # the times' tangent is not vacuous
+    assert np.isfinite(float(gb["m"])) and float(gb["i_max"]) == pytest.approx(
+        float(jax.grad(numpyro_dist(clog["i_max"]).log_prob)(1.7)), abs=1e-6)  # m = 0: none
 
 
 @pytest.mark.parametrize("extra, config, match", [

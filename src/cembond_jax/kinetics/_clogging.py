@@ -283,8 +283,9 @@ def _integrate(model, t, op, sensitivities, cfg):
 
     Returns the nodal field (T, N + 1), the onset ``(t_T, I_T)`` (2,) of a closure with an
     ``onset_level`` (else (0,)), and, with ``sensitivities``, their Jacobians (T, N + 1, p)
-    and (2 or 0, p) w.r.t. the leaves of ``model`` raveled by ``ravel_pytree`` (else
-    ``None``).
+    and (2 or 0, p) w.r.t. the leaves of ``model`` raveled by ``ravel_pytree`` and the
+    field's rate ``du/dt`` at the output times (T, N + 1), its derivative w.r.t. those times
+    (else ``None``, ``None``, ``None``).
     """
     grid = _Grid.of(op)
     theta, unravel = jax.flatten_util.ravel_pytree(model)
@@ -343,8 +344,16 @@ def _integrate(model, t, op, sensitivities, cfg):
 
         onset, J_onset = _onset(state, lambda t_: nodal(t_, sol.evaluate(t_)), level, t1, op,
                                 cfg.onset_iters, theta, unravel, sensitivities)
+    rate = None
+    if sensitivities:  # d u(t_k)/d t_k: the nodes' time derivative along eq. M8
+        def node_rate(t_, Y):
+            y = Y[:, 0]
+            return jax.jvp(lambda tt, yy: closure.nodes(tt, yy), (t_, y),
+                           (jnp.ones_like(t_), _rhs(t_, y, model, grid)))[1]
+
+        rate = jax.vmap(node_rate)(t, sol.ys)
     nan = lambda x: None if x is None else jnp.where(ok, x, jnp.nan)  # noqa: E731
-    return nan(u), nan(onset), nan(J), nan(J_onset)
+    return nan(u), nan(onset), nan(J), nan(J_onset), nan(rate)
 
 
 def _onset(state, nodal, level, t1, op, iters, theta, unravel, sensitivities):
@@ -440,17 +449,21 @@ def mol_clogging(
 
     if gradient == "sensitivity":
 
+        # the output times are an input too (the calibration's clock nodes move them, eq.
+        # L1): their tangent is the field's rate there; the onset's is left at zero (it
+        # moves with the last output time only when the surface has not reached i_T)
         @jax.custom_jvp
-        def solve(model):
+        def solve(model, t):
             return _integrate(model, t, op, False, cfg)[:2]
 
         @solve.defjvp
         def _solve_jvp(primals, tangents):
-            field, onset, J, J_onset = _integrate(primals[0], t, op, True, cfg)
+            field, onset, J, J_onset, rate = _integrate(*primals, op, True, cfg)
             d_theta = jax.flatten_util.ravel_pytree(tangents[0])[0]
-            return (field, onset), (J @ d_theta, J_onset @ d_theta)
+            return (field, onset), (J @ d_theta + rate * tangents[1][:, None],
+                                    J_onset @ d_theta)
 
-        field, onset = solve(model)
+        field, onset = solve(model, t)
     else:
         field, onset = _integrate(model, t, op, False, cfg)[:2]
     ok = jnp.all(jnp.isfinite(field))
