@@ -56,29 +56,33 @@ def _write_inputs(folder, tables, config=TINY):
 
 
 @pytest.mark.slow  # two forward-mode compiles, one of diffrax with its sensitivities: 204 s
-# on the 2 shared cores (load 6-9); the error paths below stay default
-def test_log_density_at_m0_is_the_constant_model_plus_the_new_priors(tables):
+# (dirichlet) on the 2 shared cores (load 6-9); the error paths below stay default
+@pytest.mark.parametrize("surface", ["dirichlet", "flux"])
+def test_log_density_at_m0_is_the_constant_model_plus_the_new_priors(tables, surface):
     """At ``m = 0`` eq. K11 is eq. K1: the clogging model's log density (diffrax, eq. M8) is
     the constant-D model's (exact path, E1) plus the priors of ``i_max`` and ``m``, and so
     is its gradient (forward mode, as NUTS runs it; ``clock_sd`` moves the output times of
-    the solve, eq. L1, so their tangent is checked too)."""
+    the solve, eq. L1, so their tangent is checked too); under either surface law (the flux
+    law: ``RobinClosure`` against the exact Robin propagator, E3–E4)."""
     import jax
     import jax.numpy as jnp
     from numpyro.infer.util import log_density
 
     from cembond_jax.calibration import build_priors
-    from cembond_jax.calibration._model import calibration_model, prepare_data
+    from cembond_jax.calibration._model import SURFACE_SITES, calibration_model, prepare_data
     from cembond_jax.calibration._priors import numpyro_dist
 
     data = prepare_data(*tables, sample_ic="all")
     assert data.latent_rows.size == 1
-    const, clog = build_priors(None, 1.0), build_priors(None, 1.0, diffusion="clogging")
+    const = build_priors(None, 1.0, surface)
+    clog = build_priors(None, 1.0, surface, diffusion="clogging")
     assert [k for k in clog if k not in const] == ["i_max", "m"]
-    base = dict(clock_nodes=3, outliers=False, n_nodes=N)
+    base = dict(clock_nodes=3, outliers=False, n_nodes=N, surface=surface)
     tight = dict(base, solver="diffrax", diffusion="clogging",
                  solver_opts=dict(rtol=1e-11, atol=1e-14))
     p = {"i_T": TRUTH["i_T"], "D_mm2_per_h": jnp.array([TRUTH["D"]]),
-         "t_T_h": jnp.array([TRUTH["t_T"]]), "k": TRUTH["k"],
+         SURFACE_SITES[surface]: jnp.array([TRUTH["t_T"] if surface == "dirichlet" else 2.0]),
+         "k": TRUTH["k"],
          "sigma_L_kPa": TRUTH["sigma_L_kPa"], "sigma_Ic": jnp.array([0.01]), "sigma_log": 0.1,
          "clock_sd": 0.1, "I_c_true": jnp.array([0.9])}
     p = {k: jnp.asarray(v, dtype=float) for k, v in p.items()}
@@ -90,9 +94,13 @@ def test_log_density_at_m0_is_the_constant_model_plus_the_new_priors(tables):
     a, ga = value_and_jacfwd(const, base)(p)
     b, gb = value_and_jacfwd(clog, tight)({**p, "i_max": jnp.asarray(1.7), "m": jnp.asarray(0.0)})
     extra = numpyro_dist(clog["i_max"]).log_prob(1.7) + numpyro_dist(clog["m"]).log_prob(0.0)
-    assert np.isfinite(float(a)) and abs(float(b) - float(a) - float(extra)) <= 1e-8
+    # the flux law's onset index (K10) comes from diffrax's dense output: σ/σ_L agrees with
+    # the exact path to ~1e-6 there (test_clogging.py), which the strength records amplify
+    tol = 1e-8 if surface == "dirichlet" else 2e-5
+    assert np.isfinite(float(a)) and abs(float(b) - float(a) - float(extra)) <= tol
     for k in p:
-        np.testing.assert_allclose(gb[k], ga[k], rtol=1e-6, atol=1e-6, err_msg=k)
+        np.testing.assert_allclose(gb[k], ga[k], rtol=1e-6 if surface == "dirichlet" else 1e-4,
+                                   atol=1e-6 if surface == "dirichlet" else 1e-4, err_msg=k)
     assert abs(float(ga["clock_sd"])) > 1.0  # the times' tangent is not vacuous
     assert np.isfinite(float(gb["m"])) and float(gb["i_max"]) == pytest.approx(
         float(jax.grad(numpyro_dist(clog["i_max"]).log_prob)(1.7)), abs=1e-6)  # m = 0: none
