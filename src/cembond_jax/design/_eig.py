@@ -408,6 +408,9 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
     """
     from ..calibration._likelihood import clock_nodes
     from ..calibration._posterior import decode_attr
+    from ._posterior import refuse_diffusion_law
+
+    refuse_diffusion_law(post, source)
 
     j = post.series_index(series, source)
     p, st = post.params, post.settings

@@ -89,6 +89,16 @@ def _column(x, j: int) -> np.ndarray:
     return x if x.ndim == 1 else x[:, j]
 
 
+def refuse_diffusion_law(post, source: str = "posterior") -> None:
+    """Design's kinetics are the constant-``D`` exact paths (E1, SC3): a posterior
+    calibrated with another diffusion law (pore clogging, eq. K11) is refused."""
+    if post.settings.diffusion != "constant":
+        raise UserError(f"{source}: design cannot use a posterior calibrated with diffusion "
+                        f"{post.settings.diffusion!r}: its kinetics (eq. M8, diffrax) under "
+                        "designed conditions and schedules are not built yet; calibrate with "
+                        "--diffusion constant")
+
+
 def select_draws(
     post: Posterior, *, series: str | None = None, n_draws: int = 64, seed: int = 0,
     source: str = "posterior", condition: dict | None = None,
@@ -109,9 +119,11 @@ def select_draws(
     (their reference value; eq. D9 maps it, eq. H6 under the hierarchy).
 
     Raises:
-        UserError: ``condition`` on an independent-series posterior, or a hierarchical one
-            without ``series`` or ``condition``.
+        UserError: a pore-clogging posterior (:func:`refuse_diffusion_law`); ``condition``
+            on an independent-series posterior, or a hierarchical one without ``series``
+            or ``condition``.
     """
+    refuse_diffusion_law(post, source)
     hier = post.hierarchy
     if condition is not None and hier is None:
         raise UserError("--condition needs a posterior of the conditions hierarchy "
