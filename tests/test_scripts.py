@@ -25,6 +25,9 @@ CHEAP = [
     ("inference/leave_one_series_out.py", ["--campaigns", "{out}/loso", "--series",
                                            "glass-T20-RH30-w3"],
      "loso/glass-T20-RH30-w3/heldout.json"),
+    ("inference/model_choice.py", ["--dry-run", "--n", "1", "--laws", "dirichlet", "--out",
+                                   "{out}/mc"],
+     "mc/campaigns.json"),
 ]
 SLOW = [
     ("inference/identifiability.py", NUTS_TINY + ["--out", "{out}/ident"], "ident"),
@@ -59,6 +62,8 @@ SLOW = [
                                            "--init-candidates", "4", "--init-steps", "5",
                                            "--work", "{out}/lw", "--out", "{out}/loso"],
      "loso/leave_one_series_out.json"),
+    ("inference/model_choice.py", ["--smoke", "--out", "{out}/mc"],
+     "mc/model_choice.json"),
 ]
 
 
