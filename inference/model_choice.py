@@ -353,12 +353,14 @@ def main() -> None:
 
     import jax
 
+    from cembond_jax.calibration import RunConfig
+
     cfg_kw = dict(chains=args.chains, warmup=args.warmup, draws=args.draws,
                   clock_nodes=1, outliers=False, init_candidates=args.init_candidates,
                   init_steps=args.init_steps, seed=args.seed, progress_bar=False)
     settings = {"n": args.n, "seed": args.seed, **{k: v for k, v in cfg_kw.items()
                                                     if k != "progress_bar"},
-                "n_nodes": None, "solver": "exact", "law": "field",
+                "n_nodes": RunConfig(**cfg_kw).n_nodes, "solver": "exact", "law": "field",
                 "series": list(SERIES), "ic_times": list(IC_TIMES),
                 "ic_replicates": 3, "ic_sd": IC_SD, "strength_times": list(STRENGTH_TIMES),
                 "strength_reps": REPS, "sigma_log": SIGMA_LOG, "sigma_L_kPa": SIGMA_L_KPA,
@@ -385,7 +387,6 @@ def main() -> None:
     template = model_data(*campaign_tables("flux", draw_truth("flux", 0, args.seed)))
     t0 = time.perf_counter()
     models = {law: Law(law, template, cfg_kw) for law in LAWS}
-    settings["n_nodes"] = models["flux"].cfg.n_nodes
     t_compile = None
     for law, i in order:
         if (law, i) in done:
