@@ -147,7 +147,12 @@ def test_knn_kl_matches_the_gaussian_closed_form():
     p = rng.multivariate_normal(mu, C2, size=n)
     q = rng.multivariate_normal(np.zeros(d), C1, size=n)
     assert knn_kl(p, q) == pytest.approx(kl, abs=0.4)
-    assert abs(knn_kl(q, q[::-1])) < 0.3  # a distribution against itself
+    q2 = rng.multivariate_normal(np.zeros(d), C1, size=n)  # an independent sample of q's
+    assert abs(knn_kl(q2, q)) < 0.3  # a distribution against itself
+    with pytest.raises(ValueError, match="repeated draws"):
+        knn_kl(q, q, k=1)  # each draw of q is its own nearest neighbour among q's
+    with pytest.raises(ValueError, match="repeated draws"):
+        knn_entropy(np.repeat(q[:50], 6, axis=0))
 
 
 def test_knn_kl_bias_at_the_validations_sizes():
@@ -239,7 +244,9 @@ def post_path(tmp_path_factory):
                                                      "hierarchy"),
         (["--budget", "2", "--condition", "T_C=30", "--oven-runs", "2"],
          "more than the 1 candidate"),
-        (["--budget", "2", "--oven-runs", "0"], "--oven-runs must be >= 1"),
+        (["--budget", "2", "--condition", "T_C=30", "--oven-runs", "0"],
+         "--oven-runs must be >= 1"),
+        (["--budget", "2", "--oven-runs", "2"], "--oven-runs is for candidate conditions"),
         (["--budget", "2", "--oven-days", "0"], "--oven-days must be >= 1"),
         (["--budget", "2", "--oven-days", "1", "--bounds", "time=30:60"],
          "start at 30 h, after the 24 h"),
@@ -372,3 +379,15 @@ def test_plan_is_the_best_within_the_oven_budget():
     (top,) = choose_plan(cands, max_runs=1, max_days=None)
     assert top["gain"] == max(x["gain"] for c in cands.values() for x in c)
     assert choose_plan({"a": [{"gain": 1.0, "days": 3}]}, max_runs=None, max_days=2) == []
+    # a failed (non-finite) estimate is never planned
+    nan = {"a": [{"gain": float("nan"), "days": 1}], "b": [{"gain": 0.5, "days": 1}]}
+    assert [x["gain"] for x in choose_plan(nan, max_runs=None, max_days=None)] == [0.5]
+
+
+def test_each_run_length_gets_its_own_time_bounds():
+    from cembond_jax.design._plan import day_bounds
+
+    assert day_bounds((0.25, 24.0), None) == [(0.25, 24.0)]
+    assert day_bounds((0.25, 24.0), 3) == [(0.25, 24.0)]  # every length: the same bounds
+    assert day_bounds((0.25, 60.0), 3) == [(0.25, 24.0), (0.25, 48.0), (0.25, 60.0)]
+    assert day_bounds((30.0, 60.0), 3) == [(30.0, 48.0), (30.0, 60.0)]  # a day is too short

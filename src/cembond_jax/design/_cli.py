@@ -338,13 +338,15 @@ def _outside_water(post, new) -> list[dict]:
 
 def _outside_lines(res, *, calibrated: bool, surface: str = "dirichlet") -> list[str]:
     """The terminal's warning per design variable outside the calibrated conditions."""
+    from ..report import map_equations
+
     out = []
     for o in res.outside_calibrated:
         lo, hi = o["calibrated"]
         unit = "" if o["unit"] == "-" else f" {o['unit']}"
         rng = f"{lo:g}{unit}" if lo == hi else f"{lo:g}-{hi:g}{unit}"
         where = ("the calibrated range " if lo != hi else "the calibrated condition ") + rng
-        eqs = "D7, D9" if surface == "flux" else "D6-D7"
+        eqs = map_equations(surface)
         why = ("the design extrapolates the calibrated drying map" if calibrated else
                f"the drying map (eqs. {eqs}) is assumed there, not calibrated")
         out.append(f"{o['variable']} = {o['value']:.4g}{unit} lies outside {where}: {why} "

@@ -39,7 +39,7 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
     from .._outputs import OutputPlan
     from ._conditions import parse_assignments
     from ._eig import DEFAULT_TIMES, TIME_RANGE, check_times
-    from ._plan import HOURS_PER_DAY, choose_plan, run_days
+    from ._plan import HOURS_PER_DAY, choose_plan, day_bounds, run_days
 
     if budget is None:
         raise UserError("next-experiment needs --budget N (strength samples of the next "
@@ -77,6 +77,9 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
         if conditions and oven_runs is not None and oven_days < oven_runs:
             raise UserError(f"--oven-days {oven_days} is fewer than --oven-runs {oven_runs} "
                             "(each run takes at least a day)")
+    if oven_runs is not None and not conditions:
+        raise UserError("--oven-runs is for candidate conditions (--condition): an experiment "
+                        "in a calibrated series is one oven run")
     if oven_runs is None:
         oven_runs = 1 if oven_days is None or not conditions else None
     check_times(own, tb, "--times")
@@ -121,7 +124,18 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
         for label, post_c, nearest, outside in _new_conditions(post, conditions):
             model = E.eig_model(post_c, series=label, n_draws=mc_draws, seed=seed,
                                 n_nodes=n_nodes, source=posterior, noise_from=(post, nearest))
-            ranked, phi, curve = _rank_one(model, post_c, **{**opts, "fx": {}})
+            caps = day_bounds(tb, oven_days)  # one set of candidates per run length
+            ranked = []
+            for cap in caps:
+                last = cap == caps[-1]
+                r_c, phi, curve = _rank_one(model, post_c, **{**opts, "fx": {}, "tb": cap,
+                                                              "own": own if last else ()})
+                for r in r_c:
+                    if not last:
+                        r["label"] += f" (runs <= {run_days([cap[1]])} d)"
+                    if not any(r["t_strength_h"] == x["t_strength_h"]
+                               and r["t_ic_h"] == x["t_ic_h"] for x in ranked):
+                        ranked.append(r)
             for r in ranked:
                 r["oven_days"] = run_days(r["t_strength_h"] + r["t_ic_h"])
                 r["condition"] = label
@@ -137,9 +151,8 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
             {run[0]: [{**r, "gain": r["mc_gain"], "days": r["oven_days"]} for r in run[1]]
              for run in runs}, max_runs=oven_runs, max_days=oven_days)
         if not plan_rows:
-            raise UserError(f"--oven-days {oven_days}: no candidate experiment fits (each "
-                            "needs the days of its latest sample, eq. X12); give more days "
-                            "or lower --bounds time")
+            raise UserError("no candidate experiment has a finite expected gain within the "
+                            "oven budget (eq. X12): check the posterior's draws and --mc-draws")
     else:
         model = E.eig_model(post, series=series, n_draws=mc_draws, seed=seed, n_nodes=n_nodes,
                             source=posterior)

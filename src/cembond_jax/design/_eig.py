@@ -162,10 +162,24 @@ def _knn_self(z, k, window=0):
     from scipy.spatial import cKDTree
 
     w = max(int(window), 0)
+    if k + 2 * w + 1 > z.shape[0]:
+        raise ValueError(f"{z.shape[0]} draws are too few for k = {k} with a chain window "
+                         f"of {w}")
     dist, idx = cKDTree(z).query(z, k + 2 * w + 1)
     far = np.abs(idx - np.arange(z.shape[0])[:, None]) > w  # the draw itself is never far
     kth = np.argmax(np.cumsum(far, axis=1) == k, axis=1)
-    return np.take_along_axis(dist, kth[:, None], axis=1)[:, 0]
+    eps = np.take_along_axis(dist, kth[:, None], axis=1)[:, 0]
+    _check_distinct(eps, "draws")
+    return eps
+
+
+def _check_distinct(eps, what: str) -> None:
+    """A k-th neighbour at distance 0 (k + 1 equal draws: a stuck chain, repeated draws)
+    makes the kNN estimates infinite: refuse it."""
+    if not np.all(eps > 0.0):
+        raise ValueError(f"{int(np.sum(eps <= 0.0))} {what} have their k-th neighbour at "
+                         "distance 0 (repeated draws): the kNN estimate is undefined; thin "
+                         "or deduplicate the draws")
 
 
 def knn_entropy(x, k: int = 5, window: int = 0) -> float:
@@ -179,7 +193,7 @@ def knn_entropy(x, k: int = 5, window: int = 0) -> float:
     (MCMC draws are autocorrelated; neighbours along the chain make ``ε`` too small), and
     ``n`` becomes the ``n − 2·window`` draws a neighbour may be. Unlike
     the Gaussian ``½ ln det(2πe Cov)``, an upper bound, it sees skew and curvature; on
-    Gaussian draws (d = 5, n = 200) it is within ≈ 0.1 nats (tests/test_eig.py).
+    Gaussian draws (d = 5, n = 400) it is within 0.1–0.2 nats (tests/test_eig.py).
     """
     from scipy.special import digamma, gammaln
 
@@ -214,6 +228,7 @@ def knn_kl(p, q, k: int = 5, window: int = 0) -> float:
     zp, zq = white(p), white(q)
     rho = _knn_self(zp, k, window)
     nu = cKDTree(zq).query(zp, k)[0].reshape(n, -1)[:, k - 1]
+    _check_distinct(nu, "draws of p (among those of q)")
     n_pool = n - 1 - 2 * max(int(window), 0)
     return float(d * np.mean(np.log(nu / rho)) + math.log(m / n_pool))
 

@@ -8,8 +8,10 @@ is taken, so a candidate experiment ξ occupies the oven for
 (``t_j`` over its strength and its weighed-only samples). A plan takes at most one
 experiment per condition; within ``max_runs`` conditions and ``max_days`` oven-days in all it
 maximises the sum of the experiments' expected gains (the conditions are scored
-independently, §9.7). The candidates per condition are few, so the plan is found by exact
-enumeration (a multiple-choice knapsack), not a heuristic.
+independently, §9.7). The plan is exact over the candidates it is given (a multiple-choice
+knapsack, by enumeration after keeping each condition's best candidate per length); the
+candidates of a condition are optimised once per length of run the budget allows
+(``day_bounds``), so a shorter run competes with its own optimum.
 """
 
 from __future__ import annotations
@@ -28,6 +30,21 @@ def run_days(times_h) -> int:
     return max(1, math.ceil(t / HOURS_PER_DAY - 1e-9))
 
 
+def day_bounds(bounds: tuple[float, float], max_days: int | None) -> list[tuple]:
+    """The time bounds of the candidates of one condition: ``bounds`` capped at 24·d h for
+    each run length d = 1 … ``max_days`` that leaves an interval (distinct ones only,
+    shortest first); ``[bounds]`` without a day budget."""
+    if max_days is None:
+        return [tuple(bounds)]
+    lo, hi = bounds
+    out = []
+    for d in range(1, int(max_days) + 1):
+        cap = min(hi, HOURS_PER_DAY * d)
+        if cap > lo and (lo, cap) not in out:
+            out.append((lo, cap))
+    return out
+
+
 def choose_plan(candidates: dict[str, list[dict]], *, max_runs: int | None,
                 max_days: int | None) -> list[dict]:
     """The plan of greatest total ``gain`` within the budget.
@@ -44,6 +61,17 @@ def choose_plan(candidates: dict[str, list[dict]], *, max_runs: int | None,
     """
     from .._errors import UserError
 
+    # per condition only the best candidate of each length counts (exact for the sum);
+    # a candidate whose gain is not finite (a failed estimate) is never planned
+    best_of = {}
+    for c, xs in candidates.items():
+        keep = {}
+        for x in xs:
+            if math.isfinite(x["gain"]) and (x["days"] not in keep
+                                             or x["gain"] > keep[x["days"]]["gain"]):
+                keep[x["days"]] = x
+        best_of[c] = list(keep.values())
+    candidates = best_of
     conds = [c for c in candidates if candidates[c]]
     n = math.prod(len(candidates[c]) + 1 for c in conds)
     if n > MAX_PLANS:

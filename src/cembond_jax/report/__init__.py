@@ -20,6 +20,7 @@ _API = {
     "provenance": "._render",
     "write_report_or_warn": "._render",
     "render_design": "._design",
+    "map_equations": "._design",
     "read_design": "._design",
     "read_run": "._run",
     "RunFolder": "._run",

@@ -64,6 +64,7 @@ def design_context(d: dict, *, json_name: str, figure: str | None) -> dict:
                      "range": f"{o['calibrated'][0]:g}-{o['calibrated'][1]:g}",
                      "unit": o.get("unit", "")} for o in d.get("outside_calibrated", [])],
         "calibrated_map": bool(s.get("mapping", {}).get("calibrated")),
+        "map_equations": map_equations(s.get("surface", "dirichlet")),
         "figure": figure,
         "not_recorded": NOT_RECORDED,
         "iterations": d.get("iterations", NOT_RECORDED),
@@ -72,6 +73,12 @@ def design_context(d: dict, *, json_name: str, figure: str | None) -> dict:
         "settings": [(k, _fmt(v) if not isinstance(v, dict) else json.dumps(v))
                      for k, v in s.items()],
     }
+
+
+def map_equations(surface: str) -> str:
+    """The equations of the assumed drying map of a surface law (docs/design.md): β by
+    D6 and D by D7 for the paper's law; h by D9 and D by D7 for the flux law."""
+    return "D7, D9" if surface == "flux" else "D6-D7"
 
 
 def render_design(d: dict, *, json_name: str, figure_png: bytes | Path | None) -> str:
