@@ -170,12 +170,10 @@ class RunConfig:
 def check_diffusion(diffusion: str, solver: str, hierarchy: str = "independent") -> None:
     """A diffusion law other than constant ``D`` (pore clogging, eq. K11) is solved by
     diffrax only (eq. M8 is nonlinear) and is not built into the conditions hierarchy."""
-    if diffusion == "constant":
-        return
-    if solver == "exact":
-        raise UserError(f"diffusion {diffusion!r} has no exact solution (its MOL system, eq. "
-                        "M8, is nonlinear): use solver 'diffrax' (the default under it)")
-    if hierarchy != "independent":
+    from .._cli_simulate import check_diffusion as solver_of
+
+    solver_of(diffusion, solver, "diffusion")  # the one check of a law's solver
+    if diffusion != "constant" and hierarchy != "independent":
         raise UserError(f"diffusion {diffusion!r} is not built into the {hierarchy} "
                         "hierarchy yet: calibrate it with independent series")
 
