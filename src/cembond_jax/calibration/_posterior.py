@@ -23,7 +23,7 @@ import numpy as np
 from .._errors import UserError
 from .._params import Params
 from ._hierarchy import BOND_SITES
-from ._model import DEFAULT_N_NODES, DIFFUSION_SITES, SURFACE_SITES, diffusion_of
+from ._model import DEFAULT_N_NODES, DIFFUSION_SITES, SURFACE_SITES
 
 REQUIRED = ("i_T", "D_mm2_per_h", "k")  # and the surface site of SURFACE_SITES
 NOISE_SITES = ("sigma_Ic", "sigma_log", "clock_sd", "outlier_frac")
@@ -109,11 +109,6 @@ class Posterior:
         """The diffusion law's draws in the order the law takes them (each (n,)): ``()``
         for constant ``D``, ``(i_max, m)`` under pore clogging (eq. K11)."""
         return tuple(self.diffusion_draws[n] for n in DIFFUSION_SITES[self.diffusion])
-
-    def diffusion_law(self, i: int):
-        """Draw ``i``'s :class:`~cembond_jax.kinetics.DiffusionLaw` (``None``: constant
-        ``D``)."""
-        return diffusion_of(self.diffusion, [float(v[i]) for v in self.diffusion_values])
 
     @property
     def surface_values(self) -> np.ndarray:
