@@ -223,3 +223,18 @@ def test_campaign_with_tables_only(tmp_path, no_warnings):
     (d / "s.csv").write_text("I_c,sigma_ratio\n0.2,1\n0.6,1\n0.9,3\n0.99,30\n")
     c = read_campaign(d)
     assert c.samples is None and c.strength.unit == "ratio" and c.metadata["notes"] == []
+
+
+def test_reference_on_a_finer_balance_keeps_the_draws():
+    """The variant of inference/reference_recovery.py: the same samples, masses recorded on a
+    0.0001 g balance; the coarse records are the fine ones rounded again."""
+    coarse, truth_c = gen.draw_samples()
+    fine, truth_f = gen.draw_samples(mass_resolution_g=1e-4)
+    np.testing.assert_array_equal(truth_c["clock"], truth_f["clock"])
+    for col in ("m_grains_g", "m_initial_g", "m_final_g"):
+        f, c = getattr(fine, col), getattr(coarse, col)
+        assert np.abs(f - c).max() <= 0.005 + 1e-9, col
+        assert np.abs(f - np.round(f, 4)).max() < 1e-9 and np.abs(f - np.round(f, 2)).max() > 1e-3
+    texts = gen.render(mass_resolution_g=1e-4)
+    assert "mass_resolution_g = 0.0001" in texts["campaign.toml"]
+    assert "0.0001 g balance" in texts["samples.csv"].splitlines()[1]

@@ -113,8 +113,19 @@ def _nominal_clock(rho: float, w_L: float) -> float:
     return float(_water_g(PHI * _sample_volume_cm3() * rho, w_L)) / WATER_REF_G
 
 
-def draw_samples(seed: int = SEED) -> tuple[SampleTable, dict]:
-    """Draw the raw records (rounded as the lab would record them) and the truth behind them."""
+def _decimals(resolution: float) -> int:
+    """Decimals that show a resolution of ``10^-d`` exactly (0.01 → 2)."""
+    return max(0, round(-math.log10(resolution)))
+
+
+def draw_samples(seed: int = SEED, mass_resolution_g: float = MASS_RES_G
+                 ) -> tuple[SampleTable, dict]:
+    """Draw the raw records (rounded as the lab would record them) and the truth behind them.
+
+    ``mass_resolution_g`` (a power of ten) is the balance's: the bundled campaign has 0.01 g;
+    a finer one makes a variant for studies of the rounding (`inference/reference_recovery.py`).
+    """
+    mdec = _decimals(mass_resolution_g)
     rows = [(s, t, r) for s in _series() for t in range(len(TIMES_H)) for r in range(REPLICATES)]
     n = len(rows)
     rng = np.random.default_rng(seed)
@@ -143,10 +154,10 @@ def draw_samples(seed: int = SEED) -> tuple[SampleTable, dict]:
         sample_id=np.array([f"{s[4]}{round(s[5] * 100)}-{i + 1:02d}-{r + 1}" for s, i, r in rows]),
         series=np.array([s[0] for s, _, _ in rows]),
         t_h=t,
-        m_grains_g=rec(m_grains, 2),
+        m_grains_g=rec(m_grains, mdec),
         w_L=rec(w_true, 5),
-        m_initial_g=rec(m_grains + liquid, 2),
-        m_final_g=rec(m_grains + liquid - I_c * water, 2),
+        m_initial_g=rec(m_grains + liquid, mdec),
+        m_final_g=rec(m_grains + liquid - I_c * water, mdec),
         F_N=rec(F, 2),
         diameter_mm=np.full(n, DIAMETER_MM),
         T_C=np.full(n, T_C),
@@ -184,14 +195,16 @@ def _toml(tables: list[tuple[str | None, dict]], first_line: str) -> str:
     return "\n".join(out) + "\n"
 
 
-def render(seed: int = SEED) -> dict[str, str]:
-    """The texts of the reference files, by file name."""
-    table, truth = draw_samples(seed)
+def render(seed: int = SEED, mass_resolution_g: float = MASS_RES_G) -> dict[str, str]:
+    """The texts of the reference files, by file name (``mass_resolution_g``: see
+    :func:`draw_samples`)."""
+    res, mdec = mass_resolution_g, _decimals(mass_resolution_g)
+    table, truth = draw_samples(seed, res)
     why = _why(seed)
     samples_header = [
         why,
-        "Raw records, one row per sample: masses from a 0.01 g balance, failure loads from a "
-        "0.01 N press.",
+        f"Raw records, one row per sample: masses from a {res:g} g balance, failure loads from a "
+        f"{LOAD_RES_N:g} N press.",
         "Noise model and parameters: README.md beside this file.",
     ]
     import tempfile
@@ -203,9 +216,9 @@ def render(seed: int = SEED) -> dict[str, str]:
             path,
             header=samples_header,
             decimals={
-                "m_grains_g": 2,
-                "m_initial_g": 2,
-                "m_final_g": 2,
+                "m_grains_g": mdec,
+                "m_initial_g": mdec,
+                "m_final_g": mdec,
                 "F_N": 2,
                 "w_L": 5,
                 "diameter_mm": 2,
@@ -215,7 +228,7 @@ def render(seed: int = SEED) -> dict[str, str]:
         samples_text = path.read_text(encoding="utf-8")
         # The pipeline as a user runs it: read the written file back, then convert it.
         records = dataclasses.replace(read_samples(path), source="samples.csv")
-        conv = convert_samples(records, mass_resolution_g=MASS_RES_G)
+        conv = convert_samples(records, mass_resolution_g=res)
     ic_text, st_text = render_conversion(conv, header=[why])
 
     sigma_L, onset, t_axis = truth["sigma_L_kPa"], truth["I_T"], truth["t_axis_h"]
@@ -224,8 +237,8 @@ def render(seed: int = SEED) -> dict[str, str]:
         c = _nominal_clock(rho, w)
         series_truth[name] = (c, D_REF / c, T_T_REF * c, t_axis * c, *truth["nominal_last"][name])
     stats = _stats(conv, sigma_L)
-    toml = _campaign_toml(seed, why, sigma_L, onset, series_truth)
-    readme = _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv)
+    toml = _campaign_toml(seed, why, sigma_L, onset, series_truth, res)
+    readme = _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res)
     return {
         "README.md": readme,
         "campaign.toml": toml,
@@ -253,7 +266,7 @@ def _stats(conv, sigma_L) -> dict:
     return out
 
 
-def _campaign_toml(seed, why, sigma_L, onset, series_truth) -> str:
+def _campaign_toml(seed, why, sigma_L, onset, series_truth, res=MASS_RES_G) -> str:
     top = {
         "name": "delenne2011-synthetic-reference",
         "synthetic": True,
@@ -270,7 +283,7 @@ def _campaign_toml(seed, why, sigma_L, onset, series_truth) -> str:
         "T_C": T_C,
         "RH": RH,
         "w_L": list(W_L),
-        "mass_resolution_g": MASS_RES_G,
+        "mass_resolution_g": res,
         "load_resolution_N": LOAD_RES_N,
     }
     tables: list[tuple[str | None, dict]] = [
@@ -322,7 +335,7 @@ def _campaign_toml(seed, why, sigma_L, onset, series_truth) -> str:
     return _toml(tables, why)
 
 
-def _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv) -> str:
+def _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res=MASS_RES_G) -> str:
     rows = []
     for name, (c, D, tT, tax, I_last, r_last) in series_truth.items():
         st = stats[name]
@@ -357,6 +370,10 @@ def _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv) -> str:
         "model σ/σ_L, 18 h | data: mean I_c, 18 h | data: σ/σ_L at 18 h, mean (min–max) |"
     )
     times = ", ".join(f"{t:g}" for t in TIMES_H)
+    scatter = ("The rounding of the masses alone gives an I_c scatter of ≈ "
+               f"{res / math.sqrt(6):.1g} g / m_water,0")
+    if res == MASS_RES_G:  # the bundled README's words
+        scatter += " (0.015 at\n3 %, 0.006 at 7 %)"
     return f"""\
 # Reference campaign — {_why(seed)}
 
@@ -426,11 +443,10 @@ Independent per sample, drawn with `numpy.random.default_rng({seed})` (PCG64):
 - drying clock: lognormal, log-sd {RATE_LOG_SD} (position in the oven, packing);
 - failure load: lognormal around the model, log-sd {LOAD_LOG_SD} (median = model), i.e. ≈ 15 %
   strength scatter;
-- every mass rounded to {MASS_RES_G} g (balance resolution), loads to {LOAD_RES_N} N (press
+- every mass rounded to {res:g} g (balance resolution), loads to {LOAD_RES_N} N (press
   resolution), diameter {DIAMETER_MM:.2f} mm, T_C {T_C:g} °C.
 
-The rounding of the masses alone gives an I_c scatter of ≈ 0.004 g / m_water,0 (0.015 at
-3 %, 0.006 at 7 %); the largest replicate sd of I_c is {sd_max:.3f}.
+{scatter}; the largest replicate sd of I_c is {sd_max:.3f}.
 
 Conversion notes:{notes}
 
