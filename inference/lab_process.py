@@ -62,8 +62,10 @@ def draw_truth(rng) -> dict:
             "t_T_ref": float(rng.uniform(5.0, 12.0))}
 
 
-def lab_campaign(seed: int, *, clock_sd: float = 0.05, broken: float = 0.025):
-    """Raw records of one synthetic campaign and the truth per series."""
+def lab_campaign(seed: int, *, clock_sd: float = 0.05, broken: float = 0.025,
+                 mass_res: float = MASS_RES_G):
+    """Raw records of one synthetic campaign and the truth per series (``mass_res``: the
+    balance's resolution in g; the random draws do not depend on it)."""
     from cembond_jax import Grains, Packing, Params, sigma_L_kPa, simulate
     from cembond_jax.data import SampleTable, nacl_solubility
 
@@ -99,9 +101,9 @@ def lab_campaign(seed: int, *, clock_sd: float = 0.05, broken: float = 0.025):
     series = np.array([f"w{round(w * 100)}" for w in w_nom])
     table = SampleTable(
         sample_id=np.array([f"S{j + 1:04d}" for j in range(n)]), series=series, t_h=t,
-        m_grains_g=rec(m_grains, MASS_RES_G), w_L=np.round(w_true, 5),
-        m_initial_g=rec(m_grains + w_true * m_grains, MASS_RES_G),
-        m_final_g=rec(m_grains + w_true * m_grains - I_c * wat, MASS_RES_G),
+        m_grains_g=rec(m_grains, mass_res), w_L=np.round(w_true, 5),
+        m_initial_g=rec(m_grains + w_true * m_grains, mass_res),
+        m_final_g=rec(m_grains + w_true * m_grains - I_c * wat, mass_res),
         F_N=rec(F, LOAD_RES_N), diameter_mm=np.full(n, 2 * R_MM), T_C=np.full(n, 20.0),
         line=np.arange(n) + 2, source=f"lab-process seed {seed} (SYNTHETIC)")
     per_series = {}
@@ -109,7 +111,8 @@ def lab_campaign(seed: int, *, clock_sd: float = 0.05, broken: float = 0.025):
         c = water(PHI * vol * RHO, w) / water_ref
         per_series[f"w{round(w * 100)}"] = {"D": truth["D_ref"] / c,
                                            "t_T": truth["t_T_ref"] * c}
-    return table, {**truth, "series": per_series, "n_samples": n, "n_broken": int(bad.sum())}
+    return table, {**truth, "series": per_series, "n_samples": n, "n_broken": int(bad.sum()),
+                   "mass_resolution_g": mass_res}
 
 
 def covers(summary, truth) -> dict:
@@ -181,16 +184,18 @@ def write_campaign(folder: Path, seed: int, table, truth: dict) -> None:
     reads the way :func:`main` calibrates it in-process (raw records, the same metadata)."""
     from cembond_jax.data import write_samples
 
+    res = truth.get("mass_resolution_g", MASS_RES_G)
+    dec = max(0, round(-math.log10(res)))
     folder.mkdir(parents=True)
     line = SYNTHETIC_LINE.format(seed=seed)
     toml = [f"# {line}", f'name = "lab-process-{seed}"', "synthetic = true",
             f'description = "{line}"', "d_min_mm = 0.4", "d_max_mm = 0.8",
             f"R_mm = {R_MM}", f"height_mm = {HEIGHT_MM}", "T_C = 20.0",
-            f"mass_resolution_g = {MASS_RES_G}", f"load_resolution_N = {LOAD_RES_N}", "",
+            f"mass_resolution_g = {res}", f"load_resolution_N = {LOAD_RES_N}", "",
             "[files]", 'samples = "samples.csv"']
     (folder / "campaign.toml").write_text("\n".join(toml) + "\n")
     write_samples(table, folder / "samples.csv", header=[line],
-                  decimals={"m_grains_g": 2, "m_initial_g": 2, "m_final_g": 2, "F_N": 2,
+                  decimals={"m_grains_g": dec, "m_initial_g": dec, "m_final_g": dec, "F_N": 2,
                             "w_L": 5, "diameter_mm": 2, "T_C": 1})
     (folder / "truth.json").write_text(json.dumps(
         {"synthetic": True, "note": line, "seed": seed, **truth}, indent=1, default=float) + "\n")
@@ -203,7 +208,8 @@ def write_campaigns(args, model: dict) -> None:
         raise SystemExit(f"error: {root}: exists and is not empty (nothing written)")
     for i in range(args.n):
         seed = args.seed * 100_000 + i
-        table, truth = lab_campaign(seed, clock_sd=args.clock_sd, broken=args.broken)
+        table, truth = lab_campaign(seed, clock_sd=args.clock_sd, broken=args.broken,
+                                    mass_res=args.mass_resolution)
         write_campaign(root / f"c{seed}", seed, table, truth)
     opts = ""
     if model:
@@ -257,6 +263,8 @@ def main(argv=None) -> None:
     ap.add_argument("--draws", type=int, default=1000)
     ap.add_argument("--clock-sd", type=float, default=0.05)
     ap.add_argument("--broken", type=float, default=0.025)
+    ap.add_argument("--mass-resolution", type=float, default=MASS_RES_G,
+                    help="balance resolution in g (default 0.01; a power of ten)")
     ap.add_argument("--tables", action="store_true",
                     help="calibrate on the replicate-mean tables instead of the raw records")
     ap.add_argument("--clock-nodes", type=int, default=None,
@@ -295,13 +303,14 @@ def main(argv=None) -> None:
     records, t0 = [], time.perf_counter()
     for i in range(args.n):
         seed = args.seed * 100_000 + i
-        table, truth = lab_campaign(seed, clock_sd=args.clock_sd, broken=args.broken)
+        table, truth = lab_campaign(seed, clock_sd=args.clock_sd, broken=args.broken,
+                                    mass_res=args.mass_resolution)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            conv = convert_samples(table, mass_resolution_g=MASS_RES_G)
+            conv = convert_samples(table, mass_resolution_g=args.mass_resolution)
             # what `cembond calibrate` does with a campaign's samples.csv (raw records)
             ic, st, extra = (record_inputs(conv.ic, conv.strength, table,
-                                           mass_resolution_g=MASS_RES_G)
+                                           mass_resolution_g=args.mass_resolution)
                              if not args.tables else (conv.ic, conv.strength, {}))
             run = RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws,
                             seed=seed % (2**31 - 1), progress_bar=False, **model)

@@ -16,8 +16,45 @@ from cembond_jax.calibration._likelihood import (
     OUTLIER_SD_LOG,
     ReplicateVariance,
     SampleRecords,
+    _log_ndtr_diff,
     clock_nodes,
 )
+
+
+def test_log_ndtr_diff_matches_scipy_and_its_derivative_the_reference():
+    """The segment integrals' log(Φ(b) − Φ(a)) (eq. L3), from the centre to the far tails
+    (the end segments' bounds of ±1e4 clock sd) and for narrow intervals: its value against
+    SciPy's log_ndtr (and the midpoint rule where the identity cancels), its automatic
+    derivative against the closed form ∂/∂a = −φ(a)/(Φ(b) − Φ(a)), ∂/∂b = φ(b)/(…)."""
+    import jax
+    import jax.numpy as jnp
+    from scipy.special import log_ndtr
+
+    rng = np.random.default_rng(3)
+    a = np.concatenate([rng.uniform(-45.0, 45.0, 3000), -1e4 * rng.uniform(0.1, 10.0, 100),
+                        rng.uniform(-3.0, 3.0, 300)])
+    b = a + np.concatenate([10 ** rng.uniform(-6.0, 2.0, 3000), 10 ** rng.uniform(2.0, 5.0, 100),
+                            10 ** rng.uniform(-9.0, -6.0, 300)])
+    flip = a > 0
+    lo, hi = np.where(flip, -b, a), np.where(flip, -a, b)
+    la, lb = log_ndtr(lo), log_ndtr(hi)
+    want = lb + np.log(-np.expm1(la - lb))
+    # narrow intervals: the midpoint rule with its w² correction (error O(w⁴)), which
+    # does not cancel as the identity does
+    w, m = b - a, 0.5 * (a + b)
+    narrow = w < 1e-6
+    want[narrow] = (np.log(w) - 0.5 * m**2 - 0.5 * math.log(2 * math.pi)
+                    + np.log1p((m**2 - 1) * w**2 / 24))[narrow]
+    got = np.asarray(_log_ndtr_diff(jnp.asarray(a), jnp.asarray(b)))
+    assert np.all(np.isfinite(got))
+    np.testing.assert_allclose(got[~narrow], want[~narrow], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(got[narrow], want[narrow], rtol=1e-6)  # cancellation in Φ
+    ga, gb = (np.asarray(g) for g in
+              jax.vmap(jax.grad(_log_ndtr_diff, argnums=(0, 1)))(jnp.asarray(a), jnp.asarray(b)))
+    log_phi = stats.norm.logpdf  # (the far tails: `want` carries ~1e-6 of 4e9, hence 2e-5)
+    wide = ~narrow
+    np.testing.assert_allclose(ga[wide], -np.exp(log_phi(a) - want)[wide], rtol=2e-5, atol=1e-12)
+    np.testing.assert_allclose(gb[wide], np.exp(log_phi(b) - want)[wide], rtol=2e-5, atol=1e-12)
 
 
 def _records(I_nodes, y_nodes, sd_I, sd_log, pi, has_I=True, K=5):
