@@ -63,9 +63,12 @@ def draw_truth(rng) -> dict:
 
 
 def lab_campaign(seed: int, *, clock_sd: float = 0.05, broken: float = 0.025,
-                 mass_res: float = MASS_RES_G):
+                 mass_res: float = MASS_RES_G, rounding: str = "balance"):
     """Raw records of one synthetic campaign and the truth per series (``mass_res``: the
-    balance's resolution in g; the random draws do not depend on it)."""
+    balance's resolution in g; the random draws do not depend on it). ``rounding =
+    "gaussian"`` replaces the rounding of the final weighing by a Gaussian error of the
+    same variance for the loss, ``δ²/6`` (a diagnostic: the shape of the error without its
+    discreteness; extra draws from a second stream, the rest unchanged)."""
     from cembond_jax import Grains, Packing, Params, sigma_L_kPa, simulate
     from cembond_jax.data import SampleTable, nacl_solubility
 
@@ -103,7 +106,11 @@ def lab_campaign(seed: int, *, clock_sd: float = 0.05, broken: float = 0.025,
         sample_id=np.array([f"S{j + 1:04d}" for j in range(n)]), series=series, t_h=t,
         m_grains_g=rec(m_grains, mass_res), w_L=np.round(w_true, 5),
         m_initial_g=rec(m_grains + w_true * m_grains, mass_res),
-        m_final_g=rec(m_grains + w_true * m_grains - I_c * wat, mass_res),
+        m_final_g=(rec(m_grains + w_true * m_grains - I_c * wat, mass_res)
+                   if rounding == "balance" else
+                   rec(m_grains + w_true * m_grains, mass_res) - I_c * wat
+                   - mass_res / math.sqrt(6.0)
+                   * np.random.default_rng([seed, 1]).standard_normal(n)),
         F_N=rec(F, LOAD_RES_N), diameter_mm=np.full(n, 2 * R_MM), T_C=np.full(n, 20.0),
         line=np.arange(n) + 2, source=f"lab-process seed {seed} (SYNTHETIC)")
     per_series = {}
@@ -112,7 +119,7 @@ def lab_campaign(seed: int, *, clock_sd: float = 0.05, broken: float = 0.025,
         per_series[f"w{round(w * 100)}"] = {"D": truth["D_ref"] / c,
                                            "t_T": truth["t_T_ref"] * c}
     return table, {**truth, "series": per_series, "n_samples": n, "n_broken": int(bad.sum()),
-                   "mass_resolution_g": mass_res}
+                   "mass_resolution_g": mass_res, "rounding": rounding}
 
 
 def covers(summary, truth) -> dict:
@@ -186,6 +193,7 @@ def write_campaign(folder: Path, seed: int, table, truth: dict) -> None:
 
     res = truth.get("mass_resolution_g", MASS_RES_G)
     dec = max(0, round(-math.log10(res)))
+    mdec = dec if truth.get("rounding", "balance") == "balance" else dec + 4
     folder.mkdir(parents=True)
     line = SYNTHETIC_LINE.format(seed=seed)
     toml = [f"# {line}", f'name = "lab-process-{seed}"', "synthetic = true",
@@ -195,7 +203,7 @@ def write_campaign(folder: Path, seed: int, table, truth: dict) -> None:
             "[files]", 'samples = "samples.csv"']
     (folder / "campaign.toml").write_text("\n".join(toml) + "\n")
     write_samples(table, folder / "samples.csv", header=[line],
-                  decimals={"m_grains_g": dec, "m_initial_g": dec, "m_final_g": dec, "F_N": 2,
+                  decimals={"m_grains_g": dec, "m_initial_g": dec, "m_final_g": mdec, "F_N": 2,
                             "w_L": 5, "diameter_mm": 2, "T_C": 1})
     (folder / "truth.json").write_text(json.dumps(
         {"synthetic": True, "note": line, "seed": seed, **truth}, indent=1, default=float) + "\n")
@@ -209,7 +217,8 @@ def write_campaigns(args, model: dict) -> None:
     for i in range(args.n):
         seed = args.seed * 100_000 + i
         table, truth = lab_campaign(seed, clock_sd=args.clock_sd, broken=args.broken,
-                                    mass_res=args.mass_resolution)
+                                    mass_res=args.mass_resolution,
+                                    rounding=args.rounding)
         write_campaign(root / f"c{seed}", seed, table, truth)
     opts = ""
     if model:
@@ -265,6 +274,9 @@ def main(argv=None) -> None:
     ap.add_argument("--broken", type=float, default=0.025)
     ap.add_argument("--mass-resolution", type=float, default=MASS_RES_G,
                     help="balance resolution in g (default 0.01; a power of ten)")
+    ap.add_argument("--rounding", choices=("balance", "gaussian"), default="balance",
+                    help="gaussian: the final weighing's rounding replaced by a Gaussian error "
+                         "of the same variance (a diagnostic)")
     ap.add_argument("--tables", action="store_true",
                     help="calibrate on the replicate-mean tables instead of the raw records")
     ap.add_argument("--clock-nodes", type=int, default=None,
@@ -304,7 +316,8 @@ def main(argv=None) -> None:
     for i in range(args.n):
         seed = args.seed * 100_000 + i
         table, truth = lab_campaign(seed, clock_sd=args.clock_sd, broken=args.broken,
-                                    mass_res=args.mass_resolution)
+                                    mass_res=args.mass_resolution,
+                                    rounding=args.rounding)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             conv = convert_samples(table, mass_resolution_g=args.mass_resolution)
