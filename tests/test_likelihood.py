@@ -21,7 +21,7 @@ from cembond_jax.calibration._likelihood import (
 )
 
 
-def test_log_ndtr_diff_matches_scipy_and_its_derivative_the_reference():
+def test_log_ndtr_diff_matches_scipy_and_its_closed_form_derivative():
     """The segment integrals' log(Φ(b) − Φ(a)) (eq. L3), from the centre to the far tails
     (the end segments' bounds of ±1e4 clock sd) and for narrow intervals: its value against
     SciPy's log_ndtr (and the midpoint rule where the identity cancels), its automatic
