@@ -283,6 +283,10 @@ def main(argv=None) -> None:
                     help="Gauss-Hermite nodes of the sample clocks (default: the CLI's)")
     ap.add_argument("--no-outliers", action="store_true",
                     help="without the outlier component of the strength likelihood")
+    ap.add_argument("--config", default=None,
+                    help="a `cembond calibrate --config` TOML whose [priors] and [model] the "
+                         "calibrations use (in-process runs; with --campaigns pass it to "
+                         "`cembond batch --config`)")
     ap.add_argument("--out", default="inference/results/lab_coverage")
     ap.add_argument("--campaigns", default=None,
                     help="write the campaigns here for `cembond batch` (or, with --collect, "
@@ -303,8 +307,14 @@ def main(argv=None) -> None:
         report(result)
         return
     if args.campaigns:
+        if args.config:
+            raise SystemExit("error: --config with --campaigns: give it to `cembond batch "
+                             "--config` instead (nothing written)")
         write_campaigns(args, model)
         return
+    import tomllib
+
+    user_config = tomllib.loads(Path(args.config).read_text()) if args.config else {}
 
     import warnings
 
@@ -329,7 +339,7 @@ def main(argv=None) -> None:
                             seed=seed % (2**31 - 1), progress_bar=False, **model)
             cal = calibrate(ic, st, metadata={"R_mm": R_MM, "T_C": 20.0, "d_min_mm": 0.4,
                                               "d_max_mm": 0.8, **extra}, run=run,
-                            predictive=False)
+                            config=user_config, predictive=False)
         rec = {"seed": seed, "truth": truth, "covers": covers(cal.summary, truth),
                "z": zscores(cal.summary, truth),
                "wall_s": cal.result.wall_s,
