@@ -284,9 +284,9 @@ def main(argv=None) -> None:
     ap.add_argument("--no-outliers", action="store_true",
                     help="without the outlier component of the strength likelihood")
     ap.add_argument("--config", default=None,
-                    help="a `cembond calibrate --config` TOML whose [priors] and [model] the "
-                         "calibrations use (in-process runs; with --campaigns pass it to "
-                         "`cembond batch --config`)")
+                    help="a `cembond calibrate --config` TOML whose [priors] the calibrations "
+                         "use (the sampler and model options are this script's; in-process "
+                         "runs only: with --campaigns pass it to `cembond batch --config`)")
     ap.add_argument("--out", default="inference/results/lab_coverage")
     ap.add_argument("--campaigns", default=None,
                     help="write the campaigns here for `cembond batch` (or, with --collect, "
