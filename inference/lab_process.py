@@ -160,6 +160,20 @@ def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     return lo, hi
 
 
+def pits(posterior, truth) -> dict:
+    """The posterior CDF at the truth (the probability integral transform) of each
+    parameter, from the draws of ``posterior`` (an ArviZ group): uniform on (0, 1) over
+    campaigns when the intervals are right, whatever the shape of each posterior (unlike z)."""
+    def pit(values, value):
+        return float(np.mean(np.asarray(values).ravel() < value))
+
+    return {"i_T": [pit(posterior["i_T"], truth["i_T"])], "k": [pit(posterior["k"], truth["k"])],
+            "D": [pit(posterior["D_mm2_per_h"].sel(series=s), v["D"])
+                  for s, v in truth["series"].items()],
+            "t_T": [pit(posterior["t_T_h"].sel(series=s), v["t_T"])
+                    for s, v in truth["series"].items()]}
+
+
 def summarise(records, settings) -> dict:
     """Coverage per parameter (with its 95 % Clopper–Pearson band) over ``records``."""
     result = {"settings": settings, "synthetic": True, "coverage": {}}
@@ -171,6 +185,12 @@ def summarise(records, settings) -> dict:
                                     "band95": clopper_pearson(k, n),
                                     "mean_z": float(np.mean(z)) if z else None,
                                     "sd_z": float(np.std(z)) if z else None}
+        u = np.array([v for r in records for v in r.get("pit", {}).get(name, [])])
+        if u.size:  # expected: 0.10 outside the central 90 %, 0.50 inside the central 50 %
+            result["coverage"][name].update(
+                {"pit_outside_central90": float(np.mean((u < 0.05) | (u > 0.95))),
+                 "pit_inside_central50": float(np.mean((u > 0.25) & (u < 0.75))),
+                 "pit_sd": float(np.std(u))})  # 1/√12 = 0.289 for a uniform
     result["campaigns"] = records
     return result
 
@@ -341,7 +361,7 @@ def main(argv=None) -> None:
                                               "d_max_mm": 0.8, **extra}, run=run,
                             config=user_config, predictive=False)
         rec = {"seed": seed, "truth": truth, "covers": covers(cal.summary, truth),
-               "z": zscores(cal.summary, truth),
+               "z": zscores(cal.summary, truth), "pit": pits(cal.idata.posterior, truth),
                "wall_s": cal.result.wall_s,
                **{k: cal.numbers[k] for k in ("divergences", "max_r_hat", "min_ess_bulk")}}
         records.append(rec)
