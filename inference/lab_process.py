@@ -102,15 +102,16 @@ def lab_campaign(seed: int, *, clock_sd: float = 0.05, broken: float = 0.025,
         return np.maximum(np.round(x / res) * res, res)
 
     series = np.array([f"w{round(w * 100)}" for w in w_nom])
+    m_initial = m_grains + w_true * m_grains
+    if rounding == "balance":
+        m_final = rec(m_initial - I_c * wat, mass_res)
+    else:  # the loss exact up to a Gaussian error of the rounding's variance δ²/6
+        m_final = (rec(m_initial, mass_res) - I_c * wat - mass_res / math.sqrt(6.0)
+                   * np.random.default_rng([seed, 1]).standard_normal(n))
     table = SampleTable(
         sample_id=np.array([f"S{j + 1:04d}" for j in range(n)]), series=series, t_h=t,
         m_grains_g=rec(m_grains, mass_res), w_L=np.round(w_true, 5),
-        m_initial_g=rec(m_grains + w_true * m_grains, mass_res),
-        m_final_g=(rec(m_grains + w_true * m_grains - I_c * wat, mass_res)
-                   if rounding == "balance" else
-                   rec(m_grains + w_true * m_grains, mass_res) - I_c * wat
-                   - mass_res / math.sqrt(6.0)
-                   * np.random.default_rng([seed, 1]).standard_normal(n)),
+        m_initial_g=rec(m_initial, mass_res), m_final_g=m_final,
         F_N=rec(F, LOAD_RES_N), diameter_mm=np.full(n, 2 * R_MM), T_C=np.full(n, 20.0),
         line=np.arange(n) + 2, source=f"lab-process seed {seed} (SYNTHETIC)")
     per_series = {}
