@@ -123,33 +123,57 @@ def lab_campaign(seed: int, *, clock_sd: float = 0.05, broken: float = 0.025,
                    "mass_resolution_g": mass_res, "rounding": rounding}
 
 
-def covers(summary, truth) -> dict:
-    """Whether each 90 % interval of ``summary`` (a DataFrame) covers the truth."""
-    rows = summary.set_index("parameter") if "parameter" in summary.columns else summary
-    out = {}
-
-    def hit(name, value):
-        lo, hi = rows.loc[name, "hdi_5%"], rows.loc[name, "hdi_95%"]
-        return bool(lo <= value <= hi)
-
-    out["i_T"] = [hit("i_T", truth["i_T"])]
-    out["k"] = [hit("k", truth["k"])]
-    out["D"] = [hit(f"D_mm2_per_h[{s}]", v["D"]) for s, v in truth["series"].items()]
-    out["t_T"] = [hit(f"t_T_h[{s}]", v["t_T"]) for s, v in truth["series"].items()]
+def parameters_of(truth) -> dict[str, tuple[str, float]]:
+    """``summary.csv`` name → (group, true value) of the parameters the study checks: i_T, k
+    and each series' D and t_T."""
+    out = {"i_T": ("i_T", truth["i_T"]), "k": ("k", truth["k"])}
+    for s, v in truth["series"].items():
+        out[f"D_mm2_per_h[{s}]"] = ("D", v["D"])
+        out[f"t_T_h[{s}]"] = ("t_T", v["t_T"])
     return out
 
 
-def zscores(summary, truth) -> dict:
-    """``(posterior mean − truth)/posterior sd`` of each parameter: a bias shows as z-scores
-    of one sign across campaigns, an interval too narrow as |z| large."""
+def _draws(posterior, name: str) -> np.ndarray:
+    """The draws of a ``summary.csv`` name (``var`` or ``var[coord]``) in an ArviZ group."""
+    var, _, coord = name.partition("[")
+    x = posterior[var]
+    if coord:
+        dim = next(d for d in x.dims if d not in ("chain", "draw"))
+        x = x.sel({dim: coord.rstrip("]")})
+    return np.asarray(x).ravel()
+
+
+def check(summary, name: str, value: float, posterior=None) -> dict:
+    """One parameter against its true ``value``: the posterior mean and sd and the 90 %
+    interval of ``summary`` (a DataFrame indexed by name), ``z = (mean − truth)/sd`` (a bias
+    shows as z of one sign across campaigns, an interval too narrow as |z| large), whether
+    the interval covers the truth, and with the draws of ``posterior`` (an ArviZ group) the
+    posterior CDF at the truth (PIT): uniform on (0, 1) over campaigns when the intervals are
+    right, whatever the shape of each posterior (unlike z)."""
+    r = summary.loc[name]
+    lo, hi, mean, sd = (float(r[c]) for c in ("hdi_5%", "hdi_95%", "mean", "sd"))
+    out = {"parameter": name, "truth": float(value), "mean": mean, "sd": sd, "lo90": lo,
+           "hi90": hi, "z": (mean - value) / sd, "covered": bool(lo <= value <= hi)}
+    if posterior is not None:
+        out["pit"] = float(np.mean(_draws(posterior, name) < value))
+    return out
+
+
+def checks(summary, truth, posterior=None) -> dict:
+    """:func:`check` of every parameter of :func:`parameters_of`, grouped: ``{"covers":
+    {group: [bool, …]}, "z": {…}}`` and, with ``posterior``, ``"pit"``."""
     rows = summary.set_index("parameter") if "parameter" in summary.columns else summary
-
-    def z(name, value):
-        return float((rows.loc[name, "mean"] - value) / rows.loc[name, "sd"])
-
-    return {"i_T": [z("i_T", truth["i_T"])], "k": [z("k", truth["k"])],
-            "D": [z(f"D_mm2_per_h[{s}]", v["D"]) for s, v in truth["series"].items()],
-            "t_T": [z(f"t_T_h[{s}]", v["t_T"]) for s, v in truth["series"].items()]}
+    groups = ("i_T", "k", "D", "t_T")
+    out = {"covers": {g: [] for g in groups}, "z": {g: [] for g in groups}}
+    if posterior is not None:
+        out["pit"] = {g: [] for g in groups}
+    for name, (group, value) in parameters_of(truth).items():
+        c = check(rows, name, value, posterior)
+        out["covers"][group].append(c["covered"])
+        out["z"][group].append(c["z"])
+        if posterior is not None:
+            out["pit"][group].append(c["pit"])
+    return out
 
 
 def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
@@ -159,20 +183,6 @@ def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
     lo = 0.0 if k == 0 else float(stats.beta.ppf(a, k, n - k + 1))
     hi = 1.0 if k == n else float(stats.beta.ppf(1 - a, k + 1, n - k))
     return lo, hi
-
-
-def pits(posterior, truth) -> dict:
-    """The posterior CDF at the truth (the probability integral transform) of each
-    parameter, from the draws of ``posterior`` (an ArviZ group): uniform on (0, 1) over
-    campaigns when the intervals are right, whatever the shape of each posterior (unlike z)."""
-    def pit(values, value):
-        return float(np.mean(np.asarray(values).ravel() < value))
-
-    return {"i_T": [pit(posterior["i_T"], truth["i_T"])], "k": [pit(posterior["k"], truth["k"])],
-            "D": [pit(posterior["D_mm2_per_h"].sel(series=s), v["D"])
-                  for s, v in truth["series"].items()],
-            "t_T": [pit(posterior["t_T_h"].sel(series=s), v["t_T"])
-                    for s, v in truth["series"].items()]}
 
 
 def summarise(records, settings) -> dict:
@@ -213,8 +223,8 @@ def write_campaign(folder: Path, seed: int, table, truth: dict) -> None:
     from cembond_jax.data import write_samples
 
     res = truth.get("mass_resolution_g", MASS_RES_G)
-    dec = max(0, round(-math.log10(res)))
-    mdec = dec if truth.get("rounding", "balance") == "balance" else dec + 4
+    # the Gaussian variant's final masses are off the balance's grid: written in full
+    exact = {} if truth.get("rounding", "balance") == "balance" else {"m_final_g": 9}
     folder.mkdir(parents=True)
     line = SYNTHETIC_LINE.format(seed=seed)
     toml = [f"# {line}", f'name = "lab-process-{seed}"', "synthetic = true",
@@ -223,9 +233,8 @@ def write_campaign(folder: Path, seed: int, table, truth: dict) -> None:
             f"mass_resolution_g = {res}", f"load_resolution_N = {LOAD_RES_N}", "",
             "[files]", 'samples = "samples.csv"']
     (folder / "campaign.toml").write_text("\n".join(toml) + "\n")
-    write_samples(table, folder / "samples.csv", header=[line],
-                  decimals={"m_grains_g": dec, "m_initial_g": dec, "m_final_g": mdec, "F_N": 2,
-                            "w_L": 5, "diameter_mm": 2, "T_C": 1})
+    write_samples(table, folder / "samples.csv", header=[line], mass_resolution_g=res,
+                  decimals={"F_N": 2, "w_L": 5, "diameter_mm": 2, "T_C": 1, **exact})
     (folder / "truth.json").write_text(json.dumps(
         {"synthetic": True, "note": line, "seed": seed, **truth}, indent=1, default=float) + "\n")
 
@@ -255,6 +264,7 @@ def write_campaigns(args, model: dict) -> None:
 
 def collect(args) -> dict:
     """``--collect RUNS --campaigns DIR``: coverage from the batch's output folders."""
+    import arviz
     import pandas as pd
 
     root, runs = Path(args.campaigns), Path(args.collect)
@@ -267,9 +277,12 @@ def collect(args) -> dict:
             missing.append(name)
             continue
         sm = pd.read_csv(summary, index_col=0)
-        diag = json.loads(run_json.read_text()).get("diagnostics", {})
-        records.append({"seed": truth["seed"], "truth": truth, "covers": covers(sm, truth),
-                        "z": zscores(sm, truth),
+        info = json.loads(run_json.read_text())
+        diag = info.get("diagnostics", {})
+        nc = runs / name / "posterior.nc"
+        posterior = arviz.from_netcdf(nc).posterior if nc.is_file() else None
+        records.append({"seed": truth["seed"], "truth": truth,
+                        **checks(sm, truth, posterior), "wall_s": info.get("wall_s"),
                         **{k: diag.get(k) for k in ("divergences", "max_r_hat",
                                                     "min_ess_bulk")}})
     if not records:
@@ -361,8 +374,7 @@ def main(argv=None) -> None:
             cal = calibrate(ic, st, metadata={"R_mm": R_MM, "T_C": 20.0, "d_min_mm": 0.4,
                                               "d_max_mm": 0.8, **extra}, run=run,
                             config=user_config, predictive=False)
-        rec = {"seed": seed, "truth": truth, "covers": covers(cal.summary, truth),
-               "z": zscores(cal.summary, truth), "pit": pits(cal.idata.posterior, truth),
+        rec = {"seed": seed, "truth": truth, **checks(cal.summary, truth, cal.idata.posterior),
                "wall_s": cal.result.wall_s,
                **{k: cal.numbers[k] for k in ("divergences", "max_r_hat", "min_ess_bulk")}}
         records.append(rec)

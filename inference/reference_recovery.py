@@ -3,10 +3,11 @@
 Runs ``cembond calibrate`` on the reference campaign (the bundled files, or the same draws
 recorded on another balance: ``--mass-resolution``), then compares every generator
 parameter of ``campaign.toml [generator]`` (i_T, k, σ_L and each series' D and t_T) with
-its posterior: mean, sd, the 90 % interval of ``summary.csv``, ``z = (mean − truth)/sd`` and
-whether the interval covers the truth. The variant keeps every random draw of the bundled
-campaign (seed 2011) and changes only the rounding of the masses, so a pair of runs
-isolates what the balance's 0.01 g does to the calibration.
+its posterior: mean, sd, the 90 % interval of ``summary.csv``, ``z = (mean − truth)/sd``,
+the posterior CDF at the truth (PIT) and whether the interval covers the truth. The
+variant keeps every random draw of the bundled campaign (seed 2011) and changes only the
+rounding of the masses, so a pair of runs isolates what the balance's 0.01 g does to the
+calibration.
 
 Usage::
 
@@ -28,6 +29,9 @@ from pathlib import Path
 
 import tomllib
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from lab_process import check  # noqa: E402
+
 
 def truth_of(campaign: Path) -> dict:
     """The generator's parameters by summary.csv name."""
@@ -39,19 +43,15 @@ def truth_of(campaign: Path) -> dict:
     return out
 
 
-def compare(summary_csv: Path, truth: dict) -> list[dict]:
+def compare(run: Path, truth: dict) -> list[dict]:
+    """:func:`lab_process.check` of every generator parameter against the run's
+    ``summary.csv`` and the draws of its ``posterior.nc`` (PIT)."""
+    import arviz
     import pandas as pd
 
-    sm = pd.read_csv(summary_csv, index_col=0)
-    rows = []
-    for name, value in truth.items():
-        r = sm.loc[name]
-        lo, hi = float(r["hdi_5%"]), float(r["hdi_95%"])
-        rows.append({"parameter": name, "truth": value, "mean": float(r["mean"]),
-                     "sd": float(r["sd"]), "lo90": lo, "hi90": hi,
-                     "z": (float(r["mean"]) - value) / float(r["sd"]),
-                     "covered": bool(lo <= value <= hi)})
-    return rows
+    sm = pd.read_csv(run / "summary.csv", index_col=0)
+    posterior = arviz.from_netcdf(run / "posterior.nc").posterior
+    return [check(sm, name, value, posterior) for name, value in truth.items()]
 
 
 def main(argv=None) -> int:
@@ -91,7 +91,7 @@ def main(argv=None) -> int:
     if proc.returncode != 0:
         print(f"error: the calibration failed (exit {proc.returncode})", file=sys.stderr)
         return 1
-    rows = compare(args.out / "run" / "summary.csv", truth_of(campaign))
+    rows = compare(args.out / "run", truth_of(campaign))
     diag = json.loads((args.out / "run" / "run.json").read_text()).get("diagnostics", {})
     result = {"synthetic": True, "command": " ".join(sys.argv), "calibrate": cmd[2:],
               "mass_resolution_g": args.mass_resolution or 0.01, "wall_s": wall,
@@ -103,7 +103,7 @@ def main(argv=None) -> int:
     print(f"balance {result['mass_resolution_g']:g} g (SYNTHETIC reference campaign)")
     for r in rows:
         print(f"{r['parameter']:24s} truth {r['truth']:9.4f}  mean {r['mean']:9.4f}  "
-              f"90 % {r['lo90']:9.4f}–{r['hi90']:9.4f}  z {r['z']:+5.2f}"
+              f"90 % {r['lo90']:9.4f}–{r['hi90']:9.4f}  z {r['z']:+5.2f}  PIT {r['pit']:.3f}"
               f"{'' if r['covered'] else '  MISS'}")
     print(f"covered {result['covered']} of {result['of']}; {result['diagnostics']}")
     return 0

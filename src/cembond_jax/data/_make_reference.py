@@ -35,7 +35,7 @@ import numpy as np
 
 from .._io import atomic_dir
 from ._convert import convert_samples, nacl_solubility, render_conversion
-from ._read import SAMPLE_COLUMNS, read_samples, write_samples
+from ._read import SAMPLE_COLUMNS, read_samples, resolution_decimals, write_samples
 from ._tables import SampleTable
 
 SEED = 2011
@@ -113,11 +113,6 @@ def _nominal_clock(rho: float, w_L: float) -> float:
     return float(_water_g(PHI * _sample_volume_cm3() * rho, w_L)) / WATER_REF_G
 
 
-def _decimals(resolution: float) -> int:
-    """Decimals that show a resolution of ``10^-d`` exactly (0.01 → 2)."""
-    return max(0, round(-math.log10(resolution)))
-
-
 def draw_samples(seed: int = SEED, mass_resolution_g: float = MASS_RES_G
                  ) -> tuple[SampleTable, dict]:
     """Draw the raw records (rounded as the lab would record them) and the truth behind them.
@@ -125,7 +120,7 @@ def draw_samples(seed: int = SEED, mass_resolution_g: float = MASS_RES_G
     ``mass_resolution_g`` (a power of ten) is the balance's: the bundled campaign has 0.01 g;
     a finer one makes a variant for studies of the rounding (`inference/reference_recovery.py`).
     """
-    mdec = _decimals(mass_resolution_g)
+    mdec = resolution_decimals(mass_resolution_g)
     rows = [(s, t, r) for s in _series() for t in range(len(TIMES_H)) for r in range(REPLICATES)]
     n = len(rows)
     rng = np.random.default_rng(seed)
@@ -198,7 +193,7 @@ def _toml(tables: list[tuple[str | None, dict]], first_line: str) -> str:
 def render(seed: int = SEED, mass_resolution_g: float = MASS_RES_G) -> dict[str, str]:
     """The texts of the reference files, by file name (``mass_resolution_g``: see
     :func:`draw_samples`)."""
-    res, mdec = mass_resolution_g, _decimals(mass_resolution_g)
+    res = mass_resolution_g
     table, truth = draw_samples(seed, res)
     why = _why(seed)
     samples_header = [
@@ -215,10 +210,8 @@ def render(seed: int = SEED, mass_resolution_g: float = MASS_RES_G) -> dict[str,
             table,
             path,
             header=samples_header,
+            mass_resolution_g=res,
             decimals={
-                "m_grains_g": mdec,
-                "m_initial_g": mdec,
-                "m_final_g": mdec,
                 "F_N": 2,
                 "w_L": 5,
                 "diameter_mm": 2,

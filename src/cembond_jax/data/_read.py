@@ -412,17 +412,27 @@ SAMPLE_COLUMNS = (
 )
 
 
+def resolution_decimals(resolution: float) -> int:
+    """Decimals that show a resolution of ``10^-d`` exactly (0.01 → 2)."""
+    return max(0, round(-math.log10(resolution)))
+
+
 def write_samples(
     table: SampleTable,
     path: PathLike,
     *,
     header: tuple[str, ...] | list[str] = (),
     decimals: dict[str, int] | None = None,
+    mass_resolution_g: float | None = None,
 ) -> None:
-    """Write a ``samples.csv`` (atomically). ``decimals`` fixes the decimals of some columns
-    (e.g. ``{"m_final_g": 2}`` for a 0.01 g balance); the others get 6 significant digits.
-    The ``T_C`` column is written only when the table has temperatures."""
-    decimals = decimals or {}
+    """Write a ``samples.csv`` (atomically). ``mass_resolution_g`` (a power of ten) writes the
+    three mass columns with the decimals that show the balance's resolution (0.01 g → 2);
+    ``decimals`` fixes the decimals of any column (e.g. ``{"F_N": 2}``; it wins over
+    ``mass_resolution_g``); the others get 6 significant digits. The ``T_C`` column is
+    written only when the table has temperatures."""
+    masses = ("m_grains_g", "m_initial_g", "m_final_g")
+    decimals = {**({c: resolution_decimals(mass_resolution_g) for c in masses}
+                   if mass_resolution_g is not None else {}), **(decimals or {})}
     cols = [c for c in SAMPLE_COLUMNS if c != "T_C" or np.isfinite(table.T_C).any()]
 
     def cell(col, x):
