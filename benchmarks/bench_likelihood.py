@@ -6,7 +6,8 @@ SYNTHETIC), for the measurement-model options side by side:
 * ``clock_nodes`` 1 (no clock spread) and ``outliers = false``: the nearest same-process
   stand-in for the likelihood before issue 16 (it still has the censoring and the replicate
   variance terms, which cost little);
-* ``clock_nodes`` 1, 3, 5 (the default), 7 with the outlier mixture;
+* ``clock_nodes`` 1, 3, 5 (the default), 7 with the outlier mixture, and 5 with
+  ``clock_refine = 2`` (what the automatic refinement picks for clock spreads of 0.06–0.12);
 
 and the scaling with campaign size: the same records repeated 13 times (5 070 samples,
 SYNTHETIC) against the 390, at the default. The ratios are what matters (the machine's
@@ -44,7 +45,8 @@ def _inputs(tile: int = 1):
     return ic, st, meta
 
 
-def time_potential(ic, st, meta, *, clock_nodes: int, outliers: bool, repeat: int) -> dict:
+def time_potential(ic, st, meta, *, clock_nodes: int, outliers: bool, repeat: int,
+                   clock_refine: int = 1) -> dict:
     import jax
     import jax.numpy as jnp
     from numpyro.infer.util import potential_energy
@@ -57,7 +59,7 @@ def time_potential(ic, st, meta, *, clock_nodes: int, outliers: bool, repeat: in
     priors = build_priors(None, sigma_L_center(meta))
     data = prepare_data(ic, st, R_mm=float(meta.get("R_mm", 12.5)),
                         ic_sd_floor=meta.get("ic_sd_floor"))
-    cfg = RunConfig(clock_nodes=clock_nodes, outliers=outliers)
+    cfg = RunConfig(clock_nodes=clock_nodes, outliers=outliers, clock_refine=clock_refine)
     kw = cfg.model_kwargs()
     u = start_candidates(data, priors, 1, np.random.default_rng(0), cfg)
     u = {k: jnp.asarray(v[0]) for k, v in u.items()}
@@ -72,7 +74,8 @@ def time_potential(ic, st, meta, *, clock_nodes: int, outliers: bool, repeat: in
         jax.block_until_ready(f(u))
         ts.append(time.perf_counter() - t0)
     return {"samples": int(data.st_sigma.size), "clock_nodes": clock_nodes,
-            "outliers": outliers, "ms": 1e3 * statistics.median(ts), "compile_s": compile_s}
+            "clock_refine": clock_refine, "outliers": outliers,
+            "ms": 1e3 * statistics.median(ts), "compile_s": compile_s}
 
 
 def main(argv=None) -> None:
@@ -88,15 +91,19 @@ def main(argv=None) -> None:
     rows = []
     for K, out in ((1, False), (1, True), (3, True), (5, True), (7, True)):
         rows.append(time_potential(*base, clock_nodes=K, outliers=out, repeat=args.repeat))
+    # clock_refine 2: what clock_refine = 0 (auto) picks for a clock spread of 0.06-0.12
+    rows.append(time_potential(*base, clock_nodes=5, outliers=True, repeat=args.repeat,
+                               clock_refine=2))
     rows.append(time_potential(*big, clock_nodes=5, outliers=True,
                                repeat=max(args.repeat // 5, 10)))
     ref = rows[0]["ms"]
     default = rows[3]["ms"]
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (SYNTHETIC data)")
-    print(f"{'samples':>8} {'clock_nodes':>11} {'outliers':>8} {'ms':>8} {'x K=1,no-out':>12} "
-          f"{'x default':>9} {'compile s':>9}")
+    print(f"{'samples':>8} {'clock_nodes':>11} {'refine':>6} {'outliers':>8} {'ms':>8} "
+          f"{'x K=1,no-out':>12} {'x default':>9} {'compile s':>9}")
     for r in rows:
-        print(f"{r['samples']:>8} {r['clock_nodes']:>11} {str(r['outliers']):>8} "
+        print(f"{r['samples']:>8} {r['clock_nodes']:>11} {r['clock_refine']:>6} "
+              f"{str(r['outliers']):>8} "
               f"{r['ms']:>8.3f} {r['ms'] / ref:>12.2f} {r['ms'] / default:>9.2f} "
               f"{r['compile_s']:>9.1f}")
     if args.out:

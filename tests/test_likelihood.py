@@ -13,12 +13,15 @@ import pytest
 from scipy import integrate, stats
 
 from cembond_jax.calibration._likelihood import (
+    CLOCK_GAP_MAX,
     OUTLIER_SD_LOG,
     ReplicateVariance,
     SampleRecords,
     _log_ndtr_diff,
     clock_nodes,
+    clock_refinement,
 )
+from cembond_jax.calibration._synthetic import CLOCK_TIMES
 
 
 def test_log_ndtr_diff_matches_scipy_and_its_closed_form_derivative():
@@ -149,6 +152,63 @@ def test_sample_records_match_the_direct_integral(pi):
         assert got[j] == pytest.approx(ref, abs=1e-7), (j, got[j], ref)
 
 
+def test_refined_clock_nodes_keep_the_gauss_hermite_sums_and_straight_curves():
+    """``clock_nodes(K, r)``: the K Gauss–Hermite nodes with ``r − 1`` more in every gap,
+    weight 0 on the added ones, so the sums over the weights still integrate N(0, 1)'s
+    moments exactly to degree 2K − 1; a straight curve is the same curve on any nodes (the
+    density unchanged), a curve with a kink between two nodes is not."""
+    x, w = clock_nodes(5, 3)
+    x5, w5 = clock_nodes(5)
+    assert x.size == 13 and np.all(np.diff(x) > 0)
+    np.testing.assert_array_equal(x[::3], x5)
+    np.testing.assert_array_equal(w[::3], w5)
+    assert np.count_nonzero(w) == 5
+    for k, m in ((0, 1.0), (2, 1.0), (4, 3.0), (6, 15.0), (8, 105.0), (3, 0.0), (9, 0.0)):
+        assert float(w @ x**k) == pytest.approx(m, abs=1e-10), k
+    a, b, c, dd = 0.55, 0.03, math.log(3.0), 0.4
+    val = np.array([[0.58, 3.9], [0.50, 2.0]])
+
+    def logp(xx, ww, kink=0.0):
+        I = np.stack([a + b * xx] * 2)
+        y = np.stack([c + dd * xx + kink * np.maximum(xx - 0.3, 0.0)] * 2)
+        return np.asarray(SampleRecords(I, y, xx, ww, np.full(2, 0.004), np.full(2, 0.12),
+                                        0.02, np.array([True, True])).log_prob(val))
+
+    np.testing.assert_allclose(logp(x, w), logp(x5, w5), rtol=1e-12)
+    assert np.max(np.abs(logp(x, w, kink=2.0) - logp(x5, w5, kink=2.0))) > 1e-3
+
+
+@pytest.mark.parametrize("tau", [0.0, 0.02, 0.054, 0.06, 0.087, 0.1, 0.15, 0.3])
+def test_clock_refinement_is_the_smallest_that_keeps_the_gaps_close(tau):
+    """The rule of ``clock_refine = 0``: the fewest nodes per gap for which every gap within
+    |ε| ≤ 2.5 spans ≤ CLOCK_GAP_MAX in ln t at clock spread τ."""
+    def widest(r):
+        x, _ = clock_nodes(5, r)
+        mid = 0.5 * (x[1:] + x[:-1])
+        return tau * np.max(np.diff(x)[np.abs(mid) <= 2.5])
+
+    r = clock_refinement(tau, 5)
+    assert widest(r) <= CLOCK_GAP_MAX + 1e-12
+    assert r == 1 or widest(r - 1) > CLOCK_GAP_MAX
+    assert clock_refinement(tau, 1) == 1
+
+
+def test_auto_refinement_is_resolved_from_the_starts():
+    """``RunConfig.clock_refine = 0`` becomes concrete from the chains' starting clock
+    spread (median over chains); an explicit value and ``clock_nodes = 1`` are kept."""
+    from cembond_jax.calibration import RunConfig, build_priors
+    from cembond_jax.calibration._runner import resolve_clock_refine
+
+    pri = build_priors(None, 1.0)
+    init = {"clock_sd": np.log(np.array([0.09, 0.1, 0.11]))}  # halfnormal: log coordinate
+    assert resolve_clock_refine(RunConfig(), pri, init).clock_refine == 2
+    assert resolve_clock_refine(RunConfig(), pri,
+                                {"clock_sd": np.log(np.full(2, 0.04))}).clock_refine == 1
+    assert resolve_clock_refine(RunConfig(clock_refine=3), pri, init).clock_refine == 3
+    assert resolve_clock_refine(RunConfig(clock_nodes=1), pri, {}).clock_refine == 1
+    assert RunConfig().model_kwargs()["clock_refine"] == 1  # the start search: unrefined
+
+
 def test_censored_term_is_the_integral_above_one():
     """A measured I_c of 1 (clipped by the conversion) scores P(I_c,meas ≥ 1) and the
     strength given it: its I_c part is exact for I_c linear in the clock, and the whole
@@ -195,27 +255,6 @@ def test_sample_records_draws_follow_the_density():
 
 CLOCK_SD, K_TRUE = 0.10, 40.0
 TRUE = {"i_T": 0.9, "D": 25.0, "t_T": 8.0}
-TIMES = (1.0, 2.0, 4.0, 6.0, 7.0, 8.0, 9.0, 10.0, 12.0, 15.0)
-
-
-def _clock_campaign(seed=11, reps=5):
-    """SYNTHETIC samples of one series, each on its own clock (log-sd CLOCK_SD), I_c
-    measured with sd 0.005 and clipped at 1, strength ratios with load scatter 0.1."""
-    from cembond_jax import Params, simulate
-    from cembond_jax.data import IcTable, StrengthTable
-
-    rng = np.random.default_rng(seed)
-    t = np.repeat(TIMES, reps)
-    clock = np.exp(CLOCK_SD * rng.standard_normal(t.size))
-    sim = simulate(Params(i_T=TRUE["i_T"], D=TRUE["D"], t_T=TRUE["t_T"], k=K_TRUE, R=12.5),
-                   t / clock)
-    I = np.minimum(np.asarray(sim.I_c) + 0.005 * rng.standard_normal(t.size), 1.0)
-    sig = np.asarray(sim.sigma_ratio) * np.exp(0.1 * rng.standard_normal(t.size))
-    ser = np.full(t.size, "s1")
-    e = np.zeros(0)
-    st = StrengthTable(I_c=I, sigma=sig, unit="ratio", sigma_sd=np.full(t.size, np.nan),
-                       t_h=t, n=np.ones(t.size, np.int64), series=ser, source="synthetic")
-    return IcTable(e, e, e, e, np.zeros(0, dtype=str)), st
 
 
 @pytest.fixture(scope="module")
@@ -223,8 +262,9 @@ def fits():
     import dataclasses
 
     from cembond_jax.calibration import RunConfig, calibrate
+    from cembond_jax.calibration._synthetic import clock_spread_tables
 
-    ic, st = _clock_campaign()
+    ic, st = clock_spread_tables(seed=11, clock_sd=CLOCK_SD, reps=5, k=K_TRUE, **TRUE)
     # the planted outlier: a sample in regime 2 that broke at a fifth of its strength
     j = int(np.flatnonzero(np.asarray(st.t_h) == 12.0)[0])
     sig = np.asarray(st.sigma).copy()
@@ -239,12 +279,23 @@ def fits():
 
 @pytest.mark.slow  # two calibrations, ~2 min on 2 cores
 def test_per_sample_clocks_recover_a_known_spread(fits):
-    s = fits["clean"].summary.set_index("parameter") if "parameter" in \
-        fits["clean"].summary.columns else fits["clean"].summary
+    """The spread is found (its 90 % interval covers the truth and excludes small values),
+    and the posterior knows no more about it than exactly known clocks would tell: its sd is
+    not below ``τ̂/√(2n)``, the sd of the estimate from n known clocks (less 10 % for the
+    Monte Carlo error of an sd from 600 draws). The clock curves on the 5 nodes alone gave
+    0.0071 against 0.0087 here (docs/calibration.md §8); the automatic refinement picks 2
+    nodes per gap at this spread."""
+    cal = fits["clean"]
+    s = cal.summary.set_index("parameter") if "parameter" in cal.summary.columns \
+        else cal.summary
     lo, hi = s.loc["clock_sd", "hdi_5%"], s.loc["clock_sd", "hdi_95%"]
+    assert cal.attrs["clock_refine"] == 2
     assert lo <= CLOCK_SD <= hi, (lo, hi)
     assert lo > 0.03  # the spread is found, not just allowed
-    assert fits["clean"].numbers["divergences"] == 0
+    n = len(CLOCK_TIMES) * 5
+    bound = s.loc["clock_sd", "mean"] / math.sqrt(2 * n)
+    assert s.loc["clock_sd", "sd"] >= 0.9 * bound, (s.loc["clock_sd", "sd"], bound)
+    assert cal.numbers["divergences"] == 0
 
 
 @pytest.mark.slow

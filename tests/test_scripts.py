@@ -32,6 +32,8 @@ CHEAP = [
 ]
 SLOW = [
     ("inference/identifiability.py", NUTS_TINY + ["--out", "{out}/ident"], "ident"),
+    ("inference/clock_spread.py", ["--seeds", "11", *NUTS_TINY, "--out", "{out}/cs"],
+     "cs/clock_spread.json"),
     ("inference/sbc.py", ["--n", "2", "--thin", "3", "--bins", "2", "--out", "{out}/sbc",
                           *NUTS_TINY], "sbc/sbc.json"),
     ("inference/solver_tolerance.py", NUTS_TINY + ["--skip-diffrax", "--out", "{out}/tol"],

@@ -12,6 +12,8 @@ TOML config (all sections optional; unknown sections or keys are errors)::
                 pore clogging, eq. K11, with shared i_max and m; solved by diffrax, the
                 default solver then), rtol, atol,
                 clock_nodes (Gauss–Hermite nodes of the sample clocks, 1: none),
+                clock_refine (nodes per gap of the clock curves; 0, the default: from
+                the clock spread at the start, at most 0.09 apart in ln t),
                 outliers (true/false: the outlier component of the strength),
                 sample_ic_sd (sd of one strength sample's measured I_c),
                 ic_sd_floor (floor of the I_c standard errors; default from the balance
@@ -57,7 +59,7 @@ CONFIG_CHECKS = {
         "chain_method", "init_candidates", "init_steps")},
     "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law",
                                                 "surface", "diffusion", "rtol", "atol",
-                                                "clock_nodes",
+                                                "clock_nodes", "clock_refine",
                                                 "outliers", "hierarchy", "d_law",
                                                 "size_exponent", "bonds")},
               **MODEL_CHECKS},
@@ -283,6 +285,13 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
               run: RunConfig | None = None, predictive: bool = True) -> Calibration:
     """Calibrate the model on I_c(t) and strength tables; returns posterior + diagnostics.
 
+    ``config`` is a TOML config as a dict (module docstring); ``run`` the sampler and model
+    options. Without ``run`` they come from the config's ``[sampler]`` and ``[model]``
+    (:func:`run_config`); with it, ``run`` is used as given and those config keys are not
+    read again (build it with ``run_config(config, **overrides)`` to honour them; the
+    ``[model]`` keys of the data — ``sample_ic_sd``, ``ic_sd_floor``, ``sample_ic`` — and
+    ``[campaign]`` and ``[priors]`` always come from ``config``).
+
     ``predictive=False`` skips the pointwise log-likelihood and posterior-predictive groups
     (one compiled program less). With them, each observation's rank among its predictive
     draws is kept in ``constant_data`` (:func:`~._arviz.add_predictive_ranks`), so the
@@ -309,6 +318,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     mcfg = config.get("model", {})
     floor = mcfg.get("ic_sd_floor", meta.get("ic_sd_floor"))
     res = run_nuts(data, priors, run)
+    run = res.cfg  # as run: clock_refine made concrete
 
     flat = {k: v.reshape((-1,) + v.shape[2:]) for k, v in res.samples.items()}
     kw = run.model_kwargs()
@@ -345,6 +355,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
         "sigma_L_prior_center_kPa": float("nan") if center is None else center,
         "sample_ic_sd": "sigma_Ic" if data.sample_ic_sd is None else data.sample_ic_sd,
         "clock_nodes": run.clock_nodes,
+        "clock_refine": run.clock_refine,
         "outliers": run.outliers,
         "records": str(meta.get("records", "tables")),
         "ic_sd_floor": floor if floor is not None else 0.0,

@@ -33,14 +33,48 @@ SD_CENSOR_MIN = 1e-4
 """Smallest censoring threshold of a replicate sd (I_c units) when no resolution is known."""
 
 
-@functools.lru_cache(maxsize=8)
-def clock_nodes(n: int) -> tuple[np.ndarray, np.ndarray]:
+CLOCK_GAP_MAX = 0.09
+"""Widest gap between clock nodes, in ``ln t`` (``τ·Δx``), that :func:`clock_refinement`
+allows: the curves' onset kink and steep rise are features in log time, and a coarser
+piecewise-linear curve gave the clock spread spurious information (docs/calibration.md §8:
+posterior sds below the bound of exactly known clocks at τ = 0.1 on 5 nodes)."""
+
+
+@functools.lru_cache(maxsize=16)
+def clock_nodes(n: int, refine: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """Probabilists' Gauss–Hermite nodes ``x_k`` and weights ``w_k`` (Σ w = 1) for
-    ``E[f(ε)], ε ~ N(0, 1)`` (eq. L1); ``n = 1`` gives the single node 0 (no spread)."""
+    ``E[f(ε)], ε ~ N(0, 1)`` (eq. L1); ``n = 1`` gives the single node 0 (no spread).
+
+    ``refine > 1`` splits every gap between the nodes into ``refine`` equal parts: the
+    piecewise-linear curves of eq. L3 then have ``(n − 1)·refine + 1`` nodes, and the added
+    nodes carry weight 0, so that the Gauss–Hermite sums over the weights (the replicate
+    rows' mean and variance, eqs. L5–L6, the censored samples' moments) are unchanged."""
     if n <= 1:
         return np.zeros(1), np.ones(1)
     x, w = np.polynomial.hermite_e.hermegauss(int(n))
-    return x, w / w.sum()
+    w = w / w.sum()
+    r = int(refine)
+    if r <= 1:
+        return x, w
+    f = np.arange(r) / r
+    xf = np.concatenate([(x[:-1, None] + np.diff(x)[:, None] * f[None, :]).ravel(), x[-1:]])
+    wf = np.zeros(xf.size)
+    wf[::r] = w
+    return xf, wf
+
+
+def clock_refinement(tau: float, n: int) -> int:
+    """The smallest ``refine`` of :func:`clock_nodes` whose gaps within ``|ε| ≤ 2.5`` (99 %
+    of the samples) span at most :data:`CLOCK_GAP_MAX` in ``ln t`` at clock spread ``tau``
+    (1 for ``n = 1`` or a non-finite ``tau``)."""
+    import math
+
+    if n <= 1 or not np.isfinite(tau):
+        return 1
+    x, _ = clock_nodes(n)
+    gaps, mids = np.diff(x), 0.5 * (x[1:] + x[:-1])
+    g = float(np.max(gaps[np.abs(mids) <= 2.5], initial=float(gaps.min())))
+    return max(1, math.ceil(float(tau) * g / CLOCK_GAP_MAX - 1e-9))
 
 
 def _interp_lin(e, x, f):

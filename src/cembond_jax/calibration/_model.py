@@ -324,6 +324,7 @@ def calibration_model(
     law: str = "field",
     surface: str = "dirichlet",
     clock_nodes: int | None = None,
+    clock_refine: int = 1,
     outliers: bool = True,
     hierarchy: str = "independent",
     d_law: str = "vapour_pressure",
@@ -339,7 +340,9 @@ def calibration_model(
 
     * every sample dries on its own clock around its series curve, ``t → t·e^{τε}``,
       ``ε ~ N(0, 1)``, integrated out by Gauss–Hermite quadrature on ``clock_nodes`` nodes
-      (default :data:`~._likelihood.CLOCK_NODES`; 1: no clock spread, no ``clock_sd``);
+      (default :data:`~._likelihood.CLOCK_NODES`; 1: no clock spread, no ``clock_sd``),
+      the curves piecewise linear between them and ``clock_refine − 1`` more nodes in
+      every gap (:func:`~._likelihood.clock_nodes`);
     * one sample's measured I_c and strength move together along the curve
       (:class:`~._likelihood.SampleRecords`): the I_c is censored at 1, ``ln σ`` is a
       mixture of the load scatter and (``outliers``) a broad component for broken samples;
@@ -418,7 +421,8 @@ def calibration_model(
         if outliers else 0.0
 
     # ---- the series curves at every needed time on every clock node (eq. L1)
-    x, w = gauss_hermite(K)
+    x, w = gauss_hermite(K, clock_refine)
+    Kf = x.size  # the curves' nodes (K Gauss–Hermite nodes, refined)
     T = data.times.size
     # τ beyond TAU_MAX (prior density < e^-400) is rejected below; the clamp keeps every
     # clock time finite (an infinite τ made NaN times that diffrax refuses as unordered)
@@ -430,8 +434,8 @@ def calibration_model(
               solver_opts=solver_opts, law=law, surface=surface, diffusion=law_d)
     I_f, r_f, _, ok = forward(i_T, D, x_surf, k, tk[order], **kw)
     inv = jnp.argsort(order)
-    I_all = I_f[:, inv].reshape(S, T, K)
-    ratio_all = r_f[:, inv].reshape(S, T, K)
+    I_all = I_f[:, inv].reshape(S, T, Kf)
+    ratio_all = r_f[:, inv].reshape(S, T, Kf)
     ok_all = jnp.all(ok) & jnp.all(jnp.isfinite(I_all)) & jnp.all(jnp.isfinite(ratio_all)) & tau_ok
     # A failed solve (diffrax only) rejects the proposal instead of crashing the run.
     numpyro.factor("solver_ok", jnp.where(ok_all, 0.0, -jnp.inf))
@@ -443,7 +447,7 @@ def calibration_model(
     # ---- I_c(t) rows: replicate means and their sample variances (eqs. L5, L6)
     if data.ic_obs.size:
         s_ = data.ic_series
-        Ik = I_all[s_, data.ic_tidx]  # (R, K)
+        Ik = I_all[s_, data.ic_tidx]  # (R, Kf); the weights of the refined nodes are 0
         mean = Ik @ w
         var_clock = ((Ik - mean[:, None]) ** 2) @ w
         n = jnp.asarray(data.ic_n)
@@ -462,7 +466,7 @@ def calibration_model(
     n_st = data.st_sigma.size
     if n_st == 0:  # I_c(t) only (identifiability study; the CLI requires strength data)
         return
-    I_s = I_all[data.st_series, data.st_tidx]  # (n, K)
+    I_s = I_all[data.st_series, data.st_tidx]  # (n, Kf)
     r_s = ratio_all[data.st_series, data.st_tidx]
     if data.latent_rows.size:
         L = data.latent_rows.size
@@ -479,8 +483,8 @@ def calibration_model(
         rg = jnp.where(okg, rg, 1.0)
         ser = data.st_series[data.latent_rows]
         r_lat = jax.vmap(jnp.interp)(I_true, Ig[ser], rg[ser])
-        I_s = I_s.at[data.latent_rows].set(jnp.broadcast_to(I_true[:, None], (L, K)))
-        r_s = r_s.at[data.latent_rows].set(jnp.broadcast_to(r_lat[:, None], (L, K)))
+        I_s = I_s.at[data.latent_rows].set(jnp.broadcast_to(I_true[:, None], (L, Kf)))
+        r_s = r_s.at[data.latent_rows].set(jnp.broadcast_to(r_lat[:, None], (L, Kf)))
 
     has_I = np.zeros(n_st, bool)
     has_I[data.st_ic_rows] = True

@@ -82,6 +82,7 @@ FIELD_CHECKS = {
     "rtol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
     "atol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
     "clock_nodes": _int(1, 21),
+    "clock_refine": _int(0, 8),
     "outliers": ((lambda v: isinstance(v, bool)), "true or false"),
     "hierarchy": _choice(*HIERARCHIES),
     "d_law": _choice(*D_LAWS),
@@ -120,6 +121,7 @@ class RunConfig:
     rtol: float = 1e-7
     atol: float = 1e-10
     clock_nodes: int = CLOCK_NODES  # Gauss–Hermite nodes of the sample clocks (1: none)
+    clock_refine: int = 0  # nodes per gap of the clock curves (0: from the start, eq. L3)
     outliers: bool = True  # the outlier component of the strength likelihood (eq. L4)
     hierarchy: str = "independent"  # _hierarchy.HIERARCHIES: "independent" | "conditions"
     d_law: str = "vapour_pressure"  # D's temperature law under "conditions" (eqs. D7-D8)
@@ -154,7 +156,7 @@ class RunConfig:
     def model_kwargs(self) -> dict:
         kw = dict(n_nodes=self.n_nodes, smoothing=float(self.smoothing), solver=self.solver,
                   law=self.law, surface=self.surface, clock_nodes=self.clock_nodes,
-                  outliers=self.outliers)
+                  clock_refine=max(self.clock_refine, 1), outliers=self.outliers)
         if self.hierarchy != "independent":
             kw.update(hierarchy=self.hierarchy, d_law=self.d_law,
                       size_exponent=self.size_exponent, bonds=self.bonds)
@@ -259,6 +261,27 @@ def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
     return starts
 
 
+def resolve_clock_refine(cfg: RunConfig, priors: dict, init: dict) -> RunConfig:
+    """``clock_refine = 0`` (auto) made concrete from the chains' starts: the
+    :func:`~._likelihood.clock_refinement` of their median ``clock_sd``, so that the clock
+    curves' nodes stay within :data:`~._likelihood.CLOCK_GAP_MAX` of each other in ``ln t``
+    (the start search itself runs unrefined)."""
+    if cfg.clock_refine > 0:
+        return cfg
+    refine = 1
+    if cfg.clock_nodes > 1 and "clock_sd" in init:
+        from numpyro.distributions.transforms import biject_to
+
+        from ._likelihood import clock_refinement
+        from ._priors import numpyro_dist
+
+        to = biject_to(numpyro_dist(priors["clock_sd"]).support)
+        tau = float(np.median(np.asarray(to(np.asarray(init["clock_sd"])))))
+        refine = clock_refinement(tau, cfg.clock_nodes)
+        _log(f"clock_sd at the starts {tau:.3g}: clock_refine {refine}")
+    return dataclasses.replace(cfg, clock_refine=refine)
+
+
 def _unconstrain(name: str, priors: dict, x) -> np.ndarray:
     """A latent site's values in the unconstrained coordinate NUTS samples."""
     from ._priors import numpy_unconstrain
@@ -343,6 +366,7 @@ def run_nuts(data: ModelData, priors: dict, cfg: RunConfig) -> RunResult:
     key = jax.random.PRNGKey(cfg.seed)
     k_init, k_run = jax.random.split(key)
     init = initial_values(data, priors, cfg, k_init)
+    cfg = resolve_clock_refine(cfg, priors, init)
     init_s = time.perf_counter() - t0
     kernel = NUTS(
         calibration_model,

@@ -91,3 +91,40 @@ def synthetic_tables(
         source="synthetic",
     )
     return ic, st
+
+
+CLOCK_TIMES = (1.0, 2.0, 4.0, 6.0, 7.0, 8.0, 9.0, 10.0, 12.0, 15.0)
+
+
+def clock_spread_tables(
+    *,
+    seed: int = 11,
+    clock_sd: float = 0.10,
+    reps: int = 5,
+    times=CLOCK_TIMES,
+    i_T: float = 0.9,
+    D: float = 25.0,
+    t_T: float = 8.0,
+    k: float = 40.0,
+    R_mm: float = 12.5,
+    ic_sd: float = 0.005,
+    sigma_log: float = 0.1,
+) -> tuple[IcTable, StrengthTable]:
+    """SYNTHETIC samples of one series, each on its own drying clock (log-sd ``clock_sd``):
+    ``reps`` samples per time, each with its measured I_c (noise ``ic_sd``, clipped at 1)
+    and its strength ratio (load scatter ``sigma_log``), and no I_c table. The known-spread
+    test (tests/test_likelihood.py) and ``inference/clock_spread.py`` draw from it."""
+    from .._params import Params
+    from .._simulate import simulate
+
+    rng = np.random.default_rng(seed)
+    t = np.repeat(np.asarray(times, float), reps)
+    clock = np.exp(clock_sd * rng.standard_normal(t.size))
+    sim = simulate(Params(i_T=i_T, D=D, t_T=t_T, k=k, R=R_mm), t / clock)
+    I = np.minimum(np.asarray(sim.I_c) + ic_sd * rng.standard_normal(t.size), 1.0)
+    sig = np.asarray(sim.sigma_ratio) * np.exp(sigma_log * rng.standard_normal(t.size))
+    e = np.zeros(0)
+    st = StrengthTable(I_c=I, sigma=sig, unit="ratio", sigma_sd=np.full(t.size, np.nan),
+                       t_h=t, n=np.ones(t.size, np.int64), series=np.full(t.size, "s1"),
+                       source="synthetic")
+    return IcTable(e, e, e, e, np.zeros(0, dtype=str)), st

@@ -1,0 +1,97 @@
+"""Is a known clock spread recovered honestly? (issue 16; all data SYNTHETIC)
+
+The design of the known-spread test (tests/test_likelihood.py): one series, 10 drying
+times × 5 samples, each sample on its own clock (log-sd ``--clock-sd``, 0.10), its measured
+I_c (noise 0.005, clipped at 1) and strength (load scatter 0.1)
+(:func:`cembond_jax.calibration._synthetic.clock_spread_tables`), calibrated on several
+seeds. For each seed: the posterior mean and sd of ``clock_sd``, the posterior CDF at the
+truth (PIT), and the ratio of the posterior sd to ``τ̂/√(2n)`` — the sd of the estimate
+from n exactly known clocks, which the posterior cannot beat when it does not know the
+clocks (a ratio below 1 is information the data do not hold).
+
+Usage::
+
+    python inference/clock_spread.py --seeds 11-18 [--clock-refine 1] [--clock-nodes 5]
+        [--chains 2 --warmup 300 --draws 300] --out DIR
+
+``--clock-refine`` 0 (the default) is the calibration's automatic refinement (eq. L1).
+Writes ``DIR/clock_spread.json`` (rewritten after each seed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def seeds_of(text: str) -> list[int]:
+    """``"11-18"`` or ``"11,12,17"``."""
+    out = []
+    for part in text.split(","):
+        a, _, b = part.partition("-")
+        out += list(range(int(a), int(b) + 1)) if b else [int(a)]
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="11-18")
+    ap.add_argument("--clock-sd", type=float, default=0.10)
+    ap.add_argument("--clock-nodes", type=int, default=5)
+    ap.add_argument("--clock-refine", type=int, default=0)
+    ap.add_argument("--chains", type=int, default=2)
+    ap.add_argument("--warmup", type=int, default=300)
+    ap.add_argument("--draws", type=int, default=300)
+    ap.add_argument("--out", required=True, type=Path)
+    args = ap.parse_args(argv)
+    if args.out.exists():
+        print(f"error: {args.out}: exists (nothing written)", file=sys.stderr)
+        return 2
+
+    from cembond_jax.calibration import RunConfig, calibrate, configure_devices
+    from cembond_jax.calibration._synthetic import CLOCK_TIMES, clock_spread_tables
+
+    configure_devices(args.chains)
+    args.out.mkdir(parents=True)
+    n = len(CLOCK_TIMES) * 5
+    rows = []
+    for seed in seeds_of(args.seeds):
+        ic, st = clock_spread_tables(seed=seed, clock_sd=args.clock_sd)
+        run = RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws, seed=4,
+                        init_candidates=64, progress_bar=False, clock_nodes=args.clock_nodes,
+                        clock_refine=args.clock_refine)
+        t0 = time.perf_counter()
+        cal = calibrate(ic, st, metadata={"synthetic": True}, run=run, predictive=False)
+        d = cal.idata.posterior["clock_sd"].values.ravel()
+        mean, sd = float(d.mean()), float(d.std())
+        rows.append({"seed": seed, "mean": mean, "sd": sd,
+                     "sd_over_bound": sd / (mean / math.sqrt(2 * n)),
+                     "pit": float(np.mean(d < args.clock_sd)),
+                     "clock_refine": int(cal.attrs["clock_refine"]),
+                     "divergences": int(cal.numbers["divergences"]),
+                     "wall_s": time.perf_counter() - t0})
+        r = rows[-1]
+        print(f"seed {seed}: clock_sd {mean:.4f} ± {sd:.4f} (sd/bound {r['sd_over_bound']:.2f}, "
+              f"PIT {r['pit']:.3f}, refine {r['clock_refine']})", flush=True)
+        pit = np.array([x["pit"] for x in rows])
+        result = {"synthetic": True, "command": " ".join(sys.argv), "settings": vars(args),
+                  "truth": args.clock_sd, "samples": n, "seeds": rows,
+                  "outside_central90": float(np.mean((pit < 0.05) | (pit > 0.95))),
+                  "mean_pit": float(pit.mean()),
+                  "mean_sd_over_bound": float(np.mean([x["sd_over_bound"] for x in rows]))}
+        (args.out / "clock_spread.json").write_text(
+            json.dumps(result, indent=1, default=str) + "\n")
+    print(f"{len(rows)} seeds: outside the central 90 % {result['outside_central90']:.2f} "
+          f"(0.10), mean PIT {result['mean_pit']:.2f} (0.5), mean sd/bound "
+          f"{result['mean_sd_over_bound']:.2f} (≥ 1)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
