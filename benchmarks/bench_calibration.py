@@ -70,14 +70,14 @@ def bands_timing(post_path: Path) -> dict:
 
 
 def numpy_model(data, priors, n_nodes: int, smoothing: float, *,
-                clock_nodes: int | None = None, outliers: bool = True):
+                clock_nodes: int | None = None, outliers: bool = True, clock_refine: int = 1):
     """The calibration model's log posterior in NumPy/SciPy, forward by solve_ivp (BDF).
 
     The independent baseline of the emcee comparison: the same priors, forward model (the
     MOL system of ``n_nodes`` cells and the field average of the strength, eq. S1) and
     likelihood (docs/calibration.md §1, eqs. L1–L6) as ``calibration_model`` with
-    ``clock_nodes`` and ``outliers`` as in the run, but the curves come from SciPy's BDF
-    integrator, one ``solve_ivp`` per series at every drying time on every Gauss–Hermite
+    ``clock_nodes``, ``clock_refine`` and ``outliers`` as in the run, but the curves come
+    from SciPy's BDF integrator, one ``solve_ivp`` per series at every drying time on every
     node of the clock (eq. L1), and the replicate rows (eqs. L5, L6) are NumPy/SciPy.
     **Not re-implemented:** the per-sample records (``samples_obs``, eq. L3, the closed-form
     integral over the clock of :class:`~cembond_jax.calibration._likelihood.SampleRecords`)
@@ -112,7 +112,7 @@ def numpy_model(data, priors, n_nodes: int, smoothing: float, *,
     rho, w, A, e, _, _, _ = _build(n_nodes)
     S = len(data.series)
     K = CLOCK_NODES if clock_nodes is None else int(clock_nodes)
-    xk, wk = gauss_hermite(K)
+    xk, wk = gauss_hermite(K, clock_refine)  # the run's curve nodes (eq. L1)
     kpa = data.unit == "kPa"
     infer_sIc = data.infer_sigma_Ic
     names = (["i_T"] + [f"D[{s}]" for s in data.series] + [f"t_T[{s}]" for s in data.series]
@@ -200,19 +200,20 @@ def numpy_model(data, priors, n_nodes: int, smoothing: float, *,
             lp += lp_prior("outlier_frac", pi)
         if not np.isfinite(lp):
             return -np.inf
-        # the curves at every needed time on every clock node (eq. L1): (S, T, K)
+        # the curves at every needed time on every clock node (eq. L1): (S, T, K refined)
         T = data.times.size
         tk = (data.times[:, None] * np.exp(clock * xk)[None, :]).ravel()
-        I_all = np.empty((S, T, K))
+        I_all = np.empty((S, T, xk.size))
         r_all = np.empty_like(I_all)
         for s in range(S):
             F = forward(i_T, D[s], tT[s], tk)
             if F is None:
                 return -np.inf
-            I_all[s] = (F @ w).reshape(T, K)
+            I_all[s] = (F @ w).reshape(T, xk.size)
             x = F - i_T
             y = np.clip(x / smoothing, 0, 1) if smoothing > 0 else (x > 0).astype(float)
-            r_all[s] = (1 + (k - 1) / (1 - i_T) * ((x * y * y * (3 - 2 * y)) @ w)).reshape(T, K)
+            r_all[s] = (1 + (k - 1) / (1 - i_T) * ((x * y * y * (3 - 2 * y)) @ w)).reshape(
+                T, xk.size)
         sd2 = sIc**2
         ll = 0.0
         if data.ic_obs.size:  # replicate means (L6) and their sample variances (L5)
@@ -298,7 +299,8 @@ def emcee_run(post_nc: Path, seconds: float, seed: int = 0) -> dict:
     at = idata.posterior.attrs
     names, log_post = numpy_model(data, priors, int(at["n_nodes"]), float(at["smoothing"]),
                                   clock_nodes=int(at["clock_nodes"]),
-                                  outliers=bool(at["outliers"]))
+                                  outliers=bool(at["outliers"]),
+                                  clock_refine=int(at.get("clock_refine", 1)))
     chain, run = run_emcee(log_post, posterior_matrix(idata.posterior, len(data.series)),
                            seconds, 10, seed)
     half = chain[chain.shape[0] // 2:]
@@ -337,7 +339,8 @@ def emcee_direct(seconds: float, seed: int = 0) -> dict:
     data, priors = cal.data, cal.priors
     c = cal.result.cfg
     names, log_post = numpy_model(data, priors, c.n_nodes, c.smoothing,
-                                  clock_nodes=c.clock_nodes, outliers=c.outliers)
+                                  clock_nodes=c.clock_nodes, outliers=c.outliers,
+                                  clock_refine=c.clock_refine)
     chain, run = run_emcee(log_post, posterior_matrix(cal.idata.posterior, 1), seconds, 30,
                            seed)
     chain = chain[run["steps"] // 3:]

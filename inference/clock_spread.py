@@ -5,9 +5,11 @@ times × 5 samples, each sample on its own clock (log-sd ``--clock-sd``, 0.10), 
 I_c (noise 0.005, clipped at 1) and strength (load scatter 0.1)
 (:func:`cembond_jax.calibration._synthetic.clock_spread_tables`), calibrated on several
 seeds. For each seed: the posterior mean and sd of ``clock_sd``, the posterior CDF at the
-truth (PIT), and the ratio of the posterior sd to ``τ̂/√(2n)`` — the sd of the estimate
-from n exactly known clocks, which the posterior cannot beat when it does not know the
-clocks (a ratio below 1 is information the data do not hold).
+truth (PIT), the data set's realised spread (the rms of its n drawn log-clocks: what an
+honest posterior mean follows), and the ratio of the posterior sd to ``τ̂/√(2n)`` with τ̂
+that realised spread — the sd of the estimate from the n clocks known exactly, which the
+posterior cannot beat when it does not know the clocks (a ratio below 1 is information
+the data do not hold).
 
 Usage::
 
@@ -55,14 +57,21 @@ def main(argv=None) -> int:
         return 2
 
     from cembond_jax.calibration import RunConfig, calibrate, configure_devices
-    from cembond_jax.calibration._synthetic import CLOCK_TIMES, clock_spread_tables
+    from cembond_jax.calibration._synthetic import clock_spread_tables
 
+    seeds = seeds_of(args.seeds)
+    if not seeds or args.clock_nodes < 2:
+        print("error: --seeds names no seed, or --clock-nodes < 2 (no clock spread to "
+              "recover; nothing written)", file=sys.stderr)
+        return 2
     configure_devices(args.chains)
     args.out.mkdir(parents=True)
-    n = len(CLOCK_TIMES) * 5
     rows = []
-    for seed in seeds_of(args.seeds):
-        ic, st = clock_spread_tables(seed=seed, clock_sd=args.clock_sd)
+    for seed in seeds:
+        ic, st, log_clock = clock_spread_tables(seed=seed, clock_sd=args.clock_sd,
+                                                with_clocks=True)
+        n = log_clock.size
+        realised = float(np.sqrt(np.mean(log_clock**2)))
         run = RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws, seed=4,
                         init_candidates=64, progress_bar=False, clock_nodes=args.clock_nodes,
                         clock_refine=args.clock_refine)
@@ -70,15 +79,16 @@ def main(argv=None) -> int:
         cal = calibrate(ic, st, metadata={"synthetic": True}, run=run, predictive=False)
         d = cal.idata.posterior["clock_sd"].values.ravel()
         mean, sd = float(d.mean()), float(d.std())
-        rows.append({"seed": seed, "mean": mean, "sd": sd,
-                     "sd_over_bound": sd / (mean / math.sqrt(2 * n)),
+        rows.append({"seed": seed, "mean": mean, "sd": sd, "realised": realised,
+                     "sd_over_bound": sd / (realised / math.sqrt(2 * n)),
                      "pit": float(np.mean(d < args.clock_sd)),
                      "clock_refine": int(cal.attrs["clock_refine"]),
                      "divergences": int(cal.numbers["divergences"]),
                      "wall_s": time.perf_counter() - t0})
         r = rows[-1]
-        print(f"seed {seed}: clock_sd {mean:.4f} ± {sd:.4f} (sd/bound {r['sd_over_bound']:.2f}, "
-              f"PIT {r['pit']:.3f}, refine {r['clock_refine']})", flush=True)
+        print(f"seed {seed}: clock_sd {mean:.4f} ± {sd:.4f} (realised {realised:.4f}, "
+              f"sd/bound {r['sd_over_bound']:.2f}, PIT {r['pit']:.3f}, refine "
+              f"{r['clock_refine']})", flush=True)
         pit = np.array([x["pit"] for x in rows])
         result = {"synthetic": True, "command": " ".join(sys.argv), "settings": vars(args),
                   "truth": args.clock_sd, "samples": n, "seeds": rows,

@@ -134,44 +134,50 @@ def parameters_of(truth) -> dict[str, tuple[str, float]]:
 
 
 def _draws(posterior, name: str) -> np.ndarray:
-    """The draws of a ``summary.csv`` name (``var`` or ``var[coord]``) in an ArviZ group."""
+    """The draws of a ``summary.csv`` name (``var`` or ``var[coord]``) in an ArviZ group,
+    flattened in (chain, draw) order."""
     var, _, coord = name.partition("[")
     x = posterior[var]
     if coord:
         dim = next(d for d in x.dims if d not in ("chain", "draw"))
         x = x.sel({dim: coord.rstrip("]")})
-    return np.asarray(x).ravel()
+    return np.asarray(x.transpose("chain", "draw")).ravel()
 
 
-def check(summary, name: str, value: float, posterior=None) -> dict:
+def check(summary, name: str, value: float, idata=None) -> dict:
     """One parameter against its true ``value``: the posterior mean and sd and the 90 %
     interval of ``summary`` (a DataFrame indexed by name), ``z = (mean − truth)/sd`` (a bias
     shows as z of one sign across campaigns, an interval too narrow as |z| large), whether
-    the interval covers the truth, and with the draws of ``posterior`` (an ArviZ group) the
-    posterior CDF at the truth (PIT): uniform on (0, 1) over campaigns when the intervals are
-    right, whatever the shape of each posterior (unlike z)."""
+    the interval covers the truth, and with the draws of ``idata`` (ArviZ) the posterior CDF
+    at the truth (PIT): uniform on (0, 1) over campaigns when the intervals are right,
+    whatever the shape of each posterior (unlike z). Where the chains found several modes
+    the PIT weighs the draws by mode as the summary does (eq. W2)."""
     r = summary.loc[name]
     lo, hi, mean, sd = (float(r[c]) for c in ("hdi_5%", "hdi_95%", "mean", "sd"))
     out = {"parameter": name, "truth": float(value), "mean": mean, "sd": sd, "lo90": lo,
            "hi90": hi, "z": (mean - value) / sd, "covered": bool(lo <= value <= hi)}
-    if posterior is not None:
-        out["pit"] = float(np.mean(_draws(posterior, name) < value))
+    if idata is not None:
+        from cembond_jax.calibration._arviz import draw_weights
+
+        below = _draws(idata.posterior, name) < value
+        w = draw_weights(idata)
+        out["pit"] = float(np.mean(below) if w is None else np.sum(w * below))
     return out
 
 
-def checks(summary, truth, posterior=None) -> dict:
+def checks(summary, truth, idata=None) -> dict:
     """:func:`check` of every parameter of :func:`parameters_of`, grouped: ``{"covers":
-    {group: [bool, …]}, "z": {…}}`` and, with ``posterior``, ``"pit"``."""
+    {group: [bool, …]}, "z": {…}}`` and, with ``idata``, ``"pit"``."""
     rows = summary.set_index("parameter") if "parameter" in summary.columns else summary
     groups = ("i_T", "k", "D", "t_T")
     out = {"covers": {g: [] for g in groups}, "z": {g: [] for g in groups}}
-    if posterior is not None:
+    if idata is not None:
         out["pit"] = {g: [] for g in groups}
     for name, (group, value) in parameters_of(truth).items():
-        c = check(rows, name, value, posterior)
+        c = check(rows, name, value, idata)
         out["covers"][group].append(c["covered"])
         out["z"][group].append(c["z"])
-        if posterior is not None:
+        if idata is not None:
             out["pit"][group].append(c["pit"])
     return out
 
@@ -202,6 +208,11 @@ def summarise(records, settings) -> dict:
                 {"pit_outside_central90": float(np.mean((u < 0.05) | (u > 0.95))),
                  "pit_inside_central50": float(np.mean((u > 0.25) & (u < 0.75))),
                  "pit_sd": float(np.std(u))})  # 1/√12 = 0.289 for a uniform
+    # the clock refinement each calibration chose (eq. L1): paired studies compare like
+    # with like only where it agrees; None for runs made before clock_refine existed
+    refine = [r.get("clock_refine") for r in records]
+    result["clock_refine_counts"] = {str(v): refine.count(v) for v in sorted(
+        set(refine), key=lambda v: -1 if v is None else v)}
     result["campaigns"] = records
     return result
 
@@ -223,7 +234,7 @@ def write_campaign(folder: Path, seed: int, table, truth: dict) -> None:
     from cembond_jax.data import write_samples
 
     res = truth.get("mass_resolution_g", MASS_RES_G)
-    # the Gaussian variant's final masses are off the balance's grid: written in full
+    # the Gaussian variant's final masses are off the balance's grid: written to 1e-9 g
     exact = {} if truth.get("rounding", "balance") == "balance" else {"m_final_g": 9}
     folder.mkdir(parents=True)
     line = SYNTHETIC_LINE.format(seed=seed)
@@ -280,9 +291,10 @@ def collect(args) -> dict:
         info = json.loads(run_json.read_text())
         diag = info.get("diagnostics", {})
         nc = runs / name / "posterior.nc"
-        posterior = arviz.from_netcdf(nc).posterior if nc.is_file() else None
+        idata = arviz.from_netcdf(nc) if nc.is_file() else None
         records.append({"seed": truth["seed"], "truth": truth,
-                        **checks(sm, truth, posterior), "wall_s": info.get("wall_s"),
+                        **checks(sm, truth, idata), "wall_s": info.get("wall_s"),
+                        "clock_refine": info.get("clock_refine"),
                         **{k: diag.get(k) for k in ("divergences", "max_r_hat",
                                                     "min_ess_bulk")}})
     if not records:
@@ -374,8 +386,8 @@ def main(argv=None) -> None:
             cal = calibrate(ic, st, metadata={"R_mm": R_MM, "T_C": 20.0, "d_min_mm": 0.4,
                                               "d_max_mm": 0.8, **extra}, run=run,
                             config=user_config, predictive=False)
-        rec = {"seed": seed, "truth": truth, **checks(cal.summary, truth, cal.idata.posterior),
-               "wall_s": cal.result.wall_s,
+        rec = {"seed": seed, "truth": truth, **checks(cal.summary, truth, cal.idata),
+               "wall_s": cal.result.wall_s, "clock_refine": int(cal.attrs["clock_refine"]),
                **{k: cal.numbers[k] for k in ("divergences", "max_r_hat", "min_ess_bulk")}}
         records.append(rec)
         write_result(summarise(records, vars(args)), Path(args.out))  # partial results

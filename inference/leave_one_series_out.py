@@ -245,8 +245,8 @@ def heldout_predictive(post, info: dict, *, seed: int = 0) -> dict:
     rc = json.loads(post.attrs["run_config"]) if isinstance(post.attrs.get("run_config"), str) \
         else dict(post.attrs.get("run_config", {}))
     fields = {f.name for f in dataclasses.fields(RunConfig)}
-    run = RunConfig(**{**{k: v for k, v in rc.items() if k in fields},
-                       "hierarchy": "independent", "progress_bar": False})
+    run = RunConfig(**{"clock_refine": 1, **{k: v for k, v in rc.items() if k in fields},
+                       "hierarchy": "independent", "progress_bar": False})  # 1: runs before it
     flat = {"i_T": post.i_T, "D_mm2_per_h": new.D, "t_T_h": new.t_T, "k": post.k,
             "sigma_Ic": post.noise["sigma_Ic"][:, j:j + 1]}
     if post.sigma_L is not None:

@@ -50,8 +50,8 @@ def compare(run: Path, truth: dict) -> list[dict]:
     import pandas as pd
 
     sm = pd.read_csv(run / "summary.csv", index_col=0)
-    posterior = arviz.from_netcdf(run / "posterior.nc").posterior
-    return [check(sm, name, value, posterior) for name, value in truth.items()]
+    idata = arviz.from_netcdf(run / "posterior.nc")
+    return [check(sm, name, value, idata) for name, value in truth.items()]
 
 
 def main(argv=None) -> int:

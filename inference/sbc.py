@@ -86,7 +86,9 @@ def main() -> None:
 
     # the CLI's settings (RunConfig defaults: N = 32, exact path, 5 clock nodes, outliers,
     # 256 start candidates, the best max(2·chains, 8) descended for 300 steps) with this
-    # study's chain lengths
+    # study's chain lengths, except clock_refine: one compiled sampler serves every data
+    # set, so the clock curves stay on the 5 nodes (refine 1; the data are simulated from
+    # that same model, so the SBC is exact for it)
     extra = {} if args.clock_nodes is None else {"clock_nodes": args.clock_nodes}
     cfg = cal.RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws,
                         dense_mass=args.dense_mass, outliers=not args.no_outliers, **extra)

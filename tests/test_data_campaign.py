@@ -238,3 +238,22 @@ def test_reference_on_a_finer_balance_keeps_the_draws():
     texts = gen.render(mass_resolution_g=1e-4)
     assert "mass_resolution_g = 0.0001" in texts["campaign.toml"]
     assert "0.0001 g balance" in texts["samples.csv"].splitlines()[1]
+
+
+def test_masses_are_written_with_the_balances_decimals(tmp_path):
+    """``write_samples(mass_resolution_g=)``: the mass columns show every multiple of the
+    resolution exactly (its shortest decimal form), ``decimals`` wins where both are given."""
+    from cembond_jax.data import read_samples, write_samples
+    from cembond_jax.data._read import resolution_decimals
+
+    assert [resolution_decimals(r) for r in (1.0, 0.01, 1e-4, 0.005, 0.25)] == [0, 2, 4, 3, 2]
+    table, _ = gen.draw_samples()
+    path = tmp_path / "samples.csv"
+    write_samples(table, path, mass_resolution_g=0.001, decimals={"m_final_g": 2})
+    row = path.read_text().splitlines()[1].split(",")
+    header = path.read_text().splitlines()[0].split(",")
+    cells = dict(zip(header, row, strict=True))
+    assert len(cells["m_initial_g"].split(".")[1]) == 3
+    assert len(cells["m_final_g"].split(".")[1]) == 2
+    back = read_samples(path)
+    np.testing.assert_allclose(back.m_initial_g, table.m_initial_g, atol=5e-4)

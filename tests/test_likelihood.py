@@ -21,7 +21,6 @@ from cembond_jax.calibration._likelihood import (
     clock_nodes,
     clock_refinement,
 )
-from cembond_jax.calibration._synthetic import CLOCK_TIMES
 
 
 def test_log_ndtr_diff_matches_scipy_and_its_closed_form_derivative():
@@ -176,6 +175,15 @@ def test_refined_clock_nodes_keep_the_gauss_hermite_sums_and_straight_curves():
 
     np.testing.assert_allclose(logp(x, w), logp(x5, w5), rtol=1e-12)
     assert np.max(np.abs(logp(x, w, kink=2.0) - logp(x5, w5, kink=2.0))) > 1e-3
+    # a censored sample (I_c = 1): its P(I_c ≥ 1) and clock moments use the weighted sums
+    # only, so the refined nodes of a bent curve give the same ones
+    def censored(xx, ww):
+        I = (0.985 + 0.01 * xx - 0.002 * np.maximum(xx, 0.0) ** 2)[None]
+        d = SampleRecords(I, (np.log(30.0) + 0.1 * xx)[None], xx, ww, np.full(1, 0.009),
+                          np.full(1, 0.15), 0.05, np.array([True]))
+        return np.asarray(d.censored_clock()).ravel()
+
+    np.testing.assert_allclose(censored(x, w), censored(x5, w5), rtol=1e-12)
 
 
 @pytest.mark.parametrize("tau", [0.0, 0.02, 0.054, 0.06, 0.087, 0.1, 0.15, 0.3])
@@ -207,6 +215,24 @@ def test_auto_refinement_is_resolved_from_the_starts():
     assert resolve_clock_refine(RunConfig(clock_refine=3), pri, init).clock_refine == 3
     assert resolve_clock_refine(RunConfig(clock_nodes=1), pri, {}).clock_refine == 1
     assert RunConfig().model_kwargs()["clock_refine"] == 1  # the start search: unrefined
+
+
+def test_a_posterior_spread_beyond_the_nodes_is_reported():
+    """``diagnostics.txt`` says so when the posterior clock spread needs more refinement
+    than the start gave, and stays silent when it does not."""
+    import arviz
+
+    from cembond_jax.calibration import RunConfig
+    from cembond_jax.calibration._calibrate import clock_lines
+
+    def idata(tau):
+        return arviz.from_dict(posterior={"clock_sd": np.full((2, 50), tau)})
+
+    assert clock_lines(idata(0.05), RunConfig(clock_refine=1)) == []
+    (line,) = clock_lines(idata(0.1), RunConfig(clock_refine=1))
+    assert "clock_refine = 2" in line and "0.1" in line
+    assert clock_lines(idata(0.1), RunConfig(clock_refine=2)) == []
+    assert clock_lines(idata(0.1), RunConfig(clock_nodes=1, clock_refine=1)) == []
 
 
 def test_censored_term_is_the_integral_above_one():
@@ -264,7 +290,8 @@ def fits():
     from cembond_jax.calibration import RunConfig, calibrate
     from cembond_jax.calibration._synthetic import clock_spread_tables
 
-    ic, st = clock_spread_tables(seed=11, clock_sd=CLOCK_SD, reps=5, k=K_TRUE, **TRUE)
+    ic, st, log_clock = clock_spread_tables(seed=11, clock_sd=CLOCK_SD, reps=5, k=K_TRUE,
+                                            with_clocks=True, **TRUE)
     # the planted outlier: a sample in regime 2 that broke at a fifth of its strength
     j = int(np.flatnonzero(np.asarray(st.t_h) == 12.0)[0])
     sig = np.asarray(st.sigma).copy()
@@ -273,18 +300,22 @@ def fits():
     run = RunConfig(chains=2, warmup=300, draws=300, seed=4, init_candidates=64,
                     progress_bar=False)
     meta = {"synthetic": True}
-    return {"clean": calibrate(ic, st, metadata=meta, run=run),
-            "planted": calibrate(ic, planted, metadata=meta, run=run), "row": j}
+    clean = calibrate(ic, st, metadata=meta, run=run)
+    # the same model for the pair: the refinement the clean fit chose (not chosen again)
+    same = dataclasses.replace(run, clock_refine=int(clean.attrs["clock_refine"]))
+    return {"clean": clean, "planted": calibrate(ic, planted, metadata=meta, run=same),
+            "row": j, "log_clock": log_clock}
 
 
 @pytest.mark.slow  # two calibrations, ~2 min on 2 cores
 def test_per_sample_clocks_recover_a_known_spread(fits):
     """The spread is found (its 90 % interval covers the truth and excludes small values),
     and the posterior knows no more about it than exactly known clocks would tell: its sd is
-    not below ``τ̂/√(2n)``, the sd of the estimate from n known clocks (less 10 % for the
-    Monte Carlo error of an sd from 600 draws). The clock curves on the 5 nodes alone gave
-    0.0071 against 0.0087 here (docs/calibration.md §8); the automatic refinement picks 2
-    nodes per gap at this spread."""
+    not below ``τ̂/√(2n)`` with τ̂ the realised spread of the n drawn clocks, the sd of the
+    estimate from those clocks known exactly (less 10 % for the Monte Carlo error of an sd
+    from 600 draws). The clock curves on the 5 nodes alone gave 0.0071 against 0.0086 here
+    (docs/calibration.md §8); the automatic refinement splits every gap in 2 at this
+    spread."""
     cal = fits["clean"]
     s = cal.summary.set_index("parameter") if "parameter" in cal.summary.columns \
         else cal.summary
@@ -292,8 +323,8 @@ def test_per_sample_clocks_recover_a_known_spread(fits):
     assert cal.attrs["clock_refine"] == 2
     assert lo <= CLOCK_SD <= hi, (lo, hi)
     assert lo > 0.03  # the spread is found, not just allowed
-    n = len(CLOCK_TIMES) * 5
-    bound = s.loc["clock_sd", "mean"] / math.sqrt(2 * n)
+    lc = fits["log_clock"]
+    bound = math.sqrt(np.mean(lc**2)) / math.sqrt(2 * lc.size)
     assert s.loc["clock_sd", "sd"] >= 0.9 * bound, (s.loc["clock_sd", "sd"], bound)
     assert cal.numbers["divergences"] == 0
 

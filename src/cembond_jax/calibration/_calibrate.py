@@ -12,8 +12,9 @@ TOML config (all sections optional; unknown sections or keys are errors)::
                 pore clogging, eq. K11, with shared i_max and m; solved by diffrax, the
                 default solver then), rtol, atol,
                 clock_nodes (Gauss–Hermite nodes of the sample clocks, 1: none),
-                clock_refine (nodes per gap of the clock curves; 0, the default: from
-                the clock spread at the start, at most 0.09 apart in ln t),
+                clock_refine (parts per gap between the clock nodes of the curves; 0,
+                the default: from the clock spread at the start, nodes at most 0.09
+                apart in ln t),
                 outliers (true/false: the outlier component of the strength),
                 sample_ic_sd (sd of one strength sample's measured I_c),
                 ic_sd_floor (floor of the I_c standard errors; default from the balance
@@ -121,6 +122,22 @@ _OPTION = {"chains": "--chains", "warmup": "--warmup", "draws": "--draws", "seed
            "diffusion": "--diffusion",
            "chain_method": "--chain-method", "hierarchy": "--hierarchy", "d_law": "--d-law",
            "bonds": "--bonds"}
+
+
+def clock_lines(idata, run: RunConfig) -> list[str]:
+    """A ``diagnostics.txt`` line when the posterior's clock spread needs finer clock nodes
+    than the run used (``clock_refine`` was chosen from the start, eq. L1)."""
+    from ._likelihood import CLOCK_GAP_MAX, clock_refinement
+
+    if run.clock_nodes <= 1 or "clock_sd" not in idata.posterior:
+        return []
+    tau = float(np.median(idata.posterior["clock_sd"].values))
+    need = clock_refinement(tau, run.clock_nodes)
+    if need <= run.clock_refine:
+        return []
+    return [f"clock nodes: the posterior clock_sd {tau:.3g} puts the clock curves' nodes more "
+            f"than {CLOCK_GAP_MAX} apart in ln t (clock_refine {run.clock_refine}); rerun with "
+            f"[model] clock_refine = {need} (docs/calibration.md §1, eq. L1)"]
 
 
 def run_config(cfg: dict, **overrides) -> RunConfig:
@@ -377,6 +394,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
     text, nums = diagnostics_text(idata, summary, wall_s=res.wall_s,
                                   chain_method=res.chain_method, cfg=run)
     fit, fit_nums = fit_lines(idata)
+    fit += clock_lines(idata, run)
     text += "\n" + "\n".join(fit + [""] + outlier_lines(idata)) + "\n"
     nums.update(fit_nums)
     return Calibration(idata, summary, text, nums, res, data, priors, attrs)

@@ -26,9 +26,10 @@ OUTLIER_SD_LOG = 1.0
 """sd of ln σ in the outlier component (eq. L4): a sample that broke at a tenth of its
 strength (ln 0.1 ≈ −2.3) is 2.3 sd out, against ~15 sd in the load scatter (~0.15)."""
 CLOCK_NODES = 5
-"""Gauss–Hermite nodes of the clock (eq. L1): the curves are evaluated at this many clock
-values per measured time (the cost of the likelihood grows with it) and interpolated
-linearly between them (docs/calibration.md §1)."""
+"""Gauss–Hermite nodes of the clock (eq. L1): the curves are evaluated at these clock values
+per measured time (and at ``clock_refine − 1`` more in every gap between them; the cost of
+the likelihood grows with both) and interpolated linearly between them
+(docs/calibration.md §1)."""
 SD_CENSOR_MIN = 1e-4
 """Smallest censoring threshold of a replicate sd (I_c units) when no resolution is known."""
 
@@ -63,10 +64,15 @@ def clock_nodes(n: int, refine: int = 1) -> tuple[np.ndarray, np.ndarray]:
     return xf, wf
 
 
+CLOCK_REFINE_MAX = 8
+"""Largest ``clock_refine`` (the config's limit): the automatic choice stops there."""
+
+
 def clock_refinement(tau: float, n: int) -> int:
-    """The smallest ``refine`` of :func:`clock_nodes` whose gaps within ``|ε| ≤ 2.5`` (99 %
-    of the samples) span at most :data:`CLOCK_GAP_MAX` in ``ln t`` at clock spread ``tau``
-    (1 for ``n = 1`` or a non-finite ``tau``)."""
+    """The smallest ``refine`` of :func:`clock_nodes` (at most :data:`CLOCK_REFINE_MAX`)
+    whose gaps with their midpoint within ``|ε| ≤ 2.5`` (98.8 % of the samples) span at most
+    :data:`CLOCK_GAP_MAX` in ``ln t`` at clock spread ``tau`` (1 for ``n = 1`` or a
+    non-finite ``tau``)."""
     import math
 
     if n <= 1 or not np.isfinite(tau):
@@ -74,7 +80,7 @@ def clock_refinement(tau: float, n: int) -> int:
     x, _ = clock_nodes(n)
     gaps, mids = np.diff(x), 0.5 * (x[1:] + x[:-1])
     g = float(np.max(gaps[np.abs(mids) <= 2.5], initial=float(gaps.min())))
-    return max(1, math.ceil(float(tau) * g / CLOCK_GAP_MAX - 1e-9))
+    return min(max(1, math.ceil(float(tau) * g / CLOCK_GAP_MAX - 1e-9)), CLOCK_REFINE_MAX)
 
 
 def _interp_lin(e, x, f):

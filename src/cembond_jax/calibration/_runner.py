@@ -82,7 +82,7 @@ FIELD_CHECKS = {
     "rtol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
     "atol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
     "clock_nodes": _int(1, 21),
-    "clock_refine": _int(0, 8),
+    "clock_refine": _int(0, 8),  # 8: _likelihood.CLOCK_REFINE_MAX
     "outliers": ((lambda v: isinstance(v, bool)), "true or false"),
     "hierarchy": _choice(*HIERARCHIES),
     "d_law": _choice(*D_LAWS),
@@ -121,7 +121,7 @@ class RunConfig:
     rtol: float = 1e-7
     atol: float = 1e-10
     clock_nodes: int = CLOCK_NODES  # Gauss–Hermite nodes of the sample clocks (1: none)
-    clock_refine: int = 0  # nodes per gap of the clock curves (0: from the start, eq. L3)
+    clock_refine: int = 0  # parts per gap of the clock curves' nodes (0: from the start, eq. L1)
     outliers: bool = True  # the outlier component of the strength likelihood (eq. L4)
     hierarchy: str = "independent"  # _hierarchy.HIERARCHIES: "independent" | "conditions"
     d_law: str = "vapour_pressure"  # D's temperature law under "conditions" (eqs. D7-D8)

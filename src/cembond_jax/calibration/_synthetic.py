@@ -109,17 +109,23 @@ def clock_spread_tables(
     R_mm: float = 12.5,
     ic_sd: float = 0.005,
     sigma_log: float = 0.1,
-) -> tuple[IcTable, StrengthTable]:
+    with_clocks: bool = False,
+):
     """SYNTHETIC samples of one series, each on its own drying clock (log-sd ``clock_sd``):
     ``reps`` samples per time, each with its measured I_c (noise ``ic_sd``, clipped at 1)
     and its strength ratio (load scatter ``sigma_log``), and no I_c table. The known-spread
-    test (tests/test_likelihood.py) and ``inference/clock_spread.py`` draw from it."""
+    test (tests/test_likelihood.py) and ``inference/clock_spread.py`` draw from it.
+
+    Returns ``(ic, strength)``, and with ``with_clocks`` also the samples' log-clocks
+    (the drawn ``ln c``, sample j at ``t_j / c_j``). ``R_mm`` must be the calibration's
+    (``metadata={"R_mm": …}``; 12.5 is its default)."""
     from .._params import Params
     from .._simulate import simulate
 
     rng = np.random.default_rng(seed)
     t = np.repeat(np.asarray(times, float), reps)
-    clock = np.exp(clock_sd * rng.standard_normal(t.size))
+    log_clock = clock_sd * rng.standard_normal(t.size)
+    clock = np.exp(log_clock)
     sim = simulate(Params(i_T=i_T, D=D, t_T=t_T, k=k, R=R_mm), t / clock)
     I = np.minimum(np.asarray(sim.I_c) + ic_sd * rng.standard_normal(t.size), 1.0)
     sig = np.asarray(sim.sigma_ratio) * np.exp(sigma_log * rng.standard_normal(t.size))
@@ -127,4 +133,5 @@ def clock_spread_tables(
     st = StrengthTable(I_c=I, sigma=sig, unit="ratio", sigma_sd=np.full(t.size, np.nan),
                        t_h=t, n=np.ones(t.size, np.int64), series=np.full(t.size, "s1"),
                        source="synthetic")
-    return IcTable(e, e, e, e, np.zeros(0, dtype=str)), st
+    ic = IcTable(e, e, e, e, np.zeros(0, dtype=str))
+    return (ic, st, log_clock) if with_clocks else (ic, st)

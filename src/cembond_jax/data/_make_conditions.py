@@ -143,8 +143,8 @@ def render(seed: int = SEED) -> dict[str, str]:
             why, "Raw records, one row per sample: masses from a 0.01 g balance, failure "
             "loads from a 0.01 N press; each series dried at its own T_C and RH "
             "(campaign.toml).", "Noise model and parameters: README.md beside this file."],
-            decimals={"m_grains_g": 2, "m_initial_g": 2, "m_final_g": 2, "F_N": 2, "w_L": 5,
-                      "diameter_mm": 2, "T_C": 1})
+            mass_resolution_g=ref.MASS_RES_G,
+            decimals={"F_N": 2, "w_L": 5, "diameter_mm": 2, "T_C": 1})
         samples_text = path.read_text(encoding="utf-8")
         records = dataclasses.replace(read_samples(path), source="samples.csv")
         conv = convert_samples(records, mass_resolution_g=ref.MASS_RES_G)

@@ -413,8 +413,11 @@ SAMPLE_COLUMNS = (
 
 
 def resolution_decimals(resolution: float) -> int:
-    """Decimals that show a resolution of ``10^-d`` exactly (0.01 → 2)."""
-    return max(0, round(-math.log10(resolution)))
+    """Decimals that show every multiple of ``resolution`` exactly: those of its shortest
+    decimal form (0.01 → 2, 0.005 → 3, 0.25 → 2, 2.0 → 0)."""
+    from decimal import Decimal
+
+    return max(0, -int(Decimal(repr(float(resolution))).normalize().as_tuple().exponent))
 
 
 def write_samples(
