@@ -1,0 +1,64 @@
+"""The truth checks of the validation studies (inference/lab_process.py ``check``/``checks``,
+shared with inference/reference_recovery.py): coverage, z and the PIT against hand-made
+posteriors, the PIT weighed by mode as the summary is (eq. W2)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def lab():
+    spec = importlib.util.spec_from_file_location("lab_process", ROOT / "inference" /
+                                                  "lab_process.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _idata(draws: dict, mode_weight=None):
+    import arviz
+
+    stats = None if mode_weight is None else {"mode_weight": mode_weight}
+    return arviz.from_dict(posterior=draws, sample_stats=stats,
+                           coords={"series": ["a", "b"]},
+                           dims={"D_mm2_per_h": ["series"], "t_T_h": ["series"]})
+
+
+def test_check_gives_coverage_z_and_the_pit(lab):
+    rng = np.random.default_rng(0)
+    d = rng.normal(10.0, 2.0, (2, 500))
+    sm = pd.DataFrame({"mean": [10.0], "sd": [2.0], "hdi_5%": [6.7], "hdi_95%": [13.3]},
+                      index=["k"])
+    c = lab.check(sm, "k", 14.0, _idata({"k": d}))
+    assert not c["covered"] and c["z"] == pytest.approx(-2.0)
+    assert c["pit"] == pytest.approx(np.mean(d < 14.0)) and c["pit"] > 0.95
+    assert lab.check(sm, "k", 9.0)["covered"] and "pit" not in lab.check(sm, "k", 9.0)
+
+
+def test_checks_select_each_series_and_weigh_modes(lab):
+    """Per-series draws are picked by coordinate; with two modes of weight 0.9 / 0.1 (one
+    chain each) the PIT is the weighted fraction, not the plain one."""
+    D = np.stack([np.full((1, 4, 2), 1.0)[0], np.full((4, 2), 3.0)])  # chain 0: 1, chain 1: 3
+    D[..., 1] += 10.0  # series b
+    draws = {"i_T": np.full((2, 4), 0.9), "k": np.full((2, 4), 30.0), "D_mm2_per_h": D,
+             "t_T_h": np.full((2, 4, 2), 8.0)}
+    w = np.array([[0.9] * 4, [0.1] * 4])
+    names = ["i_T", "k", "D_mm2_per_h[a]", "D_mm2_per_h[b]", "t_T_h[a]", "t_T_h[b]"]
+    sm = pd.DataFrame({"mean": 1.0, "sd": 1.0, "hdi_5%": 0.0, "hdi_95%": 100.0}, index=names)
+    truth = {"i_T": 0.95, "k": 20.0, "series": {"a": {"D": 2.0, "t_T": 8.5},
+                                                "b": {"D": 11.0, "t_T": 7.0}}}
+    out = lab.checks(sm, truth, _idata(draws, w))
+    assert out["pit"]["D"] == pytest.approx([0.9, 0.0])  # a: only chain 0's 1.0 < 2
+    assert out["pit"]["i_T"] == [1.0] and out["pit"]["k"] == [0.0]
+    assert out["pit"]["t_T"] == [1.0, 0.0]
+    plain = lab.checks(sm, truth, _idata(draws))
+    assert plain["pit"]["D"] == pytest.approx([0.5, 0.0])
+    assert out["covers"]["D"] == [True, True] and len(out["z"]["t_T"]) == 2
