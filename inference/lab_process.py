@@ -327,6 +327,10 @@ def main(argv=None) -> None:
                     help="calibrate on the replicate-mean tables instead of the raw records")
     ap.add_argument("--clock-nodes", type=int, default=None,
                     help="Gauss-Hermite nodes of the sample clocks (default: the CLI's)")
+    ap.add_argument("--clock-refine", type=int, default=None,
+                    help="parts per gap of the clock curves' nodes (default: the CLI's 0, "
+                         "chosen per campaign; pin it so that paired studies compare one "
+                         "model)")
     ap.add_argument("--no-outliers", action="store_true",
                     help="without the outlier component of the strength likelihood")
     ap.add_argument("--config", default=None,
@@ -341,6 +345,7 @@ def main(argv=None) -> None:
                     help="coverage from this `cembond batch` output folder")
     args = ap.parse_args(argv)
     model = {k: v for k, v in (("clock_nodes", args.clock_nodes),
+                               ("clock_refine", args.clock_refine),
                                ("outliers", False if args.no_outliers else None))
              if v is not None}
     if args.collect:
