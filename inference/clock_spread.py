@@ -5,9 +5,10 @@ times × 5 samples, each sample on its own clock (log-sd ``--clock-sd``, 0.10), 
 I_c (noise 0.005, clipped at 1) and strength (load scatter 0.1)
 (:func:`cembond_jax.calibration._synthetic.clock_spread_tables`), calibrated on several
 seeds. For each seed: the posterior mean and sd of ``clock_sd``, the posterior CDF at the
-truth (PIT), the data set's realised spread (the rms of its n drawn log-clocks: what an
-honest posterior mean follows), and the ratio of the posterior sd to ``τ̂/√(2n)`` with τ̂
-that realised spread — the sd of the estimate from the n clocks known exactly, which the
+truth (PIT, ``lab_process.pit``: draws weighed by mode where the chains found several),
+the data set's realised spread (the rms of its n drawn log-clocks: what an honest
+posterior mean follows), and the ratio of the posterior sd to ``τ̂/√(2n)`` with τ̂ that
+realised spread — the sd of the estimate from the n clocks known exactly, which the
 posterior cannot beat when it does not know the clocks (a ratio below 1 is information
 the data do not hold).
 
@@ -30,6 +31,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from lab_process import pit  # noqa: E402  (the studies' one PIT, mode-weighted)
 
 
 def seeds_of(text: str) -> list[int]:
@@ -81,7 +85,7 @@ def main(argv=None) -> int:
         mean, sd = float(d.mean()), float(d.std())
         rows.append({"seed": seed, "mean": mean, "sd": sd, "realised": realised,
                      "sd_over_bound": sd / (realised / math.sqrt(2 * n)),
-                     "pit": float(np.mean(d < args.clock_sd)),
+                     "pit": pit(cal.idata, "clock_sd", args.clock_sd),
                      "clock_refine": int(cal.attrs["clock_refine"]),
                      "divergences": int(cal.numbers["divergences"]),
                      "wall_s": time.perf_counter() - t0})
@@ -89,11 +93,11 @@ def main(argv=None) -> int:
         print(f"seed {seed}: clock_sd {mean:.4f} ± {sd:.4f} (realised {realised:.4f}, "
               f"sd/bound {r['sd_over_bound']:.2f}, PIT {r['pit']:.3f}, refine "
               f"{r['clock_refine']})", flush=True)
-        pit = np.array([x["pit"] for x in rows])
+        u = np.array([x["pit"] for x in rows])
         result = {"synthetic": True, "command": " ".join(sys.argv), "settings": vars(args),
                   "truth": args.clock_sd, "samples": n, "seeds": rows,
-                  "outside_central90": float(np.mean((pit < 0.05) | (pit > 0.95))),
-                  "mean_pit": float(pit.mean()),
+                  "outside_central90": float(np.mean((u < 0.05) | (u > 0.95))),
+                  "mean_pit": float(u.mean()),
                   "mean_sd_over_bound": float(np.mean([x["sd_over_bound"] for x in rows]))}
         (args.out / "clock_spread.json").write_text(
             json.dumps(result, indent=1, default=str) + "\n")

@@ -157,12 +157,18 @@ def check(summary, name: str, value: float, idata=None) -> dict:
     out = {"parameter": name, "truth": float(value), "mean": mean, "sd": sd, "lo90": lo,
            "hi90": hi, "z": (mean - value) / sd, "covered": bool(lo <= value <= hi)}
     if idata is not None:
-        from cembond_jax.calibration._arviz import draw_weights
-
-        below = _draws(idata.posterior, name) < value
-        w = draw_weights(idata)
-        out["pit"] = float(np.mean(below) if w is None else np.sum(w * below))
+        out["pit"] = pit(idata, name, value)
     return out
+
+
+def pit(idata, name: str, value: float) -> float:
+    """The posterior CDF at ``value`` of a ``summary.csv`` name, the draws weighed by mode
+    where the chains found several (eq. W2), as the summary weighs them."""
+    from cembond_jax.calibration._arviz import draw_weights
+
+    below = _draws(idata.posterior, name) < value
+    w = draw_weights(idata)
+    return float(np.mean(below) if w is None else np.sum(w * below))
 
 
 def checks(summary, truth, idata=None) -> dict:
