@@ -21,7 +21,7 @@ from ..physics import D_LAWS
 from ..strength import STRENGTH_LAWS
 from ._compiled import descender, pick_starts
 from ._hierarchy import BOND_SITES, BONDS, HIERARCHIES, check_hierarchy, latent_names
-from ._likelihood import CLOCK_NODES
+from ._likelihood import CLOCK_NODES, CLOCK_REFINE_MAX
 from ._model import (
     DEFAULT_N_NODES,
     DIFFUSION_SITES,
@@ -82,7 +82,7 @@ FIELD_CHECKS = {
     "rtol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
     "atol": real_in(0.0, 1.0, lo_open=True, hi_open=True),
     "clock_nodes": _int(1, 21),
-    "clock_refine": _int(0, 8),  # 8: _likelihood.CLOCK_REFINE_MAX
+    "clock_refine": _int(0, CLOCK_REFINE_MAX),
     "outliers": ((lambda v: isinstance(v, bool)), "true or false"),
     "hierarchy": _choice(*HIERARCHIES),
     "d_law": _choice(*D_LAWS),

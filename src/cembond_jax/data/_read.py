@@ -428,8 +428,9 @@ def write_samples(
     decimals: dict[str, int] | None = None,
     mass_resolution_g: float | None = None,
 ) -> None:
-    """Write a ``samples.csv`` (atomically). ``mass_resolution_g`` (a power of ten) writes the
-    three mass columns with the decimals that show the balance's resolution (0.01 g → 2);
+    """Write a ``samples.csv`` (atomically). ``mass_resolution_g`` writes the three mass
+    columns with the decimals that show the balance's resolution (:func:`resolution_decimals`:
+    0.01 g → 2);
     ``decimals`` fixes the decimals of any column (e.g. ``{"F_N": 2}``; it wins over
     ``mass_resolution_g``); the others get 6 significant digits. The ``T_C`` column is
     written only when the table has temperatures."""

@@ -463,7 +463,7 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
              else float(floor))
     K = int(np.asarray(attrs.get("clock_nodes", 1)).ravel()[0]) if "clock_sd" in nz else 1
     refine = int(np.asarray(attrs.get("clock_refine", 1)).ravel()[0])
-    x, wk = clock_nodes(K, max(refine, 1))  # the calibration's nodes (eq. L3)
+    x, wk = clock_nodes(K, max(refine, 1))  # the calibration's nodes (eq. L1)
     s_I = math.sqrt(sI**2 + floor**2)
     s_y = med("sigma_log", 0.15)
     if s_I <= 0:
