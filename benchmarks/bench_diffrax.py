@@ -14,6 +14,12 @@ eq. K11 (i_max = 1.5, m = 2): I_c at 13 times in 0.25–24 h, and the gradient o
   tridiagonal or dense (LU) stage solves (LU only for ForwardMode: on the augmented
   state of M9 it factorises an N(1 + p) matrix and took 2.4 s); tolerances (rtol, atol)
   (1e-7, 1e-10) (default), (1e-7, 1e-8), (1e-6, 1e-8); an explicit solver (Tsit5);
+* fixed steps (``mol_clogging(steps=n)``, the geometric grid of ``geometric_steps``, no
+  error control) with Kvaerno5, Kvaerno3 and implicit Euler, and ``--profile``: how many
+  times one solve evaluates the right-hand side of eq. M8 (counted by a
+  ``jax.debug.callback`` wrapped around ``_rhs``; a sensitivity evaluation, vmapped over
+  the parameters, counts once) and what one evaluation costs, which is where the adaptive
+  default's time goes;
 * the constant-D system (m = 0) for comparison: ``solve_diffrax`` (modal basis, eq. M5) in
   forward and reverse mode, and eq. M8 with ``ConstantDiffusion``-equivalent m = 0.
 
@@ -24,7 +30,8 @@ move with the load, printed at the start and the end). The gradient error is aga
 default option's gradient; ``max|ΔI|`` against a tight (rtol 1e-10) solve.
 
 Run: ``python benchmarks/bench_diffrax.py`` (a few minutes on 2 cores, mostly compiling);
-``--quick`` times only the default option, ForwardMode and scipy.
+``--quick`` times only the default option, ForwardMode and scipy; ``--fixed`` the default,
+the fixed-step options and scipy; ``--profile`` only the profile.
 """
 
 from __future__ import annotations
@@ -143,6 +150,77 @@ def _solver(cls, linear="tridiagonal"):
     return cls(root_finder=rf) if cls is not diffrax.Tsit5 else cls()
 
 
+def _solver_fixed(cls):
+    """``cls`` with a chord root finder of fixed tolerances (no step-size controller)."""
+    from cembond_jax.kinetics._clogging import _TridiagonalColumns
+
+    return cls(root_finder=optx.Chord(rtol=RTOL, atol=ATOL, linear_solver=_TridiagonalColumns()))
+
+
+def profile(op, min_time):
+    """Where the default's time goes: right-hand-side evaluations per solve (value only and
+    value + gradient), solver steps, and the cost of one evaluation."""
+    from cembond_jax.kinetics import _clogging
+
+    calls = [0]
+    rhs = _clogging._rhs
+
+    def counted(t, y, model, grid):
+        jax.debug.callback(lambda _: calls.__setitem__(0, calls[0] + 1), y[0])
+        return rhs(t, y, model, grid)
+
+    x = jnp.asarray(X0)
+    print(f"\nprofile, N = {op.n} (load {os.getloadavg()[0]:.1f})")
+    rows = [("default (adaptive Kvaerno5)", {}), ("Kvaerno5, 30 fixed steps", {"steps": 30})]
+    for label, kw in rows:
+        value = jax.jit(clogging_index(op, **kw))
+        both = grad_fn(clogging_index(op, **kw), "grad")
+        counts = []
+        _clogging._rhs = counted
+        try:
+            for fn in (value, both):
+                jax.block_until_ready(fn(x))
+                calls[0] = 0
+                jax.block_until_ready(fn(x))
+                counts.append(calls[0])
+        finally:
+            _clogging._rhs = rhs
+        value, both = jax.jit(clogging_index(op, **kw)), grad_fn(clogging_index(op, **kw), "grad")
+        t_v = timings(lambda f=value: jax.block_until_ready(f(x)), min_time)[0]
+        t_b = timings(lambda f=both: jax.block_until_ready(f(x)), min_time)[0]
+        print(f"{label:<30} value: {counts[0]:5d} rhs calls, best {t_v:6.2f} ms "
+              f"({1e3 * t_v / counts[0]:.2f} µs per call); value + gradient: {counts[1]:5d} "
+              f"calls, best {t_b:6.2f} ms ({1e3 * t_b / counts[1]:.2f} µs per call)")
+    # six solves in one vmapped loop (the calibration's six series) against one
+    xs = jnp.asarray(X0) * jnp.asarray([[1.0 + 0.1 * k, 1.0 - 0.05 * k, 1.0, 1.0]
+                                        for k in range(6)])
+    one = grad_fn(clogging_index(op), "grad")
+    six = jax.jit(jax.vmap(jax.value_and_grad(lambda x: jnp.sum(clogging_index(op)(x) ** 2))))
+    seq = jax.jit(lambda xs: jax.lax.map(
+        jax.value_and_grad(lambda x: jnp.sum(clogging_index(op)(x) ** 2)), xs))
+    t_one = timings(lambda: jax.block_until_ready(one(xs[0])), min_time)[0]
+    t_six = timings(lambda: jax.block_until_ready(six(xs)), min_time)[0]
+    t_seq = timings(lambda: jax.block_until_ready(seq(xs)), min_time)[0]
+    print(f"value + gradient, default: one solve best {t_one:.2f} ms; six vmapped in one call "
+          f"best {t_six:.2f} ms ({t_six / t_one:.2f}× one); six by lax.map best {t_seq:.2f} ms "
+          f"({t_seq / t_one:.2f}× one)")
+    p = cj.Params(i_T=I_T, D=X0[0], t_T=X0[1], R=R)
+    model = _clogging._floats((_clogging.DirichletClosure(ExponentialSurface(p.beta)),
+                               CloggingDiffusion(X0[2], X0[3]), p.time_scale))
+    grid = _clogging._Grid.of(op)
+    y0 = jnp.linspace(0.0, 0.5, op.n)
+
+    @jax.jit
+    def many(y):  # 1000 evaluations in one compiled loop: the arithmetic, no dispatch
+        return jax.lax.fori_loop(0, 1000, lambda i, y: y + 1e-9 * _clogging._rhs(
+            1.0 + 1e-6 * i, y, model, grid), y)
+
+    t_many = timings(lambda: jax.block_until_ready(many(y0)), min_time)[0]
+    print(f"one rhs evaluation inside a compiled loop of 1000: {1e3 * t_many / 1000:.3f} µs")
+    print("(the solver's per-call cost above includes its stage and root-finding machinery: "
+          "Jacobian products, tridiagonal solves, convergence tests, interpolation)")
+
+
 def grad_fn(index, mode):
     """jit of (L, ∇L): reverse mode through ``jax.value_and_grad``, or ``jacfwd``."""
     def loss(x):
@@ -177,6 +255,14 @@ def options(op, quick):
          clogging_index(op, gradient="forward", linear="dense"), "jacfwd", x4),
         ("RecursiveCheckpoint (grad), Kvaerno5, tridiag",
          clogging_index(op, gradient="reverse"), "grad", x4),
+        *[(f"M9 sensitivities, Kvaerno5, {n} fixed steps", clogging_index(op, steps=n), "grad",
+           x4) for n in (20, 30, 50)],
+        *[(f"M9 sensitivities, Kvaerno3, {n} fixed steps",
+           clogging_index(op, steps=n, solver=_solver_fixed(diffrax.Kvaerno3)), "grad", x4)
+          for n in (50, 100)],
+        *[(f"M9 sensitivities, implicit Euler, {n} fixed steps",
+           clogging_index(op, steps=n, solver=_solver_fixed(diffrax.ImplicitEuler)), "grad", x4)
+          for n in (100, 400)],
         ("Tsit5 explicit, ForwardMode (jacfwd)",
          clogging_index(op, gradient="forward", solver=diffrax.Tsit5(), max_steps=100000),
          "jacfwd", x4),
@@ -196,7 +282,7 @@ def constant_rows(op):
     ]
 
 
-def run(n, min_time, quick):
+def run(n, min_time, quick, fixed=False):
     op = cj.radial_operator(n)
     index_scipy, value_and_grad = scipy_value_and_grad(op)
     best_s, med_s = timings(lambda: value_and_grad(X0), min_time, min_reps=3)
@@ -212,7 +298,10 @@ def run(n, min_time, quick):
     print(f"{'scipy BDF + central FD (9 solves), 4 params':<48}{best_s:9.2f}{med_s:9.2f}"
           f"{1.0:8.1f}{dI_s:10.1e}{'':>10}{'':>10}")
     g_ref = None
-    for label, index, mode, x in options(op, quick) + ([] if quick else constant_rows(op)):
+    rows = options(op, quick)
+    if fixed:
+        rows = [r for r in rows if "fixed" in r[0] or "(default)" in r[0]]
+    for label, index, mode, x in rows + ([] if quick or fixed else constant_rows(op)):
         fn = grad_fn(index, mode)
         t0 = time.perf_counter()
         jax.block_until_ready(fn(x))
@@ -240,13 +329,20 @@ def main():
                     help="seconds of repeats per option (default 0.5)")
     ap.add_argument("--quick", action="store_true",
                     help="only the default, ForwardMode and scipy")
+    ap.add_argument("--profile", action="store_true",
+                    help="only the profile: rhs evaluations per solve and their cost")
+    ap.add_argument("--fixed", action="store_true",
+                    help="only the default, the fixed-step options and scipy")
     args = ap.parse_args()
     start = time.perf_counter()
     print(f"cembond_jax {cj.__version__}, jax {jax.__version__}, diffrax "
           f"{diffrax.__version__}, {os.cpu_count()} CPUs, float64; load average "
           f"{os.getloadavg()[0]:.1f} (other processes share the CPUs)")
     for n in args.n:
-        run(n, args.min_time, args.quick)
+        if args.profile:
+            profile(cj.radial_operator(n), args.min_time)
+        else:
+            run(n, args.min_time, args.quick, args.fixed)
     print(f"\ntotal wall time {time.perf_counter() - start:.0f} s, load average "
           f"{os.getloadavg()[0]:.1f}")
 

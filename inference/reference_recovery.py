@@ -12,7 +12,7 @@ calibration.
 Usage::
 
     python inference/reference_recovery.py --out DIR [--mass-resolution 0.0001]
-        [--warmup 1000 --draws 1000 --chains 4] [--config FILE]
+        [--rounding gaussian] [--warmup 1000 --draws 1000 --chains 4] [--config FILE]
 
 Writes ``DIR/recovery.json`` (and ``DIR/campaign`` for a variant, ``DIR/run`` the
 calibration's own outputs); ``DIR`` must not exist yet.
@@ -60,6 +60,9 @@ def main(argv=None) -> int:
     ap.add_argument("--mass-resolution", type=float, default=None,
                     help="record the campaign's masses on this balance (g, a power of ten) "
                          "instead of the bundled 0.01 g")
+    ap.add_argument("--rounding", choices=("balance", "gaussian"), default="balance",
+                    help="gaussian: the final weighing's rounding replaced by a Gaussian error "
+                         "of the same variance for the loss (a diagnostic variant)")
     ap.add_argument("--chains", type=int, default=None)
     ap.add_argument("--warmup", type=int, default=None)
     ap.add_argument("--draws", type=int, default=None)
@@ -72,10 +75,11 @@ def main(argv=None) -> int:
 
     args.out.mkdir(parents=True)
     campaign = Path(reference_campaign_path())
-    if args.mass_resolution is not None:
+    if args.mass_resolution is not None or args.rounding != "balance":
         from cembond_jax.data import _make_reference as ref
 
-        texts = ref.render(mass_resolution_g=args.mass_resolution)
+        texts = ref.render(mass_resolution_g=args.mass_resolution or ref.MASS_RES_G,
+                           rounding=args.rounding)
         campaign = args.out / "campaign"
         campaign.mkdir()
         for name in ref.FILES:
@@ -94,13 +98,15 @@ def main(argv=None) -> int:
     rows = compare(args.out / "run", truth_of(campaign))
     diag = json.loads((args.out / "run" / "run.json").read_text()).get("diagnostics", {})
     result = {"synthetic": True, "command": " ".join(sys.argv), "calibrate": cmd[2:],
-              "mass_resolution_g": args.mass_resolution or 0.01, "wall_s": wall,
+              "mass_resolution_g": args.mass_resolution or 0.01, "rounding": args.rounding,
+              "wall_s": wall,
               "covered": sum(r["covered"] for r in rows), "of": len(rows),
               "diagnostics": {k: diag.get(k) for k in ("divergences", "max_r_hat",
                                                        "min_ess_bulk")},
               "parameters": rows}
     (args.out / "recovery.json").write_text(json.dumps(result, indent=1) + "\n")
-    print(f"balance {result['mass_resolution_g']:g} g (SYNTHETIC reference campaign)")
+    print(f"balance {result['mass_resolution_g']:g} g, rounding {args.rounding} "
+          "(SYNTHETIC reference campaign)")
     for r in rows:
         print(f"{r['parameter']:24s} truth {r['truth']:9.4f}  mean {r['mean']:9.4f}  "
               f"90 % {r['lo90']:9.4f}–{r['hi90']:9.4f}  z {r['z']:+5.2f}  PIT {r['pit']:.3f}"

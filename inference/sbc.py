@@ -19,6 +19,12 @@ balance-resolution floor is 0, as in the design this study had before the lab li
 (issue 16); ``--clock-nodes 1`` and ``--no-outliers`` switch the clock and the mixture off
 (``RunConfig.clock_nodes``, ``outliers``), which also removes their sites from θ.
 
+Resumable: each finished data set is appended to ``OUT/datasets.jsonl`` (its first line
+records the settings); a rerun with the same settings skips the data sets already there
+and a rerun with other settings into the same folder is refused. Every data set draws from
+its own generator (``numpy.random.default_rng([seed, i])``, JAX key ``seed·100003 + i``), so
+a resumed study equals an uninterrupted one.
+
 The whole pipeline is one jitted function of (key, observations, start candidates),
 compiled once (:mod:`cembond_jax.calibration._compiled`): about 1 s per data set. The
 observations are drawn by one more jitted function, the model run with ``observe=False``
@@ -82,7 +88,6 @@ def main() -> None:
     priors = cal.build_priors(None, 1.0)
     ic, st = cal.synthetic_tables(ic_times=TIMES, strength_times=TIMES, reps=2)
     data = cal.prepare_data(ic, st, sample_ic_sd=0.01, sample_ic="all")  # independent samples
-    rng = np.random.default_rng(args.seed)
 
     # the CLI's settings (RunConfig defaults: N = 32, exact path, 5 clock nodes, outliers,
     # 256 start candidates, the best max(2·chains, 8) descended for 300 steps) with this
@@ -92,6 +97,11 @@ def main() -> None:
     extra = {} if args.clock_nodes is None else {"clock_nodes": args.clock_nodes}
     cfg = cal.RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws,
                         dense_mass=args.dense_mass, outliers=not args.no_outliers, **extra)
+    outdir = Path(args.out)
+    settings = {k: getattr(args, k) for k in ("chains", "warmup", "draws", "thin",
+                                                "dense_mass", "seed", "no_outliers")}
+    settings["clock_nodes"] = cfg.clock_nodes
+    records = _resume(outdir / "datasets.jsonl", settings)
     kw = cfg.model_kwargs()
     params = ["i_T", "D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa", "sigma_log"]
     if data.infer_sigma_Ic:
@@ -115,11 +125,12 @@ def main() -> None:
         return {k: tr[k]["value"] for k in OBS_SITES if k in tr}
 
     run = compiled_sampler(wrapped, cfg)
-    ranks = {p: [] for p in params}
-    ranks_equal = {p: [] for p in params}
-    records, t0 = [], time.perf_counter()
+    t0 = time.perf_counter()
     idx = np.linspace(0, args.chains * args.draws - 1, args.thin).astype(int)
     for i in range(args.n):
+        if i < len(records):
+            continue
+        rng = np.random.default_rng([args.seed, i])
         theta = {p: numpy_draws(priors[p], (S,) if p in PER_SERIES else (), rng)
                  for p in params}
         th = {p: float(np.ravel(v)[0]) for p, v in theta.items()}
@@ -145,21 +156,18 @@ def main() -> None:
         rec["rank_equal"] = {}
         for p in params:
             x = s[p].reshape(-1)
-            rk = int(np.sum(weighted_resample(x, w, args.thin, rng) < th[p]))
-            ranks[p].append(rk)
-            rec["rank"][p] = rk
-            rk0 = int(np.sum(x[idx] < th[p]))
-            ranks_equal[p].append(rk0)
-            rec["rank_equal"][p] = rk0
+            rec["rank"][p] = int(np.sum(weighted_resample(x, w, args.thin, rng) < th[p]))
+            rec["rank_equal"][p] = int(np.sum(x[idx] < th[p]))
             rec["r_hat"][p] = float(split_gelman_rubin(s[p])) if args.chains > 1 else None
             rec["ess_bulk"][p] = float(effective_sample_size(s[p]))
         records.append(rec)
+        with open(outdir / "datasets.jsonl", "a", encoding="utf-8") as f:
+            f.write(json.dumps(rec) + "\n")
         if (i + 1) % 10 == 0:
             print(f"{i + 1}/{args.n} data sets, {time.perf_counter() - t0:.0f} s", flush=True)
-    wall = time.perf_counter() - t0
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    wall = time.perf_counter() - t0  # this process's part (a resumed study: the rest)
+    ranks = {p: [r["rank"][p] for r in records] for p in params}
+    ranks_equal = {p: [r["rank_equal"][p] for r in records] for p in params}
     L = args.thin + 1  # possible ranks 0..thin
     rhat = [max(v for v in r["r_hat"].values() if v is not None) for r in records] \
         if args.chains > 1 else []
@@ -197,10 +205,34 @@ def main() -> None:
     fig.suptitle(f"SBC rank histograms, synthetic data ({args.n} data sets drawn from the "
                  "prior; grey: 99 % band of a uniform bin)")
     fig.tight_layout()
-    fig.savefig(out / "sbc_ranks.png", dpi=100)
+    fig.savefig(outdir / "sbc_ranks.png", dpi=100)
     result["datasets"] = records
-    (out / "sbc.json").write_text(json.dumps(result, indent=2))
+    (outdir / "sbc.json").write_text(json.dumps(result, indent=2))
     print(json.dumps({k: v for k, v in result.items() if k != "datasets"}, indent=2))
+
+
+def _resume(path: Path, settings: dict) -> list[dict]:
+    """The data sets already in ``path`` (creating it, with ``settings`` as its first line,
+    when absent); a file made with other settings is refused rather than mixed in."""
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"settings": settings}) + "\n", encoding="utf-8")
+        return []
+    lines = path.read_text(encoding="utf-8").splitlines()
+    head = json.loads(lines[0]).get("settings") if lines else None
+    if head != settings:
+        raise SystemExit(f"error: {path}: made with settings {head}, not {settings}; "
+                         "choose another --out")
+    records = []
+    for line in lines[1:]:
+        try:
+            records.append(json.loads(line))
+        except json.JSONDecodeError:  # a line cut off by a kill: that data set reruns
+            break
+    keep = "".join(x + "\n" for x in lines[: 1 + len(records)])
+    path.write_text(keep, encoding="utf-8")
+    print(f"{path}: {len(records)} data sets done, resuming", flush=True)
+    return records
 
 
 if __name__ == "__main__":

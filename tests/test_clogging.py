@@ -23,12 +23,19 @@ from cembond_jax.kinetics import (
     DirichletClosure,
     ExponentialSurface,
     FluxSurface,
+    PiecewiseRateSurface,
     RobinClosure,
     mol_clogging,
     robin_matrix,
     solve_diffrax,
 )
-from cembond_jax.kinetics._clogging import _Grid, _rhs, surface_flux
+from cembond_jax.kinetics._clogging import (
+    FIRST_STEP,
+    _Grid,
+    _rhs,
+    geometric_steps,
+    surface_flux,
+)
 
 N = 16
 I_T, R = 0.92, 12.5
@@ -162,6 +169,30 @@ def test_clogging_law_checks_and_exact_refuses():
                     diffusion=CloggingDiffusion(1.5, 2.0))
     with pytest.raises(cj.UserError, match="diffusion must be one of"):
         cj.kinetics.diffusion_law("sticky")
+
+
+def test_fixed_steps_converge_to_the_adaptive_solve(index):
+    """``mol_clogging(steps=n)`` (a measured option of benchmarks/bench_diffrax.py): Kvaerno5
+    on the geometric grid converges to the tight adaptive solve as the steps grow (order ≥ 3
+    between 20 and 40 steps), and the grid is what its docstring says."""
+    g = geometric_steps(30)
+    assert g[0] == 0.0 and g[-1] == 1.0 and np.all(np.diff(g) > 0)
+    np.testing.assert_allclose(g[1], FIRST_STEP, rtol=1e-9)
+    assert np.all(np.diff(g, 2) > 0)  # each step longer than the last
+    np.testing.assert_allclose(geometric_steps(4, 0.25), np.linspace(0, 1, 5))
+    ref = np.asarray(index(jnp.asarray(X0)))
+    p, surface, law = _model(X0)
+    err = []
+    for n in (20, 40):
+        I = mol_clogging(surface, TIMES, p.time_scale, law, cj.radial_operator(N), steps=n).I_c
+        err.append(np.max(np.abs(np.asarray(I) - ref)))
+    assert err[1] < 1e-4 and err[0] / err[1] > 2**3, err
+    for bad, match in ((dict(steps=0), "steps must be"), (dict(steps=10, first=0.5), "first")):
+        with pytest.raises(cj.UserError, match=match):
+            geometric_steps(bad["steps"], bad.get("first", FIRST_STEP))
+    jumps = PiecewiseRateSurface(jnp.asarray([4.0]), jnp.asarray([0.3, 0.1]))
+    with pytest.raises(cj.UserError, match="without jumps"):
+        mol_clogging(jumps, TIMES, p.time_scale, law, cj.radial_operator(N), steps=20)
 
 
 # ------------------------------------------------------------------ with the flux law (K8)

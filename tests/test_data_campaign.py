@@ -240,6 +240,28 @@ def test_reference_on_a_finer_balance_keeps_the_draws():
     assert "0.0001 g balance" in texts["samples.csv"].splitlines()[1]
 
 
+
+def test_reference_with_a_gaussian_rounding_keeps_the_draws_and_the_variance():
+    """The diagnostic variant ``rounding="gaussian"``: every record but the final weighing is
+    the bundled one; the loss's error against the true loss has the rounding's variance δ²/6
+    and none of its discreteness."""
+    coarse, truth = gen.draw_samples()
+    gauss, _ = gen.draw_samples(rounding="gaussian")
+    for col in ("m_grains_g", "m_initial_g", "F_N", "w_L", "t_h"):
+        np.testing.assert_array_equal(getattr(gauss, col), getattr(coarse, col), err_msg=col)
+    # the true loss: I_c times the true initial water (not recorded; from the exact records of
+    # the fine variant, whose m_grains and w_L are the bundled draws to 1e-4 g)
+    fine, _ = gen.draw_samples(mass_resolution_g=1e-4)
+    water = fine.w_L * fine.m_grains_g / (1 + gen.nacl_solubility(gen.T_C))
+    err = (gauss.m_initial_g - gauss.m_final_g) - truth["I_c"] * water
+    n = len(err)
+    assert abs(np.std(err) / (0.01 / np.sqrt(6)) - 1) < 4 / np.sqrt(2 * n)  # ≈ 4 sd of the sd
+    assert len(np.unique(np.round(err, 6))) > 0.9 * n  # not on a grid
+    with pytest.raises(ValueError, match="rounding"):
+        gen.draw_samples(rounding="floor")
+    texts = gen.render(rounding="gaussian")
+    assert "Diagnostic variant" in texts["samples.csv"].splitlines()[2]
+
 def test_masses_are_written_with_the_balances_decimals(tmp_path):
     """``write_samples(mass_resolution_g=)``: the mass columns show every multiple of the
     resolution exactly (its shortest decimal form), ``decimals`` wins where both are given."""

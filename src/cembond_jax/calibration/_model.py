@@ -287,7 +287,13 @@ def forward(i_T, D, x, k, t_h, *, R_mm, n_nodes, smoothing, solver, solver_opts=
         return sim.I_c, sim.sigma_ratio, sim.r_T, sim.ok
 
     D = jnp.asarray(D)
-    return jax.vmap(one)(D, x, jnp.broadcast_to(i_T, D.shape), jnp.broadcast_to(k, D.shape))
+    args = (D, x, jnp.broadcast_to(i_T, D.shape), jnp.broadcast_to(k, D.shape))
+    if solver == "diffrax":
+        # one series after another: a vmapped diffrax loop runs every series to the longest
+        # one's steps with both branches of its conditionals; six clogging solves took
+        # 9.1× one solve vmapped and 6.6× by lax.map (benchmarks/bench_diffrax.py --profile)
+        return jax.lax.map(lambda a: one(*a), args)
+    return jax.vmap(one)(*args)
 
 
 def curve_grid(i_T, D, x, R_mm, surface="dirichlet", diffusion=None):

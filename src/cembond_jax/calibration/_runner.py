@@ -154,6 +154,11 @@ class RunConfig:
         return max(2 * self.chains, 8)
 
     def model_kwargs(self) -> dict:
+        """The keywords of :func:`calibration_model` for this configuration.
+
+        ``clock_refine = 0`` (auto, not yet resolved) gives the clock nodes alone (1): the
+        start search scores and descends on them, and :func:`resolve_clock_refine` makes
+        the value concrete before the sampler's model is built (eq. L1)."""
         kw = dict(n_nodes=self.n_nodes, smoothing=float(self.smoothing), solver=self.solver,
                   law=self.law, surface=self.surface, clock_nodes=self.clock_nodes,
                   clock_refine=max(self.clock_refine, 1), outliers=self.outliers)

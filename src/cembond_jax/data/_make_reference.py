@@ -113,13 +113,19 @@ def _nominal_clock(rho: float, w_L: float) -> float:
     return float(_water_g(PHI * _sample_volume_cm3() * rho, w_L)) / WATER_REF_G
 
 
-def draw_samples(seed: int = SEED, mass_resolution_g: float = MASS_RES_G
-                 ) -> tuple[SampleTable, dict]:
+def draw_samples(seed: int = SEED, mass_resolution_g: float = MASS_RES_G,
+                 rounding: str = "balance") -> tuple[SampleTable, dict]:
     """Draw the raw records (rounded as the lab would record them) and the truth behind them.
 
     ``mass_resolution_g`` (a power of ten) is the balance's: the bundled campaign has 0.01 g;
     a finer one makes a variant for studies of the rounding (`inference/reference_recovery.py`).
+    ``rounding = "gaussian"`` (a diagnostic variant, not a lab's records) replaces the
+    rounding of the final weighing by a Gaussian error that gives the loss the rounding's
+    variance ``δ²/6``: the size of the error without its discreteness (its draws come from a
+    second stream, ``default_rng([seed, 1])``; every other draw is unchanged).
     """
+    if rounding not in ("balance", "gaussian"):
+        raise ValueError(f"rounding must be 'balance' or 'gaussian', got {rounding!r}")
     mdec = resolution_decimals(mass_resolution_g)
     rows = [(s, t, r) for s in _series() for t in range(len(TIMES_H)) for r in range(REPLICATES)]
     n = len(rows)
@@ -152,7 +158,9 @@ def draw_samples(seed: int = SEED, mass_resolution_g: float = MASS_RES_G
         m_grains_g=rec(m_grains, mdec),
         w_L=rec(w_true, 5),
         m_initial_g=rec(m_grains + liquid, mdec),
-        m_final_g=rec(m_grains + liquid - I_c * water, mdec),
+        m_final_g=(rec(m_grains + liquid - I_c * water, mdec) if rounding == "balance" else
+                   rec(m_grains + liquid, mdec) - I_c * water - mass_resolution_g
+                   / math.sqrt(6.0) * np.random.default_rng([seed, 1]).standard_normal(n)),
         F_N=rec(F, 2),
         diameter_mm=np.full(n, DIAMETER_MM),
         T_C=np.full(n, T_C),
@@ -190,11 +198,12 @@ def _toml(tables: list[tuple[str | None, dict]], first_line: str) -> str:
     return "\n".join(out) + "\n"
 
 
-def render(seed: int = SEED, mass_resolution_g: float = MASS_RES_G) -> dict[str, str]:
-    """The texts of the reference files, by file name (``mass_resolution_g``: see
-    :func:`draw_samples`)."""
+def render(seed: int = SEED, mass_resolution_g: float = MASS_RES_G,
+           rounding: str = "balance") -> dict[str, str]:
+    """The texts of the reference files, by file name (``mass_resolution_g``, ``rounding``:
+    see :func:`draw_samples`; the Gaussian variant's final masses are written to 1e-9 g)."""
     res = mass_resolution_g
-    table, truth = draw_samples(seed, res)
+    table, truth = draw_samples(seed, res, rounding)
     why = _why(seed)
     samples_header = [
         why,
@@ -202,6 +211,9 @@ def render(seed: int = SEED, mass_resolution_g: float = MASS_RES_G) -> dict[str,
         f"{LOAD_RES_N:g} N press.",
         "Noise model and parameters: README.md beside this file.",
     ]
+    if rounding != "balance":
+        samples_header.insert(2, "Diagnostic variant, not a lab's records: the final weighing's "
+                              f"rounding replaced by a Gaussian error of variance {res:g}²/6 g².")
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -216,6 +228,7 @@ def render(seed: int = SEED, mass_resolution_g: float = MASS_RES_G) -> dict[str,
                 "w_L": 5,
                 "diameter_mm": 2,
                 "T_C": 1,
+                **({} if rounding == "balance" else {"m_final_g": 9}),
             },
         )
         samples_text = path.read_text(encoding="utf-8")

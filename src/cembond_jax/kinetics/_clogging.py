@@ -51,6 +51,8 @@ from ._operator import RadialOperator, radial_operator
 from ._solution import KineticsSolution
 
 _FLOOR = 1e-12  # keeps (1 − u/i_max) positive while a Newton iterate overshoots
+FIRST_STEP = 1e-3
+"""First step of the fixed-step grid (``mol_clogging(steps=)``), as a fraction of the span."""
 
 
 class DiffusionLaw(eqx.Module):
@@ -259,9 +261,10 @@ class _TridiagonalColumns(lx.AbstractLinearSolver):
         return True
 
 
-def default_solver(linear: str = "tridiagonal"):
+def default_solver(linear: str = "tridiagonal", tols: tuple[float, float] | None = None):
     """Kvaerno5 with a chord root finder and the stage solve ``linear``
-    (``"tridiagonal"`` or ``"dense"``: LU)."""
+    (``"tridiagonal"`` or ``"dense"``: LU); the root finder's tolerances are the step-size
+    controller's, or ``tols = (rtol, atol)`` (fixed steps have no controller)."""
     if linear == "tridiagonal":
         linear_solver = _TridiagonalColumns()
     elif linear == "dense":
@@ -270,8 +273,34 @@ def default_solver(linear: str = "tridiagonal"):
         raise UserError(f"linear solve must be 'tridiagonal' or 'dense', got {linear!r}")
     # optimistix's Chord, not diffrax's VeryChord: on the nonlinear system VeryChord's
     # divergence test rejects half of the steps (977 steps against 99 at N = 32, m = 2).
-    root_finder = diffrax.with_stepsize_controller_tols(optx.Chord)(linear_solver=linear_solver)
+    if tols is None:
+        root_finder = diffrax.with_stepsize_controller_tols(optx.Chord)(
+            linear_solver=linear_solver)
+    else:
+        root_finder = optx.Chord(rtol=tols[0], atol=tols[1], linear_solver=linear_solver)
     return diffrax.Kvaerno5(root_finder=root_finder)
+
+
+def geometric_steps(n: int, first: float = FIRST_STEP) -> np.ndarray:
+    """The fixed-step grid of ``mol_clogging(steps=n)`` as fractions of the last output
+    time: ``g_k = (q^k − 1)/(q^n − 1)``, ``k = 0..n``, with ``q`` such that the first step is
+    ``first`` of the span (diffusion from a jump at the surface is fastest at the start)."""
+    if n < 1:
+        raise UserError(f"steps must be >= 1, got {n}")
+    if not 0.0 < first <= 1.0 / n:
+        raise UserError(f"the first step must be in (0, 1/steps], got {first}")
+    if first == 1.0 / n:
+        return np.linspace(0.0, 1.0, n + 1)
+    lo, hi = 1.0, 2.0
+    while (hi**n - 1) / (hi - 1) < 1 / first:
+        hi *= 2.0
+    for _ in range(200):  # bisection on q: (q^n − 1)/(q − 1) = 1/first
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if (mid**n - 1) / (mid - 1) < 1 / first else (lo, mid)
+    q = 0.5 * (lo + hi)
+    g = (q ** np.arange(n + 1) - 1) / (q**n - 1)
+    g[-1] = 1.0
+    return g
 
 
 def _floats(tree):
@@ -315,18 +344,22 @@ def _integrate(model, t, op, sensitivities, cfg):
         return with_tangents(lambda y, th_: unravel(th_)[0].nodes(t_, y), Y[:, 0], theta,
                              Y[:, 1:])
 
-    controller = diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol, norm=cfg.norm)
-    jumps = closure.jump_times()
-    if jumps is not None:
-        controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
     level = closure.onset_level()
     t1 = t[-1]
+    if cfg.steps is None:
+        controller = diffrax.PIDController(rtol=cfg.rtol, atol=cfg.atol, norm=cfg.norm)
+        jumps = closure.jump_times()
+        if jumps is not None:
+            controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
+        dt0 = jnp.clip(0.1 * t1, 1e-12, 1e-4 * model[2])
+    else:  # fixed steps: no error control (mol_clogging refuses a surface with jumps)
+        controller, dt0 = diffrax.StepTo(t1 * jnp.asarray(geometric_steps(cfg.steps))), None
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         cfg.solver,
         t0=0.0,
         t1=t1,
-        dt0=jnp.clip(0.1 * t1, 1e-12, 1e-4 * model[2]),
+        dt0=dt0,
         y0=jnp.zeros((n_y, 1 + p)),
         args=theta,
         saveat=diffrax.SaveAt(ts=t, dense=level is not None),
@@ -384,6 +417,7 @@ class _Config(eqx.Module):
     solver: diffrax.AbstractSolver
     adjoint: diffrax.AbstractAdjoint
     norm: object
+    steps: int | None = eqx.field(static=True, default=None)
 
 
 _ADJOINTS = {"sensitivity": diffrax.ForwardMode, "forward": diffrax.ForwardMode,
@@ -405,6 +439,7 @@ def mol_clogging(
     error_on: str = "state",
     solver=None,
     onset_iters: int = 60,
+    steps: int | None = None,
 ) -> KineticsSolution:
     """Integrate the nonlinear MOL system of a diffusion law (eq. M8) with diffrax.
 
@@ -427,6 +462,11 @@ def mol_clogging(
             sensitivities too); ``"sensitivity"`` gradients only.
         solver: a diffrax solver (default Kvaerno5 with the ``linear`` stage solve).
         onset_iters: bisection steps on the dense output for the flux law's onset.
+        steps: ``None`` (default): adaptive steps (PID controller, ``rtol``, ``atol``); an
+            integer: that many fixed steps on the geometric grid :func:`geometric_steps`
+            from 0 to the last output time, no error control (``rtol``, ``atol`` then
+            only bound the stage iterations). A measured option of
+            ``benchmarks/bench_diffrax.py``: its accuracy is the user's to check.
 
     Returns:
         A :class:`KineticsSolution` with dimensionless radii ``r = ρ``; under the flux law
@@ -440,11 +480,17 @@ def mol_clogging(
     if error_on not in ("state", "all"):
         raise UserError(f"error_on must be 'state' or 'all', got {error_on!r}")
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
-    cfg = _Config(rtol, atol, max_steps, onset_iters,
-                  default_solver(linear) if solver is None else solver,
-                  _ADJOINTS[gradient](),
-                  _state_norm if error_on == "state" else optx.rms_norm)
     closure = surface if isinstance(surface, SurfaceClosure) else DirichletClosure(surface)
+    if steps is not None:
+        geometric_steps(steps)  # checks steps
+        if closure.jump_times() is not None:
+            raise UserError("fixed steps need a surface without jumps (a schedule's pieces "
+                            "jump): leave steps=None")
+    default = default_solver(linear, None if steps is None else (rtol, atol))
+    cfg = _Config(rtol, atol, max_steps, onset_iters,
+                  default if solver is None else solver,
+                  _ADJOINTS[gradient](),
+                  _state_norm if error_on == "state" else optx.rms_norm, steps)
     model = _floats((closure, diffusion, time_scale))
 
     if gradient == "sensitivity":

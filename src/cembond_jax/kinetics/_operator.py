@@ -94,4 +94,6 @@ def radial_operator(n: int = DEFAULT_N) -> RadialOperator:
     if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 2:
         raise UserError(f"number of cells n_nodes must be an integer >= 2, got {n!r}")
     arrays = _build(int(n))
-    return RadialOperator(int(n), *(jnp.asarray(x) for x in arrays))
+    # constants, also when built inside a trace (a scan body's closure may outlive it)
+    with jax.ensure_compile_time_eval():
+        return RadialOperator(int(n), *(jnp.asarray(x) for x in arrays))
