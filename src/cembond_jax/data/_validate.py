@@ -390,6 +390,8 @@ def warn_suspicious(file: str, kind: str, *, x, y, sd, series, lines, x_name, y_
     zero = np.flatnonzero(sd == 0.0)
     if zero.size:
         warn(
-            f"{file}: {fmt_rows(lines[zero])}, {sd_name}: sd of 0 (a calibration "
-            "would give these rows infinite weight; floor the sd or leave the cell empty)"
+            f"{file}: {fmt_rows(lines[zero])}, {sd_name}: sd of 0 (replicates that "
+            "rounded alike? cembond calibrate takes it as below the balance resolution, "
+            "eq. L5; a fit that took it as a known standard error would give these rows "
+            "infinite weight)"
         )
