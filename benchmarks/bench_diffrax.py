@@ -159,15 +159,22 @@ def _solver_fixed(cls):
 
 def profile(op, min_time):
     """Where the default's time goes: right-hand-side evaluations per solve (value only and
-    value + gradient), solver steps, and the cost of one evaluation."""
+    value + gradient), solver steps (``sol.stats``), the cost of one evaluation, and six
+    solves vmapped against one after another (``lax.map``), in reverse and forward mode."""
     from cembond_jax.kinetics import _clogging
 
-    calls = [0]
-    rhs = _clogging._rhs
+    calls, steps = [0], []
+    rhs, solve = _clogging._rhs, diffrax.diffeqsolve
 
     def counted(t, y, model, grid):
         jax.debug.callback(lambda _: calls.__setitem__(0, calls[0] + 1), y[0])
         return rhs(t, y, model, grid)
+
+    def with_stats(*args, **kwargs):  # the solver's own step counts, as the solve ran
+        sol = solve(*args, **kwargs)
+        jax.debug.callback(lambda a, r: steps.append((int(a), int(r))),
+                           sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"])
+        return sol
 
     x = jnp.asarray(X0)
     print(f"\nprofile, N = {op.n} (load {os.getloadavg()[0]:.1f})")
@@ -176,15 +183,17 @@ def profile(op, min_time):
         value = jax.jit(clogging_index(op, **kw))
         both = grad_fn(clogging_index(op, **kw), "grad")
         counts = []
-        _clogging._rhs = counted
+        _clogging._rhs, diffrax.diffeqsolve = counted, with_stats
         try:
             for fn in (value, both):
                 jax.block_until_ready(fn(x))
                 calls[0] = 0
+                steps.clear()
                 jax.block_until_ready(fn(x))
                 counts.append(calls[0])
         finally:
-            _clogging._rhs = rhs
+            _clogging._rhs, diffrax.diffeqsolve = rhs, solve
+        print(f"{label}: {steps[0][0]} steps accepted, {steps[0][1]} rejected")
         value, both = jax.jit(clogging_index(op, **kw)), grad_fn(clogging_index(op, **kw), "grad")
         t_v = timings(lambda f=value: jax.block_until_ready(f(x)), min_time)[0]
         t_b = timings(lambda f=both: jax.block_until_ready(f(x)), min_time)[0]
@@ -198,12 +207,22 @@ def profile(op, min_time):
     six = jax.jit(jax.vmap(jax.value_and_grad(lambda x: jnp.sum(clogging_index(op)(x) ** 2))))
     seq = jax.jit(lambda xs: jax.lax.map(
         jax.value_and_grad(lambda x: jnp.sum(clogging_index(op)(x) ** 2)), xs))
-    t_one = timings(lambda: jax.block_until_ready(one(xs[0])), min_time)[0]
-    t_six = timings(lambda: jax.block_until_ready(six(xs)), min_time)[0]
-    t_seq = timings(lambda: jax.block_until_ready(seq(xs)), min_time)[0]
-    print(f"value + gradient, default: one solve best {t_one:.2f} ms; six vmapped in one call "
-          f"best {t_six:.2f} ms ({t_six / t_one:.2f}× one); six by lax.map best {t_seq:.2f} ms "
-          f"({t_seq / t_one:.2f}× one)")
+
+    def loss(x):
+        return jnp.sum(clogging_index(op)(x) ** 2)
+
+    # forward mode, as the diffrax calibration differentiates (NUTS forward_mode_differentiation)
+    one_f = jax.jit(jax.jacfwd(loss))
+    six_f = jax.jit(jax.vmap(jax.jacfwd(loss)))
+    seq_f = jax.jit(lambda xs: jax.lax.map(jax.jacfwd(loss), xs))
+    for mode, f1, fv, fm in (("reverse (grad)", one, six, seq),
+                             ("forward (jacfwd)", one_f, six_f, seq_f)):
+        t_one = timings(lambda f=f1: jax.block_until_ready(f(xs[0])), min_time)[0]
+        t_six = timings(lambda f=fv: jax.block_until_ready(f(xs)), min_time)[0]
+        t_seq = timings(lambda f=fm: jax.block_until_ready(f(xs)), min_time)[0]
+        print(f"value + gradient, default, {mode}: one solve best {t_one:.2f} ms; six vmapped "
+              f"in one call best {t_six:.2f} ms ({t_six / t_one:.2f}× one); six by lax.map "
+              f"best {t_seq:.2f} ms ({t_seq / t_one:.2f}× one)")
     p = cj.Params(i_T=I_T, D=X0[0], t_T=X0[1], R=R)
     model = _clogging._floats((_clogging.DirichletClosure(ExponentialSurface(p.beta)),
                                CloggingDiffusion(X0[2], X0[3]), p.time_scale))

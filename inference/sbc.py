@@ -20,10 +20,11 @@ balance-resolution floor is 0, as in the design this study had before the lab li
 (``RunConfig.clock_nodes``, ``outliers``), which also removes their sites from θ.
 
 Resumable: each finished data set is appended to ``OUT/datasets.jsonl`` (its first line
-records the settings); a rerun with the same settings skips the data sets already there
-and a rerun with other settings into the same folder is refused. Every data set draws from
-its own generator (``numpy.random.default_rng([seed, i])``, JAX key ``seed·100003 + i``), so
-a resumed study equals an uninterrupted one.
+records the settings and the code's version, ``git describe`` where the package is a
+checkout); a rerun with the same settings skips the data sets already there (``--n`` may
+grow) and a rerun with other settings or other code into the same folder is refused.
+Every data set draws from its own generator (``numpy.random.default_rng([seed, i])``, JAX
+key ``seed·100003 + i``), so a resumed study equals an uninterrupted one.
 
 The whole pipeline is one jitted function of (key, observations, start candidates),
 compiled once (:mod:`cembond_jax.calibration._compiled`): about 1 s per data set. The
@@ -42,6 +43,7 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
 import time
 from pathlib import Path
 
@@ -101,7 +103,8 @@ def main() -> None:
     settings = {k: getattr(args, k) for k in ("chains", "warmup", "draws", "thin",
                                                 "dense_mass", "seed", "no_outliers")}
     settings["clock_nodes"] = cfg.clock_nodes
-    records = _resume(outdir / "datasets.jsonl", settings)
+    settings["cembond_jax"] = _code_version()
+    records = _resume(outdir / "datasets.jsonl", settings)[: args.n]
     kw = cfg.model_kwargs()
     params = ["i_T", "D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa", "sigma_log"]
     if data.infer_sigma_Ic:
@@ -143,7 +146,8 @@ def main() -> None:
                 start_candidates(data, priors, cfg.init_candidates, rng, cfg).items()}
         out = run(key, obs, cand)
         s = {p: np.asarray(out["samples"][p]).reshape(args.chains, args.draws) for p in params}
-        rec = {"truth": th, "rank": {}, "r_hat": {}, "ess_bulk": {},
+        t_i = time.perf_counter()
+        rec = {"index": i, "truth": th, "rank": {}, "r_hat": {}, "ess_bulk": {},
                "divergences": int(np.asarray(out["diverging"]).sum()),
                "mean_steps": float(np.asarray(out["num_steps"]).mean()),
                "n_censored_Ic": int(np.sum(np.asarray(obs["samples_obs"])[:, 0] >= 1.0)),
@@ -160,12 +164,16 @@ def main() -> None:
             rec["rank_equal"][p] = int(np.sum(x[idx] < th[p]))
             rec["r_hat"][p] = float(split_gelman_rubin(s[p])) if args.chains > 1 else None
             rec["ess_bulk"][p] = float(effective_sample_size(s[p]))
+        rec["wall_s"] = time.perf_counter() - t_i
         records.append(rec)
         with open(outdir / "datasets.jsonl", "a", encoding="utf-8") as f:
             f.write(json.dumps(rec) + "\n")
         if (i + 1) % 10 == 0:
             print(f"{i + 1}/{args.n} data sets, {time.perf_counter() - t0:.0f} s", flush=True)
-    wall = time.perf_counter() - t0  # this process's part (a resumed study: the rest)
+    # the study's time: the data sets' own (a resumed study's earlier processes included;
+    # the compilation of each process is not)
+    wall = float(sum(r.get("wall_s", 0.0) for r in records))
+    print(f"this process: {time.perf_counter() - t0:.0f} s", flush=True)
     ranks = {p: [r["rank"][p] for r in records] for p in params}
     ranks_equal = {p: [r["rank_equal"][p] for r in records] for p in params}
     L = args.thin + 1  # possible ranks 0..thin
@@ -229,10 +237,31 @@ def _resume(path: Path, settings: dict) -> list[dict]:
             records.append(json.loads(line))
         except json.JSONDecodeError:  # a line cut off by a kill: that data set reruns
             break
-    keep = "".join(x + "\n" for x in lines[: 1 + len(records)])
-    path.write_text(keep, encoding="utf-8")
+        if records[-1].get("index", len(records) - 1) != len(records) - 1:
+            raise SystemExit(f"error: {path}: line {len(records) + 1} holds data set "
+                             f"{records[-1]['index']}, not {len(records) - 1}")
+    if len(records) < len(lines) - 1:  # drop the cut-off tail, atomically
+        tmp = path.with_suffix(".jsonl.tmp")
+        tmp.write_text("".join(x + "\n" for x in lines[: 1 + len(records)]), encoding="utf-8")
+        os.replace(tmp, path)
     print(f"{path}: {len(records)} data sets done, resuming", flush=True)
     return records
+
+
+def _code_version() -> str:
+    """The package version and, in a git checkout, its commit (a dirty tree marked): a
+    resumed study must not mix results of two versions of the code."""
+    import subprocess
+
+    import cembond_jax
+
+    here = Path(cembond_jax.__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "-C", str(here), "describe", "--always", "--dirty"],
+                                capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    return f"{cembond_jax.__version__} {commit}".strip()
 
 
 if __name__ == "__main__":

@@ -187,12 +187,32 @@ def test_fixed_steps_converge_to_the_adaptive_solve(index):
         I = mol_clogging(surface, TIMES, p.time_scale, law, cj.radial_operator(N), steps=n).I_c
         err.append(np.max(np.abs(np.asarray(I) - ref)))
     assert err[1] < 1e-4 and err[0] / err[1] > 2**3, err
-    for bad, match in ((dict(steps=0), "steps must be"), (dict(steps=10, first=0.5), "first")):
+    np.testing.assert_array_equal(geometric_steps(1), [0.0, 1.0])
+    for bad, match in ((dict(steps=0), "steps must be"), (dict(steps=2.5), "integer"),
+                       (dict(steps=True), "integer"), (dict(steps=10, first=0.5), "first")):
         with pytest.raises(cj.UserError, match=match):
             geometric_steps(bad["steps"], bad.get("first", FIRST_STEP))
     jumps = PiecewiseRateSurface(jnp.asarray([4.0]), jnp.asarray([0.3, 0.1]))
     with pytest.raises(cj.UserError, match="without jumps"):
         mol_clogging(jumps, TIMES, p.time_scale, law, cj.radial_operator(N), steps=20)
+
+
+def test_forward_solves_diffrax_series_one_after_another_as_vmap_would():
+    """``calibration._model.forward`` maps the series one after another on the diffrax path
+    (``lax.map``: cheaper than a vmapped loop, benchmarks/README.md); the curves are those of
+    the vmapped per-series solves."""
+    from cembond_jax.calibration._model import forward, simulate_series
+
+    t = TIMES[:6]
+    D, x = jnp.asarray([20.0, 30.0]), jnp.asarray([8.0, 6.0])
+    opts = dict(R_mm=R, n_nodes=N, smoothing=0.01, solver="diffrax")
+    law = CloggingDiffusion(1.5, 2.0)
+    I, r, _, ok = jax.jit(lambda D: forward(0.9, D, x, 20.0, t, diffusion=law, **opts))(D)
+    sims = jax.jit(jax.vmap(lambda D_s, x_s: simulate_series(
+        0.9, D_s, x_s, 20.0, t, law="field", surface="dirichlet", diffusion=law, **opts)))(D, x)
+    assert bool(np.all(ok))
+    np.testing.assert_allclose(I, sims.I_c, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(r, sims.sigma_ratio, rtol=1e-10, atol=1e-12)
 
 
 # ------------------------------------------------------------------ with the flux law (K8)

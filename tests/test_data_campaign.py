@@ -255,12 +255,16 @@ def test_reference_with_a_gaussian_rounding_keeps_the_draws_and_the_variance():
     water = fine.w_L * fine.m_grains_g / (1 + gen.nacl_solubility(gen.T_C))
     err = (gauss.m_initial_g - gauss.m_final_g) - truth["I_c"] * water
     n = len(err)
-    assert abs(np.std(err) / (0.01 / np.sqrt(6)) - 1) < 4 / np.sqrt(2 * n)  # ≈ 4 sd of the sd
-    assert len(np.unique(np.round(err, 6))) > 0.9 * n  # not on a grid
+    expected = 0.01 / np.sqrt(6) * np.random.default_rng([gen.SEED, 1]).standard_normal(n)
+    np.testing.assert_allclose(err, expected, rtol=0, atol=1e-4)  # water from w_L to 1e-5
+    coarse_err = (coarse.m_initial_g - coarse.m_final_g) - truth["I_c"] * water
+    assert np.abs(coarse_err - expected).max() > 1e-3  # the bundled records are another thing
     with pytest.raises(ValueError, match="rounding"):
         gen.draw_samples(rounding="floor")
     texts = gen.render(rounding="gaussian")
     assert "Diagnostic variant" in texts["samples.csv"].splitlines()[2]
+    assert "variant = " in texts["campaign.toml"] and "A variant" in texts["README.md"]
+    assert "variant" not in gen.render()["campaign.toml"]
 
 def test_masses_are_written_with_the_balances_decimals(tmp_path):
     """``write_samples(mass_resolution_g=)``: the mass columns show every multiple of the

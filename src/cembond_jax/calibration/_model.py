@@ -290,8 +290,9 @@ def forward(i_T, D, x, k, t_h, *, R_mm, n_nodes, smoothing, solver, solver_opts=
     args = (D, x, jnp.broadcast_to(i_T, D.shape), jnp.broadcast_to(k, D.shape))
     if solver == "diffrax":
         # one series after another: a vmapped diffrax loop runs every series to the longest
-        # one's steps with both branches of its conditionals; six clogging solves took
-        # 9.1× one solve vmapped and 6.6× by lax.map (benchmarks/bench_diffrax.py --profile)
+        # one's steps with both branches of its conditionals; six clogging solves with
+        # their forward-mode gradient took 8.2× one solve vmapped and 6.0× by lax.map
+        # (benchmarks/bench_diffrax.py --profile; benchmarks/README.md)
         return jax.lax.map(lambda a: one(*a), args)
     return jax.vmap(one)(*args)
 

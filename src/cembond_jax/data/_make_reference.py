@@ -243,8 +243,10 @@ def render(seed: int = SEED, mass_resolution_g: float = MASS_RES_G,
         c = _nominal_clock(rho, w)
         series_truth[name] = (c, D_REF / c, T_T_REF * c, t_axis * c, *truth["nominal_last"][name])
     stats = _stats(conv, sigma_L)
-    toml = _campaign_toml(seed, why, sigma_L, onset, series_truth, res)
-    readme = _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res)
+    variant = (None if res == MASS_RES_G and rounding == "balance" else
+               f"render(seed={seed}, mass_resolution_g={res:g}, rounding={rounding!r})")
+    toml = _campaign_toml(seed, why, sigma_L, onset, series_truth, res, variant)
+    readme = _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res, variant)
     return {
         "README.md": readme,
         "campaign.toml": toml,
@@ -272,7 +274,8 @@ def _stats(conv, sigma_L) -> dict:
     return out
 
 
-def _campaign_toml(seed, why, sigma_L, onset, series_truth, res=MASS_RES_G) -> str:
+def _campaign_toml(seed, why, sigma_L, onset, series_truth, res=MASS_RES_G,
+                   variant=None) -> str:
     top = {
         "name": "delenne2011-synthetic-reference",
         "synthetic": True,
@@ -323,6 +326,9 @@ def _campaign_toml(seed, why, sigma_L, onset, series_truth, res=MASS_RES_G) -> s
                 "rate_log_sd": RATE_LOG_SD,
                 "load_log_sd": LOAD_LOG_SD,
                 "grain_density_g_cm3": [m[2] for m in MATERIALS],
+                **({} if variant is None else {
+                    "variant": f"cembond_jax.data._make_reference.{variant} (not the bundled "
+                               "files; the script above makes those)"}),
             },
         )
     )
@@ -341,7 +347,8 @@ def _campaign_toml(seed, why, sigma_L, onset, series_truth, res=MASS_RES_G) -> s
     return _toml(tables, why)
 
 
-def _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res=MASS_RES_G) -> str:
+def _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res=MASS_RES_G,
+            variant=None) -> str:
     rows = []
     for name, (c, D, tT, tax, I_last, r_last) in series_truth.items():
         st = stats[name]
@@ -380,9 +387,20 @@ def _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res=MASS_RE
                f"{res / math.sqrt(6):.1g} g / m_water,0")
     if res == MASS_RES_G:  # the bundled README's words
         scatter += " (0.015 at\n3 %, 0.006 at 7 %)"
+    if variant is not None:
+        note = (f"\n**A variant of the bundled campaign, for studies** (`cembond_jax.data."
+                f"_make_reference.{variant}`): the same draws, the masses recorded "
+                + (f"on a {res:g} g balance" if res != MASS_RES_G else "on the 0.01 g balance")
+                + ("" if "'balance'" in variant else ", the final weighing's rounding "
+                   "replaced by a Gaussian error of the same variance (a diagnostic, not a "
+                   "lab's records)")
+                + ". The regeneration command below makes the bundled files, not this "
+                "variant.\n")
+    else:
+        note = ""
     return f"""\
 # Reference campaign — {_why(seed)}
-
+{note}
 This folder is the default data of the main job and of `cembond data check`. It stands in
 for the campaign of Delenne, Soulié, El Youssoufi & Radjai, *From liquid to solid bonding in
 cohesive granular media*, Mech. Mater. 43 (2011) 529–537, whose figures are not available.

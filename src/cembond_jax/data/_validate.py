@@ -389,9 +389,10 @@ def warn_suspicious(file: str, kind: str, *, x, y, sd, series, lines, x_name, y_
                 )
     zero = np.flatnonzero(sd == 0.0)
     if zero.size:
+        use = ("replicates that rounded alike? cembond calibrate takes it as below the "
+               "balance resolution, eq. L5" if "I_c" in sd_name else
+               "cembond calibrate does not use this column")
         warn(
-            f"{file}: {fmt_rows(lines[zero])}, {sd_name}: sd of 0 (replicates that "
-            "rounded alike? cembond calibrate takes it as below the balance resolution, "
-            "eq. L5; a fit that took it as a known standard error would give these rows "
-            "infinite weight)"
+            f"{file}: {fmt_rows(lines[zero])}, {sd_name}: sd of 0 ({use}; a fit that took it "
+            "as a known standard error would give these rows infinite weight)"
         )

@@ -284,12 +284,13 @@ def default_solver(linear: str = "tridiagonal", tols: tuple[float, float] | None
 def geometric_steps(n: int, first: float = FIRST_STEP) -> np.ndarray:
     """The fixed-step grid of ``mol_clogging(steps=n)`` as fractions of the last output
     time: ``g_k = (q^k − 1)/(q^n − 1)``, ``k = 0..n``, with ``q`` such that the first step is
-    ``first`` of the span (diffusion from a jump at the surface is fastest at the start)."""
-    if n < 1:
-        raise UserError(f"steps must be >= 1, got {n}")
+    ``first`` of the span (diffusion from a jump at the surface is fastest at the start);
+    ``first = 1/n`` (or ``n = 1``) gives equal steps."""
+    if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
+        raise UserError(f"steps must be an integer >= 1, got {n!r}")
     if not 0.0 < first <= 1.0 / n:
         raise UserError(f"the first step must be in (0, 1/steps], got {first}")
-    if first == 1.0 / n:
+    if n == 1 or first == 1.0 / n:
         return np.linspace(0.0, 1.0, n + 1)
     lo, hi = 1.0, 2.0
     while (hi**n - 1) / (hi - 1) < 1 / first:
@@ -353,7 +354,8 @@ def _integrate(model, t, op, sensitivities, cfg):
             controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
         dt0 = jnp.clip(0.1 * t1, 1e-12, 1e-4 * model[2])
     else:  # fixed steps: no error control (mol_clogging refuses a surface with jumps)
-        controller, dt0 = diffrax.StepTo(t1 * jnp.asarray(geometric_steps(cfg.steps))), None
+        fractions = geometric_steps(cfg.steps, min(FIRST_STEP, 1.0 / cfg.steps))
+        controller, dt0 = diffrax.StepTo(t1 * jnp.asarray(fractions)), None
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         cfg.solver,
@@ -464,8 +466,12 @@ def mol_clogging(
         onset_iters: bisection steps on the dense output for the flux law's onset.
         steps: ``None`` (default): adaptive steps (PID controller, ``rtol``, ``atol``); an
             integer: that many fixed steps on the geometric grid :func:`geometric_steps`
-            from 0 to the last output time, no error control (``rtol``, ``atol`` then
-            only bound the stage iterations). A measured option of
+            (first step ``min(FIRST_STEP, 1/steps)`` of the span) from 0 to the last output
+            time, no error control: ``rtol``, ``atol`` then only bound the stage iterations
+            of the chord root finder, in its own max norm over the state and the
+            sensitivities (``error_on`` does not apply). A ``solver`` given with fixed
+            steps needs a root finder with its own tolerances
+            (``default_solver(tols=(rtol, atol))``). A measured option of
             ``benchmarks/bench_diffrax.py``: its accuracy is the user's to check.
 
     Returns:
@@ -482,7 +488,7 @@ def mol_clogging(
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
     closure = surface if isinstance(surface, SurfaceClosure) else DirichletClosure(surface)
     if steps is not None:
-        geometric_steps(steps)  # checks steps
+        geometric_steps(steps, min(FIRST_STEP, 1.0 / steps))  # checks steps
         if closure.jump_times() is not None:
             raise UserError("fixed steps need a surface without jumps (a schedule's pieces "
                             "jump): leave steps=None")
