@@ -133,6 +133,7 @@ def main() -> None:
     for i in range(args.n):
         if i < len(records):
             continue
+        t_i = time.perf_counter()
         rng = np.random.default_rng([args.seed, i])
         theta = {p: numpy_draws(priors[p], (S,) if p in PER_SERIES else (), rng)
                  for p in params}
@@ -146,7 +147,6 @@ def main() -> None:
                 start_candidates(data, priors, cfg.init_candidates, rng, cfg).items()}
         out = run(key, obs, cand)
         s = {p: np.asarray(out["samples"][p]).reshape(args.chains, args.draws) for p in params}
-        t_i = time.perf_counter()
         rec = {"index": i, "truth": th, "rank": {}, "r_hat": {}, "ess_bulk": {},
                "divergences": int(np.asarray(out["diverging"]).sum()),
                "mean_steps": float(np.asarray(out["num_steps"]).mean()),
@@ -170,8 +170,8 @@ def main() -> None:
             f.write(json.dumps(rec) + "\n")
         if (i + 1) % 10 == 0:
             print(f"{i + 1}/{args.n} data sets, {time.perf_counter() - t0:.0f} s", flush=True)
-    # the study's time: the data sets' own (a resumed study's earlier processes included;
-    # the compilation of each process is not)
+    # the study's time: the data sets' own, a resumed study's earlier processes included
+    # (each process's first data set includes the pipeline's compilation)
     wall = float(sum(r.get("wall_s", 0.0) for r in records))
     print(f"this process: {time.perf_counter() - t0:.0f} s", flush=True)
     ranks = {p: [r["rank"][p] for r in records] for p in params}
