@@ -71,6 +71,7 @@ def lab_campaign(seed: int, *, clock_sd: float = 0.05, broken: float = 0.025,
     discreteness; extra draws from a second stream, the rest unchanged)."""
     from cembond_jax import Grains, Packing, Params, sigma_L_kPa, simulate
     from cembond_jax.data import SampleTable, nacl_solubility
+    from cembond_jax.data._make_reference import gaussian_final_mass
 
     rng = np.random.default_rng(seed)
     truth = draw_truth(rng)
@@ -106,8 +107,7 @@ def lab_campaign(seed: int, *, clock_sd: float = 0.05, broken: float = 0.025,
     if rounding == "balance":
         m_final = rec(m_initial - I_c * wat, mass_res)
     else:  # the loss exact up to a Gaussian error of the rounding's variance δ²/6
-        m_final = (rec(m_initial, mass_res) - I_c * wat - mass_res / math.sqrt(6.0)
-                   * np.random.default_rng([seed, 1]).standard_normal(n))
+        m_final = gaussian_final_mass(rec(m_initial, mass_res), I_c * wat, mass_res, seed)
     table = SampleTable(
         sample_id=np.array([f"S{j + 1:04d}" for j in range(n)]), series=series, t_h=t,
         m_grains_g=rec(m_grains, mass_res), w_L=np.round(w_true, 5),

@@ -113,6 +113,17 @@ def _nominal_clock(rho: float, w_L: float) -> float:
     return float(_water_g(PHI * _sample_volume_cm3() * rho, w_L)) / WATER_REF_G
 
 
+def gaussian_final_mass(m_initial_g, loss_g, resolution_g: float, seed: int) -> np.ndarray:
+    """Final weighings of the diagnostic variant ``rounding = "gaussian"``: the recorded
+    initial mass minus the true loss minus a Gaussian error of sd ``δ/√6`` — the variance of
+    the difference of two weighings rounded to ``δ`` — drawn from ``default_rng([seed, 1])``
+    (a second stream: the campaign's other draws are unchanged). Shared with
+    ``inference/lab_process.py``."""
+    loss = np.asarray(loss_g)
+    return (np.asarray(m_initial_g) - loss - resolution_g / math.sqrt(6.0)
+            * np.random.default_rng([seed, 1]).standard_normal(loss.shape[0]))
+
+
 def draw_samples(seed: int = SEED, mass_resolution_g: float = MASS_RES_G,
                  rounding: str = "balance") -> tuple[SampleTable, dict]:
     """Draw the raw records (rounded as the lab would record them) and the truth behind them.
@@ -121,8 +132,8 @@ def draw_samples(seed: int = SEED, mass_resolution_g: float = MASS_RES_G,
     a finer one makes a variant for studies of the rounding (`inference/reference_recovery.py`).
     ``rounding = "gaussian"`` (a diagnostic variant, not a lab's records) replaces the
     rounding of the final weighing by a Gaussian error that gives the loss the rounding's
-    variance ``δ²/6``: the size of the error without its discreteness (its draws come from a
-    second stream, ``default_rng([seed, 1])``; every other draw is unchanged).
+    variance ``δ²/6``: the size of the error without its discreteness
+    (:func:`gaussian_final_mass`; every other draw is unchanged).
     """
     if rounding not in ("balance", "gaussian"):
         raise ValueError(f"rounding must be 'balance' or 'gaussian', got {rounding!r}")
@@ -159,8 +170,8 @@ def draw_samples(seed: int = SEED, mass_resolution_g: float = MASS_RES_G,
         w_L=rec(w_true, 5),
         m_initial_g=rec(m_grains + liquid, mdec),
         m_final_g=(rec(m_grains + liquid - I_c * water, mdec) if rounding == "balance" else
-                   rec(m_grains + liquid, mdec) - I_c * water - mass_resolution_g
-                   / math.sqrt(6.0) * np.random.default_rng([seed, 1]).standard_normal(n)),
+                   gaussian_final_mass(rec(m_grains + liquid, mdec), I_c * water,
+                                       mass_resolution_g, seed)),
         F_N=rec(F, 2),
         diameter_mm=np.full(n, DIAMETER_MM),
         T_C=np.full(n, T_C),
@@ -246,7 +257,8 @@ def render(seed: int = SEED, mass_resolution_g: float = MASS_RES_G,
     variant = (None if res == MASS_RES_G and rounding == "balance" else
                f"render(seed={seed}, mass_resolution_g={res:g}, rounding={rounding!r})")
     toml = _campaign_toml(seed, why, sigma_L, onset, series_truth, res, variant)
-    readme = _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res, variant)
+    readme = _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res, variant,
+                     rounding)
     return {
         "README.md": readme,
         "campaign.toml": toml,
@@ -348,7 +360,7 @@ def _campaign_toml(seed, why, sigma_L, onset, series_truth, res=MASS_RES_G,
 
 
 def _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res=MASS_RES_G,
-            variant=None) -> str:
+            variant=None, rounding="balance") -> str:
     rows = []
     for name, (c, D, tT, tax, I_last, r_last) in series_truth.items():
         st = stats[name]
@@ -391,7 +403,7 @@ def _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res=MASS_RE
         note = (f"\n**A variant of the bundled campaign, for studies** (`cembond_jax.data."
                 f"_make_reference.{variant}`): the same draws, the masses recorded "
                 + (f"on a {res:g} g balance" if res != MASS_RES_G else "on the 0.01 g balance")
-                + ("" if "'balance'" in variant else ", the final weighing's rounding "
+                + ("" if rounding == "balance" else ", the final weighing's rounding "
                    "replaced by a Gaussian error of the same variance (a diagnostic, not a "
                    "lab's records)")
                 + ". The regeneration command below makes the bundled files, not this "

@@ -281,13 +281,14 @@ def default_solver(linear: str = "tridiagonal", tols: tuple[float, float] | None
     return diffrax.Kvaerno5(root_finder=root_finder)
 
 
-def geometric_steps(n: int, first: float = FIRST_STEP) -> np.ndarray:
+def geometric_steps(n: int, first: float | None = None) -> np.ndarray:
     """The fixed-step grid of ``mol_clogging(steps=n)`` as fractions of the last output
     time: ``g_k = (q^k − 1)/(q^n − 1)``, ``k = 0..n``, with ``q`` such that the first step is
-    ``first`` of the span (diffusion from a jump at the surface is fastest at the start);
-    ``first = 1/n`` (or ``n = 1``) gives equal steps."""
+    ``first`` of the span (default ``min(FIRST_STEP, 1/n)``; diffusion from a jump at the
+    surface is fastest at the start); ``first = 1/n`` (or ``n = 1``) gives equal steps."""
     if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
         raise UserError(f"steps must be an integer >= 1, got {n!r}")
+    first = min(FIRST_STEP, 1.0 / n) if first is None else first
     if not 0.0 < first <= 1.0 / n:
         raise UserError(f"the first step must be in (0, 1/steps], got {first}")
     if n == 1 or first == 1.0 / n:
@@ -354,8 +355,7 @@ def _integrate(model, t, op, sensitivities, cfg):
             controller = diffrax.ClipStepSizeController(controller, jump_ts=jumps)
         dt0 = jnp.clip(0.1 * t1, 1e-12, 1e-4 * model[2])
     else:  # fixed steps: no error control (mol_clogging refuses a surface with jumps)
-        fractions = geometric_steps(cfg.steps, min(FIRST_STEP, 1.0 / cfg.steps))
-        controller, dt0 = diffrax.StepTo(t1 * jnp.asarray(fractions)), None
+        controller, dt0 = diffrax.StepTo(t1 * jnp.asarray(cfg.steps)), None
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         cfg.solver,
@@ -419,7 +419,7 @@ class _Config(eqx.Module):
     solver: diffrax.AbstractSolver
     adjoint: diffrax.AbstractAdjoint
     norm: object
-    steps: int | None = eqx.field(static=True, default=None)
+    steps: tuple[float, ...] | None = eqx.field(static=True, default=None)  # grid fractions
 
 
 _ADJOINTS = {"sensitivity": diffrax.ForwardMode, "forward": diffrax.ForwardMode,
@@ -487,16 +487,14 @@ def mol_clogging(
         raise UserError(f"error_on must be 'state' or 'all', got {error_on!r}")
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
     closure = surface if isinstance(surface, SurfaceClosure) else DirichletClosure(surface)
-    if steps is not None:
-        geometric_steps(steps, min(FIRST_STEP, 1.0 / steps))  # checks steps
-        if closure.jump_times() is not None:
-            raise UserError("fixed steps need a surface without jumps (a schedule's pieces "
-                            "jump): leave steps=None")
-    default = default_solver(linear, None if steps is None else (rtol, atol))
-    cfg = _Config(rtol, atol, max_steps, onset_iters,
-                  default if solver is None else solver,
-                  _ADJOINTS[gradient](),
-                  _state_norm if error_on == "state" else optx.rms_norm, steps)
+    fractions = None if steps is None else tuple(geometric_steps(steps).tolist())
+    if steps is not None and closure.jump_times() is not None:
+        raise UserError("fixed steps need a surface without jumps (a schedule's pieces "
+                        "jump): leave steps=None")
+    if solver is None:
+        solver = default_solver(linear, None if steps is None else (rtol, atol))
+    cfg = _Config(rtol, atol, max_steps, onset_iters, solver, _ADJOINTS[gradient](),
+                  _state_norm if error_on == "state" else optx.rms_norm, fractions)
     model = _floats((closure, diffusion, time_scale))
 
     if gradient == "sensitivity":
