@@ -8,6 +8,8 @@ SYNTHETIC), for the measurement-model options side by side:
   variance terms, which cost little);
 * ``clock_nodes`` 1, 3, 5 (the default), 7 with the outlier mixture, and 5 with
   ``clock_refine = 2`` (what the automatic refinement picks for clock spreads of 0.06–0.12);
+* the balance's rounding of the measured I_c (eq. L7) as ``rounding`` = 2, 3 components per
+  weighing (3, 5 Gaussians) against 1 (one Gaussian), at 5 nodes and ``clock_refine = 2``;
 
 and the scaling with campaign size: the same records repeated 13 times (5 070 samples,
 SYNTHETIC) against the 390, at the default. The ratios are what matters (the machine's
@@ -46,7 +48,7 @@ def _inputs(tile: int = 1):
 
 
 def time_potential(ic, st, meta, *, clock_nodes: int, outliers: bool, repeat: int,
-                   clock_refine: int = 1) -> dict:
+                   clock_refine: int = 1, rounding: int = 1) -> dict:
     import jax
     import jax.numpy as jnp
     from numpyro.infer.util import potential_energy
@@ -59,7 +61,8 @@ def time_potential(ic, st, meta, *, clock_nodes: int, outliers: bool, repeat: in
     priors = build_priors(None, sigma_L_center(meta))
     data = prepare_data(ic, st, R_mm=float(meta.get("R_mm", 12.5)),
                         ic_sd_floor=meta.get("ic_sd_floor"))
-    cfg = RunConfig(clock_nodes=clock_nodes, outliers=outliers, clock_refine=clock_refine)
+    cfg = RunConfig(clock_nodes=clock_nodes, outliers=outliers, clock_refine=clock_refine,
+                    rounding=rounding)
     kw = cfg.model_kwargs()
     u = start_candidates(data, priors, 1, np.random.default_rng(0), cfg)
     u = {k: jnp.asarray(v[0]) for k, v in u.items()}
@@ -74,7 +77,7 @@ def time_potential(ic, st, meta, *, clock_nodes: int, outliers: bool, repeat: in
         jax.block_until_ready(f(u))
         ts.append(time.perf_counter() - t0)
     return {"samples": int(data.st_sigma.size), "clock_nodes": clock_nodes,
-            "clock_refine": clock_refine, "outliers": outliers,
+            "clock_refine": clock_refine, "outliers": outliers, "rounding": rounding,
             "ms": 1e3 * statistics.median(ts), "compile_s": compile_s}
 
 
@@ -94,16 +97,20 @@ def main(argv=None) -> None:
     # clock_refine 2: what clock_refine = 0 (auto) picks for a clock spread of 0.06-0.12
     rows.append(time_potential(*base, clock_nodes=5, outliers=True, repeat=args.repeat,
                                clock_refine=2))
+    for M in (2, 3):
+        rows.append(time_potential(*base, clock_nodes=5, outliers=True, repeat=args.repeat,
+                                   clock_refine=2, rounding=M))
     rows.append(time_potential(*big, clock_nodes=5, outliers=True,
                                repeat=max(args.repeat // 5, 10)))
     ref = rows[0]["ms"]
     default = rows[3]["ms"]
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (SYNTHETIC data)")
-    print(f"{'samples':>8} {'clock_nodes':>11} {'refine':>6} {'outliers':>8} {'ms':>8} "
+    print(f"{'samples':>8} {'clock_nodes':>11} {'refine':>6} {'outliers':>8} {'rounding':>8} "
+          f"{'ms':>8} "
           f"{'x K=1,no-out':>12} {'x default':>9} {'compile s':>9}")
     for r in rows:
         print(f"{r['samples']:>8} {r['clock_nodes']:>11} {r['clock_refine']:>6} "
-              f"{str(r['outliers']):>8} "
+              f"{str(r['outliers']):>8} {r['rounding']:>8} "
               f"{r['ms']:>8.3f} {r['ms'] / ref:>12.2f} {r['ms'] / default:>9.2f} "
               f"{r['compile_s']:>9.1f}")
     if args.out:

@@ -1,4 +1,4 @@
-"""The measurement model of the calibration, one component at a time (issue 16; eqs. L1–L6
+"""The measurement model of the calibration, one component at a time (issue 16; eqs. L1–L7
 of docs/calibration.md §1), each against an independent computation: SciPy's χ²,
 a direct numerical integral of the censored density, SciPy's bivariate normal, and two
 small calibrations on SYNTHETIC data with known per-sample clocks and a planted outlier
@@ -149,6 +149,88 @@ def test_sample_records_match_the_direct_integral(pi):
     for j in range(3):
         ref = math.log(_direct(d, j, val[j], pi, has_I=bool(has[j])) / val[j, 1])
         assert got[j] == pytest.approx(ref, abs=1e-7), (j, got[j], ref)
+
+
+def _triangle_kernel(e, half, sig):
+    """Density of a triangular error of half-width ``half`` (two weighings each rounded to
+    ``half``) plus N(0, sig²) noise at ``e``: on each linear piece ``α + βu`` of the
+    triangle, ∫ (α + βu) N(e − u; 0, sig) du = (α + βe)ΔΦ + β·sig·(φ(z0) − φ(z1))."""
+    if sig == 0.0:
+        return max(0.0, half - abs(e)) / half**2
+    tot = 0.0
+    for u0, u1, al, be in ((-half, 0.0, half, 1.0), (0.0, half, half, -1.0)):
+        z0, z1 = (u0 - e) / sig, (u1 - e) / sig
+        tot += ((al + be * e) * (stats.norm.cdf(z1) - stats.norm.cdf(z0))
+                + be * sig * (stats.norm.pdf(z0) - stats.norm.pdf(z1)))
+    return tot / half**2
+
+
+def test_rounding_mixture_converges_to_the_triangular_error():
+    """Eq. L7 against a direct integral of the exact rounded measurement: a recorded loss
+    that is the difference of two weighings rounded to δ has a triangular error of
+    half-width δ_I (plus the extra noise), integrated over the clock by quadrature. A
+    sample in regime 2, whose strength pins its clock: the one Gaussian of the same
+    variance (``rounding = 1``) is off by up to ~0.65 in log density where the measured
+    I_c and strength disagree; the mixture's error falls with M, below 0.005 at M = 4."""
+    x, w = clock_nodes(5, 2)
+    I_n = 0.93 + 0.04 * x + 0.003 * x**2
+    y_n = math.log(20.0) + 1.4 * x
+    floor, extra, s_y = 0.009, 0.001, 0.15
+    half = math.sqrt(6.0) * floor
+    vals = np.array([[0.94, 24.0], [0.95, 20.0], [0.91, 26.0], [0.96, 30.0]])
+
+    def lin(e, f):  # the curves of eq. L1, linear beyond the end nodes
+        k = int(np.clip(np.searchsorted(x, e) - 1, 0, x.size - 2))
+        return f[k] + (f[k + 1] - f[k]) * (e - x[k]) / (x[k + 1] - x[k])
+
+    def exact(I_obs, sigma):
+        yv = math.log(sigma)
+
+        def f(e):
+            return (stats.norm.pdf(e) * _triangle_kernel(I_obs - lin(e, I_n), half, extra)
+                    * stats.norm.pdf(yv, lin(e, y_n), s_y))
+
+        return math.log(integrate.quad(f, -9, 9, points=list(x), limit=800, epsabs=0,
+                                       epsrel=1e-10)[0] / sigma)
+
+    ref = np.array([exact(*v) for v in vals])
+    n = len(vals)
+    err = {}
+    for M in (1, 2, 3, 4):
+        d = SampleRecords(np.broadcast_to(I_n, (n, x.size)), np.broadcast_to(y_n, (n, x.size)),
+                          x, w, np.full(n, math.hypot(extra, floor)), np.full(n, s_y), 0.0,
+                          np.full(n, True), sd_round=np.full(n, floor), rounding=M)
+        err[M] = float(np.max(np.abs(np.asarray(d.log_prob(vals)) - ref)))
+    assert err[1] > 0.3
+    assert err[1] > err[2] > err[3] > err[4]
+    assert err[4] < 5e-3
+
+
+def test_rounding_leaves_rows_without_a_measured_ic_and_draws_the_triangle():
+    """The rounding only touches an observed, uncensored I_c: a sample without one, or
+    censored at 1, has the same density for any M; draws of the measured I_c at M = 8 and
+    no extra noise follow the triangle (KS against SciPy's ``triang``), with the variance
+    δ_I²/6 = floor² for every M."""
+    import jax
+
+    x, w = clock_nodes(5)
+    I = np.stack([0.7 + 0.03 * x, 0.985 + 0.01 * x])
+    y = np.stack([np.log(5.0) + 0.3 * x, np.log(30.0) + 0.1 * x])
+    val = np.array([[0.0, 4.1], [1.0, 31.0]])
+    has = np.array([False, True])
+    dens = [np.asarray(SampleRecords(I, y, x, w, np.full(2, 0.009), np.full(2, 0.15), 0.03,
+                                     has, sd_round=np.full(2, 0.009), rounding=M)
+                       .log_prob(val)) for M in (1, 3)]
+    np.testing.assert_allclose(dens[0], dens[1], rtol=1e-12)
+    n, floor = 20000, 0.009
+    half = math.sqrt(6.0) * floor
+    for M in (1, 2, 8):
+        d = SampleRecords(np.full((n, 5), 0.5), np.full((n, 5), 1.0), x, w, np.full(n, floor),
+                          np.full(n, 0.1), 0.0, np.full(n, True), sd_round=np.full(n, floor),
+                          rounding=M)
+        e = np.asarray(d.sample(jax.random.PRNGKey(M)))[:, 0] - 0.5
+        assert np.std(e) == pytest.approx(floor, rel=0.03), M
+    assert stats.kstest(e, stats.triang(0.5, loc=-half, scale=2 * half).cdf).pvalue > 1e-3
 
 
 def test_refined_clock_nodes_keep_the_gauss_hermite_sums_and_straight_curves():

@@ -16,6 +16,8 @@ TOML config (all sections optional; unknown sections or keys are errors)::
                 the default: from the clock spread at the start, nodes at most 0.09
                 apart in ln t),
                 outliers (true/false: the outlier component of the strength),
+                rounding (components of each weighing's rounding error in a sample's
+                measured I_c, eq. L7; 1: one Gaussian of the same variance),
                 sample_ic_sd (sd of one strength sample's measured I_c),
                 ic_sd_floor (floor of the I_c standard errors; default from the balance
                 resolution of the campaign's samples),
@@ -61,7 +63,7 @@ CONFIG_CHECKS = {
     "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law",
                                                 "surface", "diffusion", "rtol", "atol",
                                                 "clock_nodes", "clock_refine",
-                                                "outliers", "hierarchy", "d_law",
+                                                "outliers", "rounding", "hierarchy", "d_law",
                                                 "size_exponent", "bonds")},
               **MODEL_CHECKS},
     "campaign": CAMPAIGN_CHECKS,
@@ -374,6 +376,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
         "clock_nodes": run.clock_nodes,
         "clock_refine": run.clock_refine,
         "outliers": run.outliers,
+        "rounding": run.rounding,
         "records": str(meta.get("records", "tables")),
         "ic_sd_floor": floor if floor is not None else 0.0,
         "sample_ic": mcfg.get("sample_ic", "auto"),

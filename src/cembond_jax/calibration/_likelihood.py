@@ -1,5 +1,5 @@
 """The measurement model of the calibration: one lab sample, one replicate table row
-(docs/calibration.md §1, eqs. L1–L6).
+(docs/calibration.md §1, eqs. L1–L7).
 
 Two NumPyro distributions, each with one implementation of its log-density that the
 sampler, the pointwise log-likelihood (LOO) and the tests share:
@@ -66,6 +66,11 @@ def clock_nodes(n: int, refine: int = 1) -> tuple[np.ndarray, np.ndarray]:
 
 CLOCK_REFINE_MAX = 8
 """Largest ``clock_refine`` (the config's limit): the automatic choice stops there."""
+ROUNDING = 1
+"""Default components per weighing of the rounding error of a sample's measured I_c (eq. L7;
+1: a Gaussian of the rounding's variance)."""
+ROUNDING_MAX = 8
+"""Largest ``rounding`` (the config's limit)."""
 
 
 def clock_refinement(tau: float, n: int) -> int:
@@ -154,16 +159,24 @@ class SampleRecords(dist.Distribution):
         outlier_frac: weight π of the outlier component (scalar; 0 switches it off).
         has_I: whether the sample's I_c is observed (n,) bool; the value's I_c entry is
             ignored where it is not.
+        sd_round: the part of ``sd_I`` that is the balance's rounding, ``δ_I/√6`` with
+            ``δ_I`` the resolution in I_c units (n,); default 0.
+        rounding: components ``M`` of each weighing's uniform rounding error (eq. L7):
+            1 (the default) takes the rounding as Gaussian (``sd_round`` inside ``sd_I``);
+            ``M > 1`` takes the recorded loss as the difference of two weighings each
+            rounded to ``δ``, a triangular error of half-width ``δ_I``, as a mixture of
+            ``2M − 1`` Gaussians (exact as ``M → ∞``).
 
     The value is an array (n, 2) of ``[I_c, σ]``.
     """
 
     arg_constraints: dict = {}
     pytree_data_fields = ("I_nodes", "log_mu_nodes", "nodes", "weights", "sd_I", "sd_log",
-                          "outlier_frac", "has_I")
+                          "outlier_frac", "has_I", "sd_round")
+    pytree_aux_fields = ("rounding",)
 
     def __init__(self, I_nodes, log_mu_nodes, nodes, weights, sd_I, sd_log, outlier_frac,
-                 has_I, *, validate_args=None):
+                 has_I, sd_round=None, rounding: int = 1, *, validate_args=None):
         import jax.numpy as jnp
 
         self.I_nodes, self.log_mu_nodes = jnp.asarray(I_nodes), jnp.asarray(log_mu_nodes)
@@ -171,6 +184,11 @@ class SampleRecords(dist.Distribution):
         self.sd_I, self.sd_log = jnp.asarray(sd_I), jnp.asarray(sd_log)
         self.outlier_frac = jnp.asarray(outlier_frac)
         self.has_I = jnp.asarray(has_I, bool)
+        self.sd_round = (jnp.zeros_like(self.sd_I) if sd_round is None
+                         else jnp.broadcast_to(jnp.asarray(sd_round, float), self.sd_I.shape))
+        self.rounding = int(rounding)
+        if self.rounding < 1:
+            raise ValueError(f"rounding must be >= 1, got {rounding}")
         super().__init__(batch_shape=self.I_nodes.shape[:-1], event_shape=(2,),
                          validate_args=validate_args)
 
@@ -201,6 +219,7 @@ class SampleRecords(dist.Distribution):
         """log of the integral over each segment, per mixture component: (n, K−1) twice,
         plus ``−ln σ`` (the Jacobian of the strength)."""
         import jax.numpy as jnp
+        from jax.scipy.special import logsumexp
         from jax.scipy.stats import norm
 
         I_obs, y = value[..., 0], jnp.log(value[..., 1])
@@ -210,10 +229,12 @@ class SampleRecords(dist.Distribution):
         # the clock's distribution before the strength: N(0, 1), or given the censoring
         mu0 = jnp.where(censored, mu_c, 0.0)[..., None]
         v0 = jnp.where(censored, v_c, 1.0)[..., None]
-        a, b, lo, hi = _segments(self.I_nodes, self.nodes)
-        c, d, _, _ = _segments(self.log_mu_nodes, self.nodes)
-        sI = self.sd_I[..., None]
-        I_o, y_o = I_obs[..., None], y[..., None]
+        # (n, K−1, J): segments of the curves, J components of the rounding error (eq. L7)
+        a, b, lo, hi = (u[..., None] for u in _segments(self.I_nodes, self.nodes))
+        c, d, _, _ = (u[..., None] for u in _segments(self.log_mu_nodes, self.nodes))
+        offset, log_wj, sI = self._rounding_mixture()
+        mu0, v0, use_I = mu0[..., None], v0[..., None], use_I[..., None]
+        I_o, y_o = I_obs[..., None, None] - offset, y[..., None, None]
 
         def component(s_y):
             # ∫_lo^hi N(ε; μ0, v0) N(I; a + bε, s_I)^use_I N(y; c + dε, s_y) dε (closed form)
@@ -222,14 +243,35 @@ class SampleRecords(dist.Distribution):
             m = (mu0 / v0 + jnp.where(use_I, b * (I_o - a) / sI**2, 0.0)
                  + d * (y_o - c) / s_y**2) / P
             logC = (norm.logpdf(m, mu0, jnp.sqrt(v0))
-                    + jnp.where(use_I, norm.logpdf(I_o, a + b * m, sI), 0.0)
+                    + jnp.where(use_I, norm.logpdf(I_o, a + b * m, sI) + log_wj, 0.0)
                     + norm.logpdf(y_o, c + d * m, s_y) + 0.5 * jnp.log(2.0 * jnp.pi / P))
             r = jnp.sqrt(P)
-            return logC + _log_ndtr_diff((lo - m) * r, (hi - m) * r)
+            out = logC + _log_ndtr_diff((lo - m) * r, (hi - m) * r)
+            # without an observed I_c the J components are one and the same
+            return jnp.where(use_I[..., 0], logsumexp(out, axis=-1), out[..., 0])
 
-        l_in = component(self.sd_log[..., None])
-        l_out = component(jnp.full_like(self.sd_log[..., None], OUTLIER_SD_LOG))
+        l_in = component(self.sd_log[..., None, None])
+        l_out = component(jnp.full_like(self.sd_log[..., None, None], OUTLIER_SD_LOG))
         return jnp.where(censored, l_c, 0.0), l_in, l_out, y
+
+    def _rounding_mixture(self):
+        """Offsets, log weights and sds of the measured I_c's error components, (n, 1, J)
+        each (eq. L7): each weighing's rounding error, uniform on ``[−δ/2, δ/2]``, is
+        taken as ``M`` Gaussians of sd ``δ/(M√12)`` at the centres of ``M`` equal parts
+        (the same variance ``δ²/12``), so the recorded loss's error, their difference,
+        is ``2M − 1`` Gaussians at ``jδ/M`` with weights ``(M − |j|)/M²`` and sd
+        ``δ/(M√6)``, each widened by the extra noise ``sigma_Ic``. ``M = 1`` is the one
+        Gaussian of sd ``sd_I``."""
+        import jax.numpy as jnp
+
+        M = self.rounding
+        j = jnp.arange(-(M - 1), M, dtype=float)
+        fl = self.sd_round[..., None, None]  # δ_I/√6
+        offset = j * jnp.sqrt(6.0) * fl / M
+        log_wj = jnp.log((M - jnp.abs(j)) / M**2)
+        extra2 = jnp.maximum(self.sd_I**2 - self.sd_round**2, 0.0)[..., None, None]
+        sI = jnp.sqrt(extra2 + (fl / M) ** 2)
+        return offset, log_wj, sI
 
     def _components(self, value):
         import jax.numpy as jnp
@@ -267,7 +309,16 @@ class SampleRecords(dist.Distribution):
         I_t = _interp_lin(e, self.nodes, jnp.broadcast_to(self.I_nodes, full))[..., 0]
         y_t = _interp_lin(e, self.nodes, jnp.broadcast_to(self.log_mu_nodes, full))[..., 0]
         out = jax.random.bernoulli(k_out, self.outlier_frac, shape)
-        I_m = jnp.minimum(I_t + self.sd_I * jax.random.normal(k_I, shape), 1.0)
+        if self.rounding == 1:
+            err = self.sd_I * jax.random.normal(k_I, shape)
+        else:  # eq. L7: the two weighings' components, a − b of M each, and their Gaussian
+            M = self.rounding
+            k_a, k_b, k_I = jax.random.split(k_I, 3)
+            j = (jax.random.randint(k_a, shape, 0, M) - jax.random.randint(k_b, shape, 0, M))
+            sI = jnp.sqrt(jnp.maximum(self.sd_I**2 - self.sd_round**2, 0.0)
+                          + (self.sd_round / M) ** 2)
+            err = j * jnp.sqrt(6.0) * self.sd_round / M + sI * jax.random.normal(k_I, shape)
+        I_m = jnp.minimum(I_t + err, 1.0)
         I_m = jnp.where(self.has_I, I_m, jnp.nan)
         y = y_t + jnp.where(out, OUTLIER_SD_LOG, self.sd_log) * jax.random.normal(k_s, shape)
         return jnp.stack([I_m, jnp.exp(y)], axis=-1)

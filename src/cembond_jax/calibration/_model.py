@@ -333,6 +333,7 @@ def calibration_model(
     clock_nodes: int | None = None,
     clock_refine: int = 1,
     outliers: bool = True,
+    rounding: int = 1,
     hierarchy: str = "independent",
     d_law: str = "vapour_pressure",
     size_exponent: bool = False,
@@ -343,7 +344,7 @@ def calibration_model(
 ):
     """The joint model of I_c(t) and σ^Y data (NumPyro; ``observe=False`` for prior draws).
 
-    The measurement model is that of a lab (docs/calibration.md §1, eqs. L1–L6):
+    The measurement model is that of a lab (docs/calibration.md §1, eqs. L1–L7):
 
     * every sample dries on its own clock around its series curve, ``t → t·e^{τε}``,
       ``ε ~ N(0, 1)``, integrated out by Gauss–Hermite quadrature on ``clock_nodes`` nodes
@@ -353,6 +354,7 @@ def calibration_model(
     * one sample's measured I_c and strength move together along the curve
       (:class:`~._likelihood.SampleRecords`): the I_c is censored at 1, ``ln σ`` is a
       mixture of the load scatter and (``outliers``) a broad component for broken samples;
+      the balance's rounding of its I_c is ``rounding`` Gaussians per weighing (eq. L7);
     * a replicate-mean row of an I_c table is Gaussian around the clock-averaged curve with
       the variance of its replicates over n plus the resolution floor, and its sample sd is
       data, not truth (:class:`~._likelihood.ReplicateVariance`).
@@ -501,7 +503,11 @@ def calibration_model(
         numpyro.sample(
             "samples_obs",
             SampleRecords(I_s, log_mu, x, w, jnp.sqrt(sd2[s_] + floor2[s_]),
-                          sigma_log / jnp.sqrt(jnp.asarray(data.st_n)), pi, has_I),
+                          sigma_log / jnp.sqrt(jnp.asarray(data.st_n)), pi, has_I,
+                          # a mean row's rounding is one Gaussian (eq. L7)
+                          sd_round=jnp.where(jnp.asarray(data.st_n) > 1, 0.0,
+                                             jnp.asarray(data.floor)[s_]),
+                          rounding=rounding),
             obs=jnp.asarray(o["samples_obs"]) if observe else None,
         )
 
