@@ -482,9 +482,15 @@ def calibration_model(
         with numpyro.plate("latent_obs", L):
             I_true = numpyro.sample("I_c_true", dist.Uniform(0.0, 1.0))
         tg = curve_grid(i_T, D, x_surf, data.R_mm, surface, law_d)
-        Ig, rg, _, okg = jax.vmap(
-            lambda tt, Ds, xs, a, b: forward(a, Ds[None], xs[None], b, tt, **kw),
-        )(tg, D, x_surf, jnp.broadcast_to(i_T, D.shape), jnp.broadcast_to(k, D.shape))
+        grid_args = (tg, D, x_surf, jnp.broadcast_to(i_T, D.shape), jnp.broadcast_to(k, D.shape))
+
+        def on_grid(a):
+            tt, Ds, xs, i_s, k_s = a
+            return forward(i_s, Ds[None], xs[None], k_s, tt, **kw)
+
+        # each series on its own grid: diffrax one after another, as forward does
+        Ig, rg, _, okg = (jax.lax.map(on_grid, grid_args) if solver == "diffrax"
+                          else jax.vmap(on_grid)(grid_args))
         Ig, rg = Ig[:, 0], rg[:, 0]
         okg = jnp.all(okg) & jnp.all(jnp.isfinite(Ig)) & jnp.all(jnp.isfinite(rg))
         numpyro.factor("solver_ok_grid", jnp.where(okg, 0.0, -jnp.inf))
