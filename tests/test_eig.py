@@ -6,7 +6,9 @@ gradient with respect to the measurement times against central finite difference
 calibration's forward model; the CLI's bad inputs give one error line and exit 2.
 """
 
+import dataclasses
 import json
+import math
 import warnings
 
 import numpy as np
@@ -175,7 +177,7 @@ def test_knn_kl_bias_at_the_validations_sizes():
 
 
 # --- the calibration's forward model: gradient in the times ---------------------------------
-def _idata(n_chain=2, n_draw=24, seed=1):
+def _idata(n_chain=2, n_draw=24, seed=1, **attrs):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
         import arviz as az
@@ -190,7 +192,7 @@ def _idata(n_chain=2, n_draw=24, seed=1):
     dims = {v: ["series"] for v in ("D_mm2_per_h", "t_T_h", "sigma_Ic")}
     return az.from_dict(posterior=post, coords={"series": ["s1"]}, dims=dims,
                         attrs={"R_mm": 12.5, "T_C": 20.0, "RH": 0.43, "clock_nodes": 3,
-                               "n_nodes": 8, "synthetic": 1})
+                               "n_nodes": 8, "synthetic": 1, **attrs})
 
 
 @pytest.fixture(scope="module")
@@ -203,6 +205,21 @@ def test_model_reads_the_measurement_model(model):
     assert model.s_I == pytest.approx(0.01) and model.s_y == pytest.approx(0.15)
     assert model.pi == pytest.approx(0.05) and model.tau == pytest.approx(0.05)
     assert model.nodes.shape == (3,) and model.n_nodes == 8
+
+
+def test_model_reads_the_rounding_of_the_calibration():
+    """A run with ``rounding = 3`` and a balance floor (eq. L7): the design scores records
+    with the same mixture (its density differs from the one Gaussian's, the default)."""
+    m3 = eig_model(posterior_from_idata(_idata(rounding=3, ic_sd_floor=0.009)), n_draws=4,
+                   seed=0)
+    assert m3.rounding == 3 and m3.floor == pytest.approx(0.009)
+    assert m3.s_I == pytest.approx(math.hypot(0.01, 0.009))
+    I = np.full((1, 3), 0.95)
+    y = np.log(np.full((1, 3), 20.0))
+    val = np.array([[0.965, 21.0]])
+    r3, r1 = m3._records(I, y), dataclasses.replace(m3, rounding=1)._records(I, y)
+    assert r3.rounding == 3 and r1.rounding == 1
+    assert abs(float(r3.log_prob(val)[0]) - float(r1.log_prob(val)[0])) > 1e-3
 
 
 def test_gradient_in_times_matches_finite_differences(model):

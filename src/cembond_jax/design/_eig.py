@@ -17,7 +17,7 @@ experiment. Two estimators:
   the candidates.
 
 The physics is the calibration's :func:`~cembond_jax.calibration.forward` (one
-implementation); the noise model is the calibration's (eqs. L1–L6).
+implementation); the noise model is the calibration's (eqs. L1–L7).
 """
 
 from __future__ import annotations
@@ -274,6 +274,8 @@ class EigModel(eqx.Module):
         R_mm, n_nodes, smoothing, law, surface: the calibration's forward model
             (``surface``: ``"dirichlet"`` or ``"flux"``; the block's third parameter is
             then ``t_T`` or ``h``).
+        floor, rounding: the balance floor inside ``s_I`` and the components of its
+            rounding error (eq. L7), as the calibration ran (the records' likelihood).
     """
 
     theta: jax.Array
@@ -290,6 +292,8 @@ class EigModel(eqx.Module):
     smoothing: float = eqx.field(static=True)
     law: str = eqx.field(static=True)
     surface: str = eqx.field(static=True, default="dirichlet")
+    floor: float = eqx.field(static=True, default=0.0)
+    rounding: int = eqx.field(static=True, default=1)
 
     @property
     def n(self) -> int:
@@ -363,7 +367,8 @@ class EigModel(eqx.Module):
 
         n = I.shape[0]
         return SampleRecords(I, y, self.nodes, self.weights, jnp.full(n, self.s_I),
-                             jnp.full(n, self.s_y), self.pi, jnp.ones(n, bool))
+                             jnp.full(n, self.s_y), self.pi, jnp.ones(n, bool),
+                             sd_round=jnp.full(n, self.floor), rounding=self.rounding)
 
     def simulate(self, key, curves):
         """Data of one experiment from one draw's curves (records: clock, outliers, I_c
@@ -472,7 +477,7 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
     return EigModel(jnp.asarray(th_all[idx]), jnp.asarray(C0), jnp.asarray(x), jnp.asarray(wk),
                     names, s_I, s_y, med("outlier_frac", 0.0), med("clock_sd", 0.0), st.R_mm,
                     int(st.n_nodes if n_nodes is None else n_nodes), st.smoothing, st.law,
-                    surface)
+                    surface, floor, int(np.asarray(attrs.get("rounding", 1)).ravel()[0]))
 
 
 def crossing_target(model: EigModel, post, *, target_ratio=None, target_kPa=None,
