@@ -5,7 +5,7 @@
    (compilation included), R-hat, ESS, divergences, and peak memory (getrusage of the child).
 2. Bands: ``time_bands`` for 4000 draws × 200 times, after compilation.
 3. emcee + scipy ``solve_ivp`` (BDF) on the same likelihood (the lab likelihood, eqs.
-   L1–L6, with the run's clock nodes and outlier setting; the per-sample records through
+   L1–L7, with the run's clock nodes and outlier setting; the per-sample records through
    the JAX ``SampleRecords.log_prob``, see :func:`numpy_model`), priors and data, for a
    fixed wall-time budget, started in the posterior bulk (a favourable start); ESS/s side
    by side.
@@ -70,13 +70,15 @@ def bands_timing(post_path: Path) -> dict:
 
 
 def numpy_model(data, priors, n_nodes: int, smoothing: float, *,
-                clock_nodes: int | None = None, outliers: bool = True, clock_refine: int = 1):
+                clock_nodes: int | None = None, outliers: bool = True, clock_refine: int = 1,
+                rounding: int = 1):
     """The calibration model's log posterior in NumPy/SciPy, forward by solve_ivp (BDF).
 
     The independent baseline of the emcee comparison: the same priors, forward model (the
     MOL system of ``n_nodes`` cells and the field average of the strength, eq. S1) and
-    likelihood (docs/calibration.md §1, eqs. L1–L6) as ``calibration_model`` with
-    ``clock_nodes``, ``clock_refine`` and ``outliers`` as in the run, but the curves come
+    likelihood (docs/calibration.md §1, eqs. L1–L7) as ``calibration_model`` with
+    ``clock_nodes``, ``clock_refine``, ``outliers`` and ``rounding`` (eq. L7) as in the
+    run, but the curves come
     from SciPy's BDF integrator, one ``solve_ivp`` per series at every drying time on every
     node of the clock (eq. L1), and the replicate rows (eqs. L5, L6) are NumPy/SciPy.
     **Not re-implemented:** the per-sample records (``samples_obs``, eq. L3, the closed-form
@@ -127,11 +129,12 @@ def numpy_model(data, priors, n_nodes: int, smoothing: float, *,
     has_I = np.zeros(n_st, bool)
     has_I[data.st_ic_rows] = True
     value = jnp.asarray(sample_values(data))
+    sd_round = jnp.asarray(np.where(data.st_n > 1, 0.0, data.floor[data.st_series]))
 
     @jax.jit
     def records_lp(I_s, log_mu, sd_I, sd_log, pi):
-        return jnp.sum(SampleRecords(I_s, log_mu, xk, wk, sd_I, sd_log, pi, has_I)
-                       .log_prob(value))
+        return jnp.sum(SampleRecords(I_s, log_mu, xk, wk, sd_I, sd_log, pi, has_I,
+                                     sd_round=sd_round, rounding=rounding).log_prob(value))
 
     def lp_prior(name, x):
         p = priors[name]
@@ -300,7 +303,8 @@ def emcee_run(post_nc: Path, seconds: float, seed: int = 0) -> dict:
     names, log_post = numpy_model(data, priors, int(at["n_nodes"]), float(at["smoothing"]),
                                   clock_nodes=int(at["clock_nodes"]),
                                   outliers=bool(at["outliers"]),
-                                  clock_refine=int(at.get("clock_refine", 1)))
+                                  clock_refine=int(at.get("clock_refine", 1)),
+                                  rounding=int(at.get("rounding_components", 1)))
     chain, run = run_emcee(log_post, posterior_matrix(idata.posterior, len(data.series)),
                            seconds, 10, seed)
     half = chain[chain.shape[0] // 2:]
@@ -340,7 +344,8 @@ def emcee_direct(seconds: float, seed: int = 0) -> dict:
     c = cal.result.cfg
     names, log_post = numpy_model(data, priors, c.n_nodes, c.smoothing,
                                   clock_nodes=c.clock_nodes, outliers=c.outliers,
-                                  clock_refine=c.clock_refine)
+                                  clock_refine=c.clock_refine,
+                                  rounding=c.rounding_components)
     chain, run = run_emcee(log_post, posterior_matrix(cal.idata.posterior, 1), seconds, 30,
                            seed)
     chain = chain[run["steps"] // 3:]

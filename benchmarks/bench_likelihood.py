@@ -8,7 +8,7 @@ SYNTHETIC), for the measurement-model options side by side:
   variance terms, which cost little);
 * ``clock_nodes`` 1, 3, 5 (the default), 7 with the outlier mixture, and 5 with
   ``clock_refine = 2`` (what the automatic refinement picks for clock spreads of 0.06–0.12);
-* the balance's rounding of the measured I_c (eq. L7) as ``rounding`` = 2, 3 components per
+* the balance's rounding of the measured I_c (eq. L7) as ``rounding_components`` = 2, 3 per
   weighing (3, 5 Gaussians) against 1 (one Gaussian), at 5 nodes and ``clock_refine = 2``;
 
 and the scaling with campaign size: the same records repeated 13 times (5 070 samples,
@@ -62,7 +62,7 @@ def time_potential(ic, st, meta, *, clock_nodes: int, outliers: bool, repeat: in
     data = prepare_data(ic, st, R_mm=float(meta.get("R_mm", 12.5)),
                         ic_sd_floor=meta.get("ic_sd_floor"))
     cfg = RunConfig(clock_nodes=clock_nodes, outliers=outliers, clock_refine=clock_refine,
-                    rounding=rounding)
+                    rounding_components=rounding)
     kw = cfg.model_kwargs()
     u = start_candidates(data, priors, 1, np.random.default_rng(0), cfg)
     u = {k: jnp.asarray(v[0]) for k, v in u.items()}

@@ -6,7 +6,7 @@ kinetics depend on, ``D/R²`` and ``β = −ln(1 − i_T)/t_T``, but leaves ``i_
 at their priors (``k`` does not enter I_c at all; ``i_T`` only through β, traded against
 ``t_T``). The joint posterior pins all four.
 
-Both runs use the lab likelihood (docs/calibration.md §1, eqs. L1–L6) with the CLI's
+Both runs use the lab likelihood (docs/calibration.md §1, eqs. L1–L7) with the CLI's
 settings: the noise sites ``sigma_Ic``, ``clock_sd`` (informed by the I_c rows and their
 replicate sds in both runs), ``sigma_log`` and ``outlier_frac`` (prior only in the I_c-only
 run, which has no strength samples) are sampled but not reported.

@@ -3,7 +3,7 @@
 For each of ``--n`` data sets: draw θ from the prior (every global latent site of the
 model: the physical parameters, ``sigma_L_kPa``, ``sigma_log``, the clock spread
 ``clock_sd`` and the outlier weight ``outlier_frac``), simulate one series of data from the
-model's own measurement model at θ (its prior predictive conditioned on θ, eqs. L1–L6 of
+model's own measurement model at θ (its prior predictive conditioned on θ, eqs. L1–L7 of
 docs/calibration.md: replicate means ``Ic_obs`` and their sample variances ``Ic_var_obs``
 of an I_c table of 13 drying times, 3 replicates per row; one joint ``[I_c, σ]`` record
 ``samples_obs`` per strength sample, 2 per time, each on its own drying clock, with outliers
@@ -182,6 +182,7 @@ def main() -> None:
     result = {"n": args.n, "chains": args.chains, "dense_mass": args.dense_mass,
               "warmup": args.warmup, "draws": args.draws,
               "clock_nodes": cfg.clock_nodes, "outliers": cfg.outliers,
+              "rounding_components": cfg.rounding_components,
               "thin": args.thin, "bins": args.bins, "seed": args.seed, "wall_s": wall,
               "datasets_with_divergences": int(sum(r["divergences"] > 0 for r in records)),
               "datasets_rhat_over_1.01": int(sum(x > 1.01 for x in rhat)),

@@ -208,10 +208,10 @@ def test_model_reads_the_measurement_model(model):
 
 
 def test_model_reads_the_rounding_of_the_calibration():
-    """A run with ``rounding = 3`` and a balance floor (eq. L7): the design scores records
-    with the same mixture (its density differs from the one Gaussian's, the default)."""
-    m3 = eig_model(posterior_from_idata(_idata(rounding=3, ic_sd_floor=0.009)), n_draws=4,
-                   seed=0)
+    """A run with ``rounding_components = 3`` and a balance floor (eq. L7): the design
+    scores records with the same mixture (its density differs from the one Gaussian's)."""
+    m3 = eig_model(posterior_from_idata(_idata(rounding_components=3, ic_sd_floor=0.009)),
+                   n_draws=4, seed=0)
     assert m3.rounding == 3 and m3.floor == pytest.approx(0.009)
     assert m3.s_I == pytest.approx(math.hypot(0.01, 0.009))
     I = np.full((1, 3), 0.95)

@@ -208,9 +208,10 @@ def test_rounding_mixture_converges_to_the_triangular_error():
 
 def test_rounding_leaves_rows_without_a_measured_ic_and_draws_the_triangle():
     """The rounding only touches an observed, uncensored I_c: a sample without one, or
-    censored at 1, has the same density for any M; draws of the measured I_c at M = 8 and
-    no extra noise follow the triangle (KS against SciPy's ``triang``), with the variance
-    δ_I²/6 = floor² for every M."""
+    censored at 1, has the same density for any M, and M = 1 with the floor given is L3's
+    one Gaussian bit for bit; draws of the measured I_c follow the mixture of eq. L7 for
+    each M (KS against its CDF, written out here), have the variance δ_I²/6 = floor², and at
+    M = 8 with no extra noise follow the triangle (KS against SciPy's ``triang``)."""
     import jax
 
     x, w = clock_nodes(5)
@@ -222,14 +223,30 @@ def test_rounding_leaves_rows_without_a_measured_ic_and_draws_the_triangle():
                                      has, sd_round=np.full(2, 0.009), rounding=M)
                        .log_prob(val)) for M in (1, 3)]
     np.testing.assert_allclose(dens[0], dens[1], rtol=1e-12)
-    n, floor = 20000, 0.009
+    I1 = np.stack([0.6 + 0.03 * x, 0.9 + 0.02 * x])
+    v1 = np.array([[0.61, 4.0], [0.93, 20.0]])
+    plain = SampleRecords(I1, y, x, w, np.full(2, 0.01), np.full(2, 0.15), 0.03, np.full(2, True))
+    given = SampleRecords(I1, y, x, w, np.full(2, 0.01), np.full(2, 0.15), 0.03, np.full(2, True),
+                          sd_round=np.full(2, 0.009), rounding=1)
+    np.testing.assert_array_equal(np.asarray(plain.log_prob(v1)), np.asarray(given.log_prob(v1)))
+    n, floor, extra = 20000, 0.009, 0.002
     half = math.sqrt(6.0) * floor
-    for M in (1, 2, 8):
-        d = SampleRecords(np.full((n, 5), 0.5), np.full((n, 5), 1.0), x, w, np.full(n, floor),
-                          np.full(n, 0.1), 0.0, np.full(n, True), sd_round=np.full(n, floor),
-                          rounding=M)
+    for M in (1, 2, 3):
+        d = SampleRecords(np.full((n, 5), 0.5), np.full((n, 5), 1.0), x, w,
+                          np.full(n, math.hypot(extra, floor)), np.full(n, 0.1), 0.0,
+                          np.full(n, True), sd_round=np.full(n, floor), rounding=M)
         e = np.asarray(d.sample(jax.random.PRNGKey(M)))[:, 0] - 0.5
-        assert np.std(e) == pytest.approx(floor, rel=0.03), M
+        assert np.std(e) == pytest.approx(math.hypot(extra, floor), rel=0.03), M
+        j = np.arange(-(M - 1), M)
+        wj, sj = (M - np.abs(j)) / M**2, math.sqrt(extra**2 + (floor / M) ** 2)
+        cdf = lambda v, j=j, wj=wj, sj=sj, M=M: np.sum(  # noqa: E731
+            wj * stats.norm.cdf((np.asarray(v)[:, None] - j * half / M) / sj), axis=1)
+        assert stats.kstest(e, cdf).pvalue > 1e-3, M
+    d = SampleRecords(np.full((n, 5), 0.5), np.full((n, 5), 1.0), x, w, np.full(n, floor),
+                      np.full(n, 0.1), 0.0, np.full(n, True), sd_round=np.full(n, floor),
+                      rounding=8)
+    e = np.asarray(d.sample(jax.random.PRNGKey(8)))[:, 0] - 0.5
+    assert np.std(e) == pytest.approx(floor, rel=0.03)
     assert stats.kstest(e, stats.triang(0.5, loc=-half, scale=2 * half).cdf).pvalue > 1e-3
 
 

@@ -16,8 +16,9 @@ TOML config (all sections optional; unknown sections or keys are errors)::
                 the default: from the clock spread at the start, nodes at most 0.09
                 apart in ln t),
                 outliers (true/false: the outlier component of the strength),
-                rounding (components of each weighing's rounding error in a sample's
-                measured I_c, eq. L7; 1: one Gaussian of the same variance),
+                rounding_components (1-8: components of each weighing's rounding error
+                in a sample's measured I_c, eq. L7; 1, the default: one Gaussian of the
+                same variance),
                 sample_ic_sd (sd of one strength sample's measured I_c),
                 ic_sd_floor (floor of the I_c standard errors; default from the balance
                 resolution of the campaign's samples),
@@ -63,7 +64,8 @@ CONFIG_CHECKS = {
     "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law",
                                                 "surface", "diffusion", "rtol", "atol",
                                                 "clock_nodes", "clock_refine",
-                                                "outliers", "rounding", "hierarchy", "d_law",
+                                                "outliers", "rounding_components",
+                                                "hierarchy", "d_law",
                                                 "size_exponent", "bonds")},
               **MODEL_CHECKS},
     "campaign": CAMPAIGN_CHECKS,
@@ -376,7 +378,7 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
         "clock_nodes": run.clock_nodes,
         "clock_refine": run.clock_refine,
         "outliers": run.outliers,
-        "rounding": run.rounding,
+        "rounding_components": run.rounding_components,
         "records": str(meta.get("records", "tables")),
         "ic_sd_floor": floor if floor is not None else 0.0,
         "sample_ic": mcfg.get("sample_ic", "auto"),

@@ -70,7 +70,7 @@ ROUNDING = 1
 """Default components per weighing of the rounding error of a sample's measured I_c (eq. L7;
 1: a Gaussian of the rounding's variance)."""
 ROUNDING_MAX = 8
-"""Largest ``rounding`` (the config's limit)."""
+"""Largest ``rounding`` (``[model] rounding_components``' limit)."""
 
 
 def clock_refinement(tau: float, n: int) -> int:
@@ -136,7 +136,7 @@ def _log_ndtr_diff(a, b):
 
 
 class SampleRecords(dist.Distribution):
-    """Joint density of ``(I_c measured, σ measured)`` per sample (eqs. L1–L4).
+    """Joint density of ``(I_c measured, σ measured)`` per sample (eqs. L1–L4, L7).
 
     The sample's true ``(I_c, ln σ)`` moves along its series curve with its clock
     ε ~ N(0, 1) (eq. L1): the curves are known at the Gauss–Hermite nodes ``x_k`` of ε and
@@ -187,8 +187,8 @@ class SampleRecords(dist.Distribution):
         self.sd_round = (jnp.zeros_like(self.sd_I) if sd_round is None
                          else jnp.broadcast_to(jnp.asarray(sd_round, float), self.sd_I.shape))
         self.rounding = int(rounding)
-        if self.rounding < 1:
-            raise ValueError(f"rounding must be >= 1, got {rounding}")
+        if not 1 <= self.rounding <= ROUNDING_MAX:
+            raise ValueError(f"rounding must be in 1..{ROUNDING_MAX}, got {rounding}")
         super().__init__(batch_shape=self.I_nodes.shape[:-1], event_shape=(2,),
                          validate_args=validate_args)
 
@@ -255,8 +255,8 @@ class SampleRecords(dist.Distribution):
         return jnp.where(censored, l_c, 0.0), l_in, l_out, y
 
     def _rounding_mixture(self):
-        """Offsets, log weights and sds of the measured I_c's error components, (n, 1, J)
-        each (eq. L7): each weighing's rounding error, uniform on ``[−δ/2, δ/2]``, is
+        """Offsets (n, 1, J), log weights (J,) and sds (n, 1, 1) of the measured I_c's
+        error components (eq. L7): each weighing's rounding error, uniform on ``[−δ/2, δ/2]``, is
         taken as ``M`` Gaussians of sd ``δ/(M√12)`` at the centres of ``M`` equal parts
         (the same variance ``δ²/12``), so the recorded loss's error, their difference,
         is ``2M − 1`` Gaussians at ``jδ/M`` with weights ``(M − |j|)/M²`` and sd
@@ -265,6 +265,8 @@ class SampleRecords(dist.Distribution):
         import jax.numpy as jnp
 
         M = self.rounding
+        if M == 1:  # L3's one Gaussian, bit for bit
+            return jnp.zeros((1,)), jnp.zeros((1,)), self.sd_I[..., None, None]
         j = jnp.arange(-(M - 1), M, dtype=float)
         fl = self.sd_round[..., None, None]  # δ_I/√6
         offset = j * jnp.sqrt(6.0) * fl / M

@@ -84,7 +84,7 @@ FIELD_CHECKS = {
     "clock_nodes": _int(1, 21),
     "clock_refine": _int(0, CLOCK_REFINE_MAX),
     "outliers": ((lambda v: isinstance(v, bool)), "true or false"),
-    "rounding": _int(1, ROUNDING_MAX),
+    "rounding_components": _int(1, ROUNDING_MAX),
     "hierarchy": _choice(*HIERARCHIES),
     "d_law": _choice(*D_LAWS),
     "size_exponent": ((lambda v: isinstance(v, bool)), "true or false"),
@@ -124,7 +124,7 @@ class RunConfig:
     clock_nodes: int = CLOCK_NODES  # Gauss–Hermite nodes of the sample clocks (1: none)
     clock_refine: int = 0  # parts per gap of the clock curves' nodes (0: from the start, eq. L1)
     outliers: bool = True  # the outlier component of the strength likelihood (eq. L4)
-    rounding: int = ROUNDING  # components per weighing's rounding error (eq. L7; 1: Gaussian)
+    rounding_components: int = ROUNDING  # per weighing's rounding error (eq. L7; 1: Gaussian)
     hierarchy: str = "independent"  # _hierarchy.HIERARCHIES: "independent" | "conditions"
     d_law: str = "vapour_pressure"  # D's temperature law under "conditions" (eqs. D7-D8)
     size_exponent: bool = False  # sample ρ of eq. H2 (default: R only through s = Dt/R²)
@@ -164,7 +164,7 @@ class RunConfig:
         kw = dict(n_nodes=self.n_nodes, smoothing=float(self.smoothing), solver=self.solver,
                   law=self.law, surface=self.surface, clock_nodes=self.clock_nodes,
                   clock_refine=max(self.clock_refine, 1), outliers=self.outliers,
-                  rounding=self.rounding)
+                  rounding=self.rounding_components)
         if self.hierarchy != "independent":
             kw.update(hierarchy=self.hierarchy, d_law=self.d_law,
                       size_exponent=self.size_exponent, bonds=self.bonds)

@@ -177,7 +177,7 @@ def next_experiment(*, posterior, budget, ic_budget, target, times, bounds, fix,
                   "clock_sd": model.tau,
                   "clock_nodes": int(np.count_nonzero(np.asarray(model.weights))),
                   "clock_curve_nodes": int(model.nodes.shape[0]),
-                  "floor": model.floor, "rounding": model.rounding},
+                  "floor": model.floor, "rounding_components": model.rounding},
         "settings": {
             "posterior": os.path.abspath(posterior), "draws_laplace": n_screen,
             "mc_draws": mc_draws, "seed": seed, "iters": iters, "lr": lr, "starts": starts,

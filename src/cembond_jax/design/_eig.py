@@ -477,7 +477,7 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
     return EigModel(jnp.asarray(th_all[idx]), jnp.asarray(C0), jnp.asarray(x), jnp.asarray(wk),
                     names, s_I, s_y, med("outlier_frac", 0.0), med("clock_sd", 0.0), st.R_mm,
                     int(st.n_nodes if n_nodes is None else n_nodes), st.smoothing, st.law,
-                    surface, floor, int(np.asarray(attrs.get("rounding", 1)).ravel()[0]))
+                    surface, floor, int(np.asarray(attrs.get("rounding_components", 1)).ravel()[0]))
 
 
 def crossing_target(model: EigModel, post, *, target_ratio=None, target_kPa=None,
