@@ -347,11 +347,15 @@ def main(argv=None) -> None:
     ap.add_argument("--campaigns", default=None,
                     help="write the campaigns here for `cembond batch` (or, with --collect, "
                          "read their truth from here)")
+    ap.add_argument("--rounding-components", type=int, default=None,
+                    help="[model] rounding_components of the calibrations (eq. L7; default 1: "
+                         "one Gaussian for the balance's rounding)")
     ap.add_argument("--collect", default=None,
                     help="coverage from this `cembond batch` output folder")
     args = ap.parse_args(argv)
     model = {k: v for k, v in (("clock_nodes", args.clock_nodes),
                                ("clock_refine", args.clock_refine),
+                               ("rounding_components", args.rounding_components),
                                ("outliers", False if args.no_outliers else None))
              if v is not None}
     if args.collect:
