@@ -26,6 +26,7 @@ CHEAP = [
                                            "glass-T20-RH30-w3"],
      "loso/glass-T20-RH30-w3/heldout.json"),
     ("inference/eig_gap.py", ["--out", "{out}/eig_gap.json"], "eig_gap.json"),
+    ("inference/clock_interpolation.py", ["--refine", "1", "--json", "{out}/ci.json"], "ci.json"),
     ("inference/model_choice.py", ["--dry-run", "--n", "1", "--laws", "dirichlet", "--out",
                                    "{out}/mc"],
      "mc/campaigns.json"),
