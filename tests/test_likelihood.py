@@ -436,3 +436,55 @@ def test_a_planted_outlier_is_listed_and_barely_moves_k(fits):
     p = fits["planted"].idata.constant_data["outlier_prob"].values
     assert p[fits["row"]] > 0.5 and np.sum(p > 0.5) <= 2
     assert f"strength row {fits['row'] + 1}:" in fits["planted"].diagnostics
+
+
+def test_clock_curve_check_finds_the_interpolation_error_and_the_refinement_that_fixes_it():
+    """The posterior check of eq. L1's clock-node curves (``_clock_check``), on the bundled
+    campaign's records with draws at its generator's values (SYNTHETIC): the interpolation
+    error of ln σ falls as the nodes are refined (each doubling of the nodes per gap cuts
+    it by > 1.5: the onset kink keeps it from second order), the 5 nodes alone miss by more
+    than a quarter of the load scatter (the diagnostics line, with a refinement that
+    passes), and 8 parts per gap pass."""
+    import warnings
+
+    import arviz as az
+    import tomllib
+
+    from cembond_jax.calibration import RunConfig
+    from cembond_jax.calibration._calibrate import prepare_data
+    from cembond_jax.calibration._cli import _campaign_inputs
+    from cembond_jax.calibration._clock_check import (
+        CLOCK_CURVE_TOL,
+        clock_curve_errors,
+        clock_curve_lines,
+    )
+    from cembond_jax.data import reference_campaign_path
+
+    path = reference_campaign_path()
+    ic, st, meta = _campaign_inputs(path)
+    data = prepare_data(ic, st, R_mm=float(meta.get("R_mm", 12.5)),
+                        ic_sd_floor=meta.get("ic_sd_floor"))
+    g = tomllib.loads((path / "campaign.toml").read_text())["generator"]
+    D = np.array([g["series"][s]["D_mm2_h"] for s in data.series])
+    tT = np.array([g["series"][s]["t_T_h"] for s in data.series])
+    kw = dict(n_nodes=32, smoothing=0.002, solver="exact", law="field", surface="dirichlet",
+              R_mm=data.R_mm)
+    err = clock_curve_errors(data, g["i_T"], D, tT, g["k"], 0.054, clock_nodes_n=5,
+                             refines=[1, 2, 4, 8], model_kw=kw)
+    dy = [err[r][0] for r in (1, 2, 4, 8)]
+    assert dy[0] > 0.1 and all(a > 1.5 * b for a, b in zip(dy, dy[1:], strict=False))
+    one = np.ones((1, 4))
+    post = {"i_T": g["i_T"] * one, "k": g["k"] * one, "clock_sd": 0.054 * one,
+            "sigma_log": 0.15 * one, "D_mm2_per_h": np.broadcast_to(D, (1, 4, D.size)),
+            "t_T_h": np.broadcast_to(tT, (1, 4, D.size))}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        idata = az.from_dict(posterior=post, coords={"series": list(data.series)},
+                             dims={"D_mm2_per_h": ["series"], "t_T_h": ["series"]})
+    (line,) = clock_curve_lines(idata, RunConfig(clock_refine=1), data)
+    need = int(line.split("clock_refine = ")[1].split()[0])
+    assert err.get(need, clock_curve_errors(data, g["i_T"], D, tT, g["k"], 0.054,
+                                            clock_nodes_n=5, refines=[need],
+                                            model_kw=kw)[need])[0] <= CLOCK_CURVE_TOL * 0.15
+    assert clock_curve_lines(idata, RunConfig(clock_refine=8), data) == []
+    assert clock_curve_lines(idata, RunConfig(clock_nodes=1), data) == []

@@ -400,6 +400,9 @@ def calibrate(ic, strength, *, metadata: dict | None = None, config: dict | None
                                   chain_method=res.chain_method, cfg=run)
     fit, fit_nums = fit_lines(idata)
     fit += clock_lines(idata, run)
+    from ._clock_check import clock_curve_lines
+
+    fit += clock_curve_lines(idata, run, data)
     text += "\n" + "\n".join(fit + [""] + outlier_lines(idata)) + "\n"
     nums.update(fit_nums)
     return Calibration(idata, summary, text, nums, res, data, priors, attrs)
