@@ -247,6 +247,8 @@ class SampleRecords(dist.Distribution):
                     + norm.logpdf(y_o, c + d * m, s_y) + 0.5 * jnp.log(2.0 * jnp.pi / P))
             r = jnp.sqrt(P)
             out = logC + _log_ndtr_diff((lo - m) * r, (hi - m) * r)
+            if self.rounding == 1:  # one component: L3 as it stands
+                return out[..., 0]
             # without an observed I_c the J components are one and the same
             return jnp.where(use_I[..., 0], logsumexp(out, axis=-1), out[..., 0])
 
