@@ -483,8 +483,8 @@ def test_clock_curve_check_finds_the_interpolation_error_and_the_refinement_that
                              dims={"D_mm2_per_h": ["series"], "t_T_h": ["series"]})
     (line,) = clock_curve_lines(idata, RunConfig(clock_refine=1), data)
     need = int(line.split("clock_refine = ")[1].split()[0])
-    assert err.get(need, clock_curve_errors(data, g["i_T"], D, tT, g["k"], 0.054,
-                                            clock_nodes_n=5, refines=[need],
-                                            model_kw=kw)[need])[0] <= CLOCK_CURVE_TOL * 0.15
+    err_need = clock_curve_errors(data, g["i_T"], D, tT, g["k"], 0.054, clock_nodes_n=5,
+                                  refines=[need], model_kw=kw)[need][0]
+    assert err_need <= CLOCK_CURVE_TOL * 0.15
     assert clock_curve_lines(idata, RunConfig(clock_refine=8), data) == []
     assert clock_curve_lines(idata, RunConfig(clock_nodes=1), data) == []

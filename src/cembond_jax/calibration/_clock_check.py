@@ -41,6 +41,8 @@ def clock_curve_errors(data, i_T, D, x_surf, k, tau, *, clock_nodes_n: int,
     order = np.argsort(tk)
     I, r_, _, ok = forward(jnp.asarray(i_T), jnp.asarray(D), jnp.asarray(x_surf),
                            jnp.asarray(k), jnp.asarray(tk[order]), **model_kw)
+    if not bool(np.all(np.asarray(ok))):
+        return {}
     inv = np.argsort(order)
     S, T = len(data.series), times.size
     I = np.asarray(I)[:, inv].reshape(S, T, xs.size)
@@ -49,21 +51,16 @@ def clock_curve_errors(data, i_T, D, x_surf, k, tau, *, clock_nodes_n: int,
     keep[np.asarray(data.latent_rows, int)] = False
     pairs = sorted({(int(s), int(t)) for s, t in zip(data.st_series[keep], data.st_tidx[keep],
                                                     strict=True)})
+    if not pairs:  # every strength sample without a drying time: nothing to check
+        return {}
     on_eps = np.searchsorted(xs, eps)
     out = {}
     for r, xn in node_sets.items():
         at = np.searchsorted(xs, xn)
-        worst = (0.0, 0.0, 0, float("nan"))
-        for s, t in pairs:
-            dy = np.max(np.abs(np.interp(eps, xn, y[s, t, at]) - y[s, t, on_eps]))
-            dI = np.max(np.abs(np.interp(eps, xn, I[s, t, at]) - I[s, t, on_eps]))
-            if dy > worst[0]:
-                worst = (float(dy), max(worst[1], float(dI)), s, float(times[t]))
-            else:
-                worst = (worst[0], max(worst[1], float(dI)), worst[2], worst[3])
-        out[r] = worst
-    if not bool(np.all(np.asarray(ok))):
-        return {}
+        dy = [np.max(np.abs(np.interp(eps, xn, y[s, t, at]) - y[s, t, on_eps])) for s, t in pairs]
+        dI = [np.max(np.abs(np.interp(eps, xn, I[s, t, at]) - I[s, t, on_eps])) for s, t in pairs]
+        w = int(np.argmax(dy))
+        out[r] = (float(dy[w]), float(max(dI)), pairs[w][0], float(times[pairs[w][1]]))
     return out
 
 
@@ -88,7 +85,7 @@ def clock_curve_lines(idata, run, data) -> list[str]:
 
     tau, sigma_log = float(med("clock_sd")), float(med("sigma_log"))
     refine = max(int(run.clock_refine), 1)
-    cand = sorted({refine, *range(refine + 1, CLOCK_REFINE_MAX + 1)})
+    cand = list(range(refine, CLOCK_REFINE_MAX + 1))
     kw = run.model_kwargs()
     model_kw = {k: kw[k] for k in ("n_nodes", "smoothing", "solver", "law", "surface")}
     model_kw["R_mm"] = data.R_mm
