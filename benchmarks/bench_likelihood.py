@@ -11,15 +11,21 @@ SYNTHETIC), for the measurement-model options side by side:
 * the balance's rounding of the measured I_c (eq. L7) as ``rounding_components`` = 2, 3 per
   weighing (3, 5 Gaussians) against 1 (one Gaussian), at 5 nodes and ``clock_refine = 2``;
 
-and the scaling with campaign size: the same records repeated 13 times (5 070 samples,
-SYNTHETIC) against the 390, at the default. The ratios are what matters (the machine's
-load moves the absolute numbers); each is the median of repeated calls after compilation.
+the scaling with campaign size: the same records repeated 13 times (5 070 samples,
+SYNTHETIC) against the 390, at the default; and, as a baseline in the same process, the
+default with the segment integrals' ``log(Φ(b) − Φ(a))`` computed as before 2026-12-24
+(``jax.scipy``'s ``log_ndtr`` twice, differentiated automatically) instead of
+``_likelihood._log_ndtr_diff`` (two ``erfc`` and a closed-form derivative). With
+``--against REV`` the default is also timed with the ``SampleRecords`` of git revision REV
+(its ``_likelihood.py`` loaded beside this one), the whole likelihood's change in one
+process. The ratios are what matters (the machine's load moves the absolute numbers);
+each is the median of repeated calls after compilation.
 A calibration's wall time is about (steps per draw) × (draws) × (this cost) plus
 compilation: steps per draw are printed by ``cembond calibrate`` runs, not here.
 
 Usage::
 
-    python benchmarks/bench_likelihood.py [--repeat 200] [--out results.json]
+    python benchmarks/bench_likelihood.py [--repeat 200] [--against REV] [--out results.json]
 """
 
 from __future__ import annotations
@@ -47,8 +53,41 @@ def _inputs(tile: int = 1):
     return ic, st, meta
 
 
-def time_potential(ic, st, meta, *, clock_nodes: int, outliers: bool, repeat: int,
-                   clock_refine: int = 1, rounding: int = 1) -> dict:
+def _log_ndtr_diff_log_ndtr(a, b):
+    """The baseline: ``log(Φ(b) − Φ(a))`` from ``jax.scipy.special.log_ndtr`` of both
+    bounds (eight ``erf``/``erfc`` with its branches), differentiated automatically."""
+    import jax.numpy as jnp
+    from jax.scipy.special import log_ndtr
+
+    flip = a > 0.0
+    lo, hi = jnp.where(flip, -b, a), jnp.where(flip, -a, b)
+    la, lb = log_ndtr(lo), log_ndtr(hi)
+    return lb + jnp.log1p(-jnp.exp(jnp.minimum(la - lb, -1e-300)))
+
+
+def _likelihood_at(rev: str):
+    """``cembond_jax.calibration._likelihood`` as of git revision ``rev``, as a module."""
+    import importlib.util
+    import pathlib
+    import subprocess
+    import tempfile
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    src = subprocess.run(["git", "show", f"{rev}:src/cembond_jax/calibration/_likelihood.py"],
+                         cwd=root, capture_output=True, text=True, check=True).stdout
+    path = pathlib.Path(tempfile.mkdtemp()) / "_likelihood_at_rev.py"
+    path.write_text(src)
+    spec = importlib.util.spec_from_file_location(
+        "cembond_jax.calibration._likelihood_at_rev", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def compile_potential(ic, st, meta, *, clock_nodes: int = 5, outliers: bool = True,
+                      clock_refine: int = 1, rounding: int = 1):
+    """The jitted value + gradient of the potential at a start point, compiled: ``(f, u,
+    row)`` with ``row`` the settings and the compile time."""
     import jax
     import jax.numpy as jnp
     from numpyro.infer.util import potential_energy
@@ -70,21 +109,63 @@ def time_potential(ic, st, meta, *, clock_nodes: int, outliers: bool, repeat: in
         lambda u: potential_energy(calibration_model, (data, priors), kw, u)))
     t0 = time.perf_counter()
     jax.block_until_ready(f(u))
-    compile_s = time.perf_counter() - t0
-    ts = []
+    return f, u, {"samples": int(data.st_sigma.size), "clock_nodes": clock_nodes,
+                  "clock_refine": clock_refine, "outliers": outliers, "rounding": rounding,
+                  "compile_s": time.perf_counter() - t0}
+
+
+def _medians(fus, repeat: int) -> list[float]:
+    """Median ms of each ``(f, u)``, timed in turn (interleaved: drifts of the machine's
+    speed hit all alike)."""
+    import jax
+
+    ts = [[] for _ in fus]
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        jax.block_until_ready(f(u))
-        ts.append(time.perf_counter() - t0)
-    return {"samples": int(data.st_sigma.size), "clock_nodes": clock_nodes,
-            "clock_refine": clock_refine, "outliers": outliers, "rounding": rounding,
-            "ms": 1e3 * statistics.median(ts), "compile_s": compile_s}
+        for t, (f, u) in zip(ts, fus, strict=True):
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(u))
+            t.append(time.perf_counter() - t0)
+    return [1e3 * statistics.median(t) for t in ts]
+
+
+def time_potential(ic, st, meta, *, repeat: int, **settings) -> dict:
+    f, u, row = compile_potential(ic, st, meta, **settings)
+    return row | {"ms": _medians([(f, u)], repeat)[0]}
+
+
+def baseline_pairs(rep, repeat: int, against: str | None) -> list[dict]:
+    """The default against its baselines, interleaved: the same potential with the
+    ``log_ndtr`` difference and (``against``) with the SampleRecords of that revision."""
+    from cembond_jax.calibration import _likelihood
+
+    fus, rows = [], []
+    f, u, row = compile_potential(*rep)
+    fus.append((f, u))
+    rows.append(row | {"note": "this checkout (A/B reference)"})
+    variants = [("_log_ndtr_diff", _log_ndtr_diff_log_ndtr, "baseline: log_ndtr twice")]
+    if against:
+        variants.append(("SampleRecords", _likelihood_at(against).SampleRecords,
+                         f"baseline: SampleRecords of {against}"))
+    for name, value, note in variants:
+        kept = getattr(_likelihood, name)
+        setattr(_likelihood, name, value)  # in force while the variant is traced
+        try:
+            f, u, row = compile_potential(*rep)
+        finally:
+            setattr(_likelihood, name, kept)
+        fus.append((f, u))
+        rows.append(row | {"note": note})
+    for row, ms in zip(rows, _medians(fus, repeat), strict=True):
+        row["ms"] = ms
+    return rows
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=200)
     ap.add_argument("--out", default=None, help="write the rows as JSON here")
+    ap.add_argument("--against", default=None, metavar="REV",
+                    help="also time the default with the SampleRecords of git revision REV")
     args = ap.parse_args(argv)
     import jax
 
@@ -102,17 +183,26 @@ def main(argv=None) -> None:
                                    clock_refine=2, rounding=M))
     rows.append(time_potential(*big, clock_nodes=5, outliers=True,
                                repeat=max(args.repeat // 5, 10)))
+    pairs = [baseline_pairs(rep, n, args.against)
+             for rep, n in ((base, args.repeat), (big, max(args.repeat // 5, 10)))]
     ref = rows[0]["ms"]
     default = rows[3]["ms"]
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs (SYNTHETIC data)")
     print(f"{'samples':>8} {'clock_nodes':>11} {'refine':>6} {'outliers':>8} {'rounding':>8} "
           f"{'ms':>8} "
-          f"{'x K=1,no-out':>12} {'x default':>9} {'compile s':>9}")
+          f"{'x K=1,no-out':>12} {'x default':>9} {'compile s':>9}  note")
     for r in rows:
         print(f"{r['samples']:>8} {r['clock_nodes']:>11} {r['clock_refine']:>6} "
               f"{str(r['outliers']):>8} {r['rounding']:>8} "
               f"{r['ms']:>8.3f} {r['ms'] / ref:>12.2f} {r['ms'] / default:>9.2f} "
-              f"{r['compile_s']:>9.1f}")
+              f"{r['compile_s']:>9.1f}  "
+              f"{r.get('note', '')}")
+    for pair in pairs:
+        print(f"A/B at {pair[0]['samples']} samples (5 nodes, interleaved): " + "; ".join(
+            f"{r['note']} {r['ms']:.3f} ms"
+            + (f" (this checkout takes {pair[0]['ms'] / r['ms']:.2f}x its time)" if k else "")
+            for k, r in enumerate(pair)))
+    rows += [r for pair in pairs for r in pair]
     if args.out:
         with open(args.out, "w") as fh:
             json.dump({"rows": rows, "load": os.getloadavg()[0], "synthetic": True}, fh,

@@ -12,7 +12,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpyro.distributions as dist
-from jax.scipy.special import log_ndtr, ndtr, ndtri
+from jax.scipy.special import ndtr, ndtri
 from numpyro.distributions import constraints, transforms
 from numpyro.distributions.util import promote_shapes
 
@@ -89,13 +89,9 @@ class BoundedLogNormal(dist.Distribution):
     def _log_mass(self):
         if self._log_mass_const is not None:
             return self._log_mass_const
-        za, zb = self._z(self.low), self._z(self.high)
-        # log(Φ(zb) − Φ(za)), stable in both tails
-        return jnp.where(
-            za > 0,
-            log_ndtr(-za) + jnp.log1p(-jnp.exp(log_ndtr(-zb) - log_ndtr(-za))),
-            log_ndtr(zb) + jnp.log1p(-jnp.exp(log_ndtr(za) - log_ndtr(zb))),
-        )
+        from ._likelihood import _log_ndtr_diff
+
+        return _log_ndtr_diff(self._z(self.low), self._z(self.high))  # log(Φ(zb) − Φ(za))
 
     def sample(self, key, sample_shape=()):
         shape = sample_shape + self.batch_shape

@@ -124,15 +124,67 @@ def _segments(f, x):
     return icpt, slope, lo, hi
 
 
-def _log_ndtr_diff(a, b):
-    """``log(Φ(b) − Φ(a))`` for ``a < b``, accurate in both tails."""
-    import jax.numpy as jnp
-    from jax.scipy.special import log_ndtr
+_SERIES_AT = 30.0
+"""``|x|`` beyond which :func:`_tail` takes the asymptotic series of ``log Φ(−|x|)``
+(terms to ``x⁻⁸``: error ≤ 4·10⁻¹⁴ there) instead of ``log erfc``, which would underflow
+near 38."""
+_LOG_SQRT_2PI = 0.5 * np.log(2.0 * np.pi)
 
-    flip = a > 0.0  # Φ(b) − Φ(a) = Φ(−a) − Φ(−b)
+
+def _tail(x):
+    """``Φ(−|x|)`` (0 where it underflows) and its log, from one ``erfc``; the log from the
+    asymptotic series ``−x²/2 − ln(|x|√2π) − x⁻² + 5/2 x⁻⁴ − 37/3 x⁻⁶ + 353/4 x⁻⁸`` beyond
+    :data:`_SERIES_AT`."""
+    import jax.numpy as jnp
+    from jax import lax
+
+    ax = jnp.abs(x)
+    q = 0.5 * lax.erfc(jnp.minimum(ax, _SERIES_AT) * np.sqrt(0.5))
+    big = jnp.maximum(ax, _SERIES_AT)
+    u = 1.0 / big**2
+    series = (-0.5 * big**2 - jnp.log(big) - _LOG_SQRT_2PI
+              + u * (-1.0 + u * (2.5 + u * (-37.0 / 3.0 + u * 88.25))))
+    return jnp.where(ax > _SERIES_AT, 0.0, q), jnp.where(ax > _SERIES_AT, series, jnp.log(q))
+
+
+def _log_ndtr_diff_jvp(primals, tangents):
+    import jax.numpy as jnp
+
+    (a, b), (da, db) = primals, tangents
+    out = _log_ndtr_diff_impl(a, b)
+    return out, (jnp.exp(-0.5 * b**2 - _LOG_SQRT_2PI - out) * db
+                 - jnp.exp(-0.5 * a**2 - _LOG_SQRT_2PI - out) * da)
+
+
+def _log_ndtr_diff_impl(a, b):
+    import jax.numpy as jnp
+
+    flip = a > 0.0  # Φ(b) − Φ(a) = Φ(−a) − Φ(−b): the lower bound is then ≤ 0
     lo, hi = jnp.where(flip, -b, a), jnp.where(flip, -a, b)
-    la, lb = log_ndtr(lo), log_ndtr(hi)
-    return lb + jnp.log1p(-jnp.exp(jnp.minimum(la - lb, -1e-300)))
+    q_lo, l_lo = _tail(lo)  # Φ(lo) and its log
+    q_hi, l_hi = _tail(hi)  # Φ(−|hi|) and its log
+    # hi ≤ 0: Φ(hi)·(1 − Φ(lo)/Φ(hi)); hi > 0: 1 − Φ(−hi) − Φ(lo), which is at least
+    # Φ(hi) − ½ (no cancellation: the bounds of a segment are never that close)
+    across = hi > 0.0
+    x = jnp.where(across, q_hi + q_lo, jnp.exp(jnp.minimum(l_lo - l_hi, -1e-300)))
+    return jnp.where(across, 0.0, l_hi) + jnp.log1p(-x)
+
+
+def _log_ndtr_diff(a, b):
+    """``log(Φ(b) − Φ(a))`` for ``a < b``, accurate in both tails: two ``erfc`` (where
+    ``log_ndtr`` twice took eight), and the closed-form derivative
+    ``∂/∂a = −φ(a)/(Φ(b) − Φ(a))``, ``∂/∂b = φ(b)/(…)`` instead of differentiating the
+    branches."""
+    return _log_ndtr_diff_custom()(a, b)
+
+
+@functools.lru_cache(maxsize=1)
+def _log_ndtr_diff_custom():
+    import jax
+
+    f = jax.custom_jvp(_log_ndtr_diff_impl)
+    f.defjvp(_log_ndtr_diff_jvp)
+    return f
 
 
 class SampleRecords(dist.Distribution):
@@ -220,7 +272,6 @@ class SampleRecords(dist.Distribution):
         plus ``−ln σ`` (the Jacobian of the strength)."""
         import jax.numpy as jnp
         from jax.scipy.special import logsumexp
-        from jax.scipy.stats import norm
 
         I_obs, y = value[..., 0], jnp.log(value[..., 1])
         censored = self.has_I & (I_obs >= 1.0)
@@ -236,25 +287,37 @@ class SampleRecords(dist.Distribution):
         mu0, v0, use_I = mu0[..., None], v0[..., None], use_I[..., None]
         I_o, y_o = I_obs[..., None, None] - offset, y[..., None, None]
 
-        def component(s_y):
-            # ∫_lo^hi N(ε; μ0, v0) N(I; a + bε, s_I)^use_I N(y; c + dε, s_y) dε (closed form)
-            pI = jnp.where(use_I, (b / sI) ** 2, 0.0)
-            P = 1.0 / v0 + pI + (d / s_y) ** 2
-            m = (mu0 / v0 + jnp.where(use_I, b * (I_o - a) / sI**2, 0.0)
-                 + d * (y_o - c) / s_y**2) / P
-            logC = (norm.logpdf(m, mu0, jnp.sqrt(v0))
-                    + jnp.where(use_I, norm.logpdf(I_o, a + b * m, sI) + log_wj, 0.0)
-                    + norm.logpdf(y_o, c + d * m, s_y) + 0.5 * jnp.log(2.0 * jnp.pi / P))
-            r = jnp.sqrt(P)
-            out = logC + _log_ndtr_diff((lo - m) * r, (hi - m) * r)
-            if self.rounding == 1:  # one component: L3 as it stands
-                return out[..., 0]
-            # without an observed I_c the J components are one and the same
-            return jnp.where(use_I[..., 0], logsumexp(out, axis=-1), out[..., 0])
+        # eq. L3's closed form: the exponent −½(Pε² − 2hε + G) of the three Gaussians'
+        # product, per part; the prior's and the measured I_c's parts do not depend on s_y
+        p0, h0 = 1.0 / v0, mu0 / v0
+        g0 = mu0 * h0
+        qI = jnp.where(use_I, 1.0 / sI**2, 0.0)
+        eI = I_o - a
+        pI, hI, gI = qI * b**2, qI * b * eI, qI * eI**2
+        log_n = (-0.5 * jnp.log(v0) - _LOG_SQRT_2PI
+                 + jnp.where(use_I, log_wj - jnp.log(sI) - _LOG_SQRT_2PI, 0.0))
+        e_y = y_o - c
 
-        l_in = component(self.sd_log[..., None, None])
-        l_out = component(jnp.full_like(self.sd_log[..., None, None], OUTLIER_SD_LOG))
-        return jnp.where(censored, l_c, 0.0), l_in, l_out, y
+        # a mixture axis before the segments': the load scatter and the outlier component
+        s_y = jnp.stack([self.sd_log, jnp.full_like(self.sd_log, OUTLIER_SD_LOG)],
+                        axis=-1)[..., None, None]  # (n, 2, 1, 1)
+        p0, h0, g0, pI, hI, gI, log_n, e_y, d, lo, hi, use_I = (
+            u[..., None, :, :] for u in (p0, h0, g0, pI, hI, gI, log_n, e_y, d, lo, hi, use_I))
+        # ∫_lo^hi N(ε; μ0, v0) N(I; a + bε, s_I)^use_I N(y; c + dε, s_y) dε (closed form)
+        q_y = 1.0 / s_y**2
+        P = p0 + pI + q_y * d**2
+        h = h0 + hI + q_y * d * e_y
+        m = h / P
+        G = g0 + gI + q_y * e_y**2
+        # the √(2π/P) of the integral over ε cancels the strength's 1/√(2π)
+        logC = log_n - jnp.log(s_y) - 0.5 * jnp.log(P) - 0.5 * (G - h * m)
+        r = jnp.sqrt(P)
+        out = logC + _log_ndtr_diff((lo - m) * r, (hi - m) * r)  # (n, 2, K−1, J)
+        if self.rounding == 1:  # one component: L3 as it stands
+            out = out[..., 0]
+        else:  # without an observed I_c the J components are one and the same
+            out = jnp.where(use_I[..., 0], logsumexp(out, axis=-1), out[..., 0])
+        return jnp.where(censored, l_c, 0.0), out, y
 
     def _rounding_mixture(self):
         """Offsets (n, 1, J), log weights (J,) and sds (n, 1, 1) of the measured I_c's
@@ -270,35 +333,44 @@ class SampleRecords(dist.Distribution):
         if M == 1:  # L3's one Gaussian, bit for bit
             return jnp.zeros((1,)), jnp.zeros((1,)), self.sd_I[..., None, None]
         j = jnp.arange(-(M - 1), M, dtype=float)
-        fl = self.sd_round[..., None, None]  # δ_I/√6
-        offset = j * jnp.sqrt(6.0) * fl / M
-        log_wj = jnp.log((M - jnp.abs(j)) / M**2)
-        extra2 = jnp.maximum(self.sd_I**2 - self.sd_round**2, 0.0)[..., None, None]
-        sI = jnp.sqrt(extra2 + (fl / M) ** 2)
-        return offset, log_wj, sI
+        step, sI = (u[..., None, None] for u in self._rounding_step_sd())
+        return j * step, jnp.log((M - jnp.abs(j)) / M**2), sI
 
-    def _components(self, value):
+    def _rounding_step_sd(self):
+        """Per sample (n,): the spacing ``δ_I/M`` of eq. L7's components and their sd
+        ``sqrt(sigma_Ic² + floor²/M²)`` (``floor = sd_round = δ_I/√6``)."""
         import jax.numpy as jnp
-        from jax.scipy.special import logsumexp
 
-        l0, l_in, l_out, y = self._terms(value)
+        M = self.rounding
+        extra2 = jnp.maximum(self.sd_I**2 - self.sd_round**2, 0.0)
+        return (jnp.sqrt(6.0) * self.sd_round / M,
+                jnp.sqrt(extra2 + (self.sd_round / M) ** 2))
+
+    def _mixture(self, value):
+        """Per sample: the log density of each mixture component over each segment, with
+        the component's weight (n, 2, K−1), the censoring term and ``ln σ``."""
+        import jax.numpy as jnp
+
+        l0, l_mix, y = self._terms(value)
         pi = self.outlier_frac
-        return (l0 + jnp.log1p(-pi) + logsumexp(l_in, axis=-1),
-                l0 + jnp.log(pi) + logsumexp(l_out, axis=-1), y)
+        log_w = jnp.stack(jnp.broadcast_arrays(jnp.log1p(-pi), jnp.log(pi)), axis=-1)
+        return l_mix + log_w[..., None], l0, y
 
     def log_prob(self, value):
-        import jax.numpy as jnp
+        from jax.scipy.special import logsumexp
 
-        a, b, y = self._components(value)
-        return jnp.logaddexp(a, b) - y
+        l_mix, l0, y = self._mixture(value)
+        return l0 + logsumexp(l_mix, axis=(-2, -1)) - y
 
     def outlier_prob(self, value):
         """Probability (given the parameters) that each sample's strength comes from the
         outlier component."""
         import jax.numpy as jnp
+        from jax.scipy.special import logsumexp
 
-        a, b, _ = self._components(value)
-        return jnp.exp(b - jnp.logaddexp(a, b))
+        l_mix, _, _ = self._mixture(value)
+        by_component = logsumexp(l_mix, axis=-1)
+        return jnp.exp(by_component[..., 1] - logsumexp(by_component, axis=-1))
 
     def sample(self, key, sample_shape=()):
         """Records of new samples: a clock ε ~ N(0, 1), the outlier indicator, the measured
@@ -319,9 +391,8 @@ class SampleRecords(dist.Distribution):
             M = self.rounding
             k_a, k_b, k_I = jax.random.split(k_I, 3)
             j = (jax.random.randint(k_a, shape, 0, M) - jax.random.randint(k_b, shape, 0, M))
-            sI = jnp.sqrt(jnp.maximum(self.sd_I**2 - self.sd_round**2, 0.0)
-                          + (self.sd_round / M) ** 2)
-            err = j * jnp.sqrt(6.0) * self.sd_round / M + sI * jax.random.normal(k_I, shape)
+            step, sI = self._rounding_step_sd()
+            err = j * step + sI * jax.random.normal(k_I, shape)
         I_m = jnp.minimum(I_t + err, 1.0)
         I_m = jnp.where(self.has_I, I_m, jnp.nan)
         y = y_t + jnp.where(out, OUTLIER_SD_LOG, self.sd_log) * jax.random.normal(k_s, shape)
