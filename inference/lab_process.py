@@ -35,6 +35,9 @@ same coverage from the jobs' ``summary.csv``::
     python inference/lab_process.py --n 100 --campaigns /tmp/lab
     cembond batch /tmp/lab --out /tmp/lab-runs [--config /tmp/lab/batch-config.toml]
     python inference/lab_process.py --collect /tmp/lab-runs --campaigns /tmp/lab --out DIR
+
+``--merge EARLIER.json`` adds the campaigns of an earlier collect that have no finished job
+in RUNS (a study continued on another machine, or after its run folders were lost).
 """
 
 from __future__ import annotations
@@ -303,9 +306,33 @@ def collect(args) -> dict:
                         "clock_refine": info.get("clock_refine"),
                         **{k: diag.get(k) for k in ("divergences", "max_r_hat",
                                                     "min_ess_bulk")}})
+    merged = []
+    if args.merge:  # an earlier collect's campaigns (its run folders may be gone)
+        mfile = Path(args.merge)
+        try:
+            earlier = json.loads(mfile.read_text())["campaigns"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise SystemExit(f"error: --merge {mfile}: not a lab_coverage.json ({exc})") from None
+        names = {json.loads(f.read_text())["seed"]: f.parent.name
+                 for f in root.glob("*/truth.json")}
+        have = {r["seed"] for r in records}
+        for r in earlier:
+            known = names.get(r["seed"])
+            if known is None:
+                raise SystemExit(f"error: --merge {mfile}: campaign seed {r['seed']} is not "
+                                 f"among the campaigns in {root}")
+            if json.loads((root / known / "truth.json").read_text()) != r["truth"]:
+                raise SystemExit(f"error: --merge {mfile}: the truth of seed {r['seed']} "
+                                 f"differs from {root / known / 'truth.json'} (another "
+                                 "generator or seed)")
+            if r["seed"] not in have:  # a job finished here replaces the earlier record
+                records.append(r)
+                merged.append(known)
+        missing = [m for m in missing if m not in set(merged)]
+        records.sort(key=lambda r: r["seed"])
     if not records:
         raise SystemExit(f"error: {runs}: no finished job for the campaigns in {root}")
-    settings = {**vars(args), "missing_jobs": missing}
+    settings = {**vars(args), "missing_jobs": missing, "merged_jobs": sorted(merged)}
     return summarise(records, settings)
 
 
@@ -352,6 +379,10 @@ def main(argv=None) -> None:
                          "one Gaussian for the balance's rounding)")
     ap.add_argument("--collect", default=None,
                     help="coverage from this `cembond batch` output folder")
+    ap.add_argument("--merge", default=None, metavar="JSON",
+                    help="with --collect: also count the campaigns of this earlier "
+                         "lab_coverage.json that have no finished job in the folder (a study "
+                         "spread over machines or sessions; their truth must match)")
     args = ap.parse_args(argv)
     model = {k: v for k, v in (("clock_nodes", args.clock_nodes),
                                ("clock_refine", args.clock_refine),
@@ -364,7 +395,10 @@ def main(argv=None) -> None:
         result = collect(args)
         write_result(result, Path(args.out))
         n_miss = len(result["settings"]["missing_jobs"])
-        print(f"{len(result['campaigns'])} finished jobs, {n_miss} missing or failed")
+        n_merged = len(result["settings"]["merged_jobs"])
+        print(f"{len(result['campaigns']) - n_merged} finished jobs"
+              + (f" and {n_merged} campaigns from --merge" if n_merged else "")
+              + f", {n_miss} missing or failed")
         report(result)
         return
     if args.campaigns:

@@ -62,3 +62,43 @@ def test_checks_select_each_series_and_weigh_modes(lab):
     plain = lab.checks(sm, truth, _idata(draws))
     assert plain["pit"]["D"] == pytest.approx([0.5, 0.0])
     assert out["covers"]["D"] == [True, True] and len(out["z"]["t_T"]) == 2
+
+
+def test_collect_merges_an_earlier_study_by_seed_and_checks_its_truth(lab, tmp_path):
+    """``--collect RUNS --merge EARLIER.json``: a campaign without a finished job in RUNS
+    counts from the earlier collect; a job finished in RUNS replaces the earlier record;
+    an earlier record whose truth differs from the campaign's is refused."""
+    import argparse
+    import json
+
+    names = ["i_T", "k", "D_mm2_per_h[a]", "t_T_h[a]"]
+    campaigns, runs = tmp_path / "campaigns", tmp_path / "runs"
+    truths = {}
+    for seed in (0, 1, 2):
+        truths[seed] = {"seed": seed, "synthetic": True, "i_T": 0.9, "k": 30.0 + seed,
+                        "series": {"a": {"D": 10.0, "t_T": 5.0}}}
+        (campaigns / f"c{seed}").mkdir(parents=True)
+        (campaigns / f"c{seed}" / "truth.json").write_text(json.dumps(truths[seed]))
+    # c0 finished here, with an interval that misses k; c1 and c2 have no job here
+    (runs / "c0").mkdir(parents=True)
+    pd.DataFrame({"mean": 1.0, "sd": 1.0, "hdi_5%": [0.0, 0.0, 0.0, 0.0],
+                  "hdi_95%": [100.0, 1.0, 100.0, 100.0]}, index=names).to_csv(
+        runs / "c0" / "summary.csv")
+    (runs / "c0" / "run.json").write_text(json.dumps({"wall_s": 1.0}))
+    earlier = {"campaigns": [
+        {"seed": 0, "truth": truths[0], "covers": {"i_T": [True], "k": [True], "D": [True],
+                                                   "t_T": [True]}},
+        {"seed": 1, "truth": truths[1], "covers": {"i_T": [False], "k": [True], "D": [True],
+                                                   "t_T": [True]}}]}
+    (tmp_path / "earlier.json").write_text(json.dumps(earlier))
+    args = argparse.Namespace(campaigns=str(campaigns), collect=str(runs),
+                              merge=str(tmp_path / "earlier.json"))
+    out = lab.collect(args)
+    assert [r["seed"] for r in out["campaigns"]] == [0, 1]
+    assert out["settings"]["merged_jobs"] == ["c1"] and out["settings"]["missing_jobs"] == ["c2"]
+    assert out["coverage"]["k"]["covered"] == 1  # c0's job here (a miss) replaced the earlier
+    assert out["coverage"]["i_T"]["covered"] == 1 and out["coverage"]["i_T"]["of"] == 2
+    earlier["campaigns"][1]["truth"] = {**truths[1], "k": 99.0}
+    (tmp_path / "earlier.json").write_text(json.dumps(earlier))
+    with pytest.raises(SystemExit, match="truth of seed 1 differs"):
+        lab.collect(args)
