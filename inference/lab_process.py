@@ -342,6 +342,16 @@ def report(result) -> None:
               f"cover the truth (95 % band {c['band95'][0]:.2f}–{c['band95'][1]:.2f})")
 
 
+def study_run(user_config: dict, args, model: dict, seed: int):
+    """The RunConfig of one in-process calibration: the ``--config`` file's [sampler] and
+    [model] keys as ``cembond calibrate --config`` reads them, this script's sampler options
+    and model options (where given) winning."""
+    from cembond_jax.calibration._calibrate import run_config
+
+    return run_config(user_config, chains=args.chains, warmup=args.warmup, draws=args.draws,
+                      seed=seed % (2**31 - 1), progress_bar=False, **model)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=100, help="campaigns")
@@ -367,9 +377,10 @@ def main(argv=None) -> None:
     ap.add_argument("--no-outliers", action="store_true",
                     help="without the outlier component of the strength likelihood")
     ap.add_argument("--config", default=None,
-                    help="a `cembond calibrate --config` TOML whose [priors] the calibrations "
-                         "use (the sampler and model options are this script's; in-process "
-                         "runs only: with --campaigns pass it to `cembond batch --config`)")
+                    help="a `cembond calibrate --config` TOML: its [priors], [sampler] and "
+                         "[model] as the CLI reads them, this script's --chains/--warmup/"
+                         "--draws and the model options given here winning (in-process runs "
+                         "only: with --campaigns pass it to `cembond batch --config`)")
     ap.add_argument("--out", default="inference/results/lab_coverage")
     ap.add_argument("--campaigns", default=None,
                     help="write the campaigns here for `cembond batch` (or, with --collect, "
@@ -407,13 +418,17 @@ def main(argv=None) -> None:
                              "--config` instead (nothing written)")
         write_campaigns(args, model)
         return
-    import tomllib
+    from cembond_jax import UserError
+    from cembond_jax.calibration import load_config
 
-    user_config = tomllib.loads(Path(args.config).read_text()) if args.config else {}
+    try:
+        user_config = load_config(args.config) if args.config else {}
+    except UserError as exc:
+        raise SystemExit(f"error: {exc}") from None
 
     import warnings
 
-    from cembond_jax.calibration import RunConfig, calibrate, configure_devices, record_inputs
+    from cembond_jax.calibration import calibrate, configure_devices, record_inputs
     from cembond_jax.data import convert_samples
 
     configure_devices(args.chains)
@@ -430,8 +445,7 @@ def main(argv=None) -> None:
             ic, st, extra = (record_inputs(conv.ic, conv.strength, table,
                                            mass_resolution_g=args.mass_resolution)
                              if not args.tables else (conv.ic, conv.strength, {}))
-            run = RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws,
-                            seed=seed % (2**31 - 1), progress_bar=False, **model)
+            run = study_run(user_config, args, model, seed)
             cal = calibrate(ic, st, metadata={"R_mm": R_MM, "T_C": 20.0, "d_min_mm": 0.4,
                                               "d_max_mm": 0.8, **extra}, run=run,
                             config=user_config, predictive=False)

@@ -102,3 +102,20 @@ def test_collect_merges_an_earlier_study_by_seed_and_checks_its_truth(lab, tmp_p
     (tmp_path / "earlier.json").write_text(json.dumps(earlier))
     with pytest.raises(SystemExit, match="truth of seed 1 differs"):
         lab.collect(args)
+
+
+def test_in_process_runs_read_the_configs_model_and_sampler_keys(lab):
+    """``--config`` reaches the in-process calibrations as ``cembond calibrate --config``
+    reads it: its [model] and [sampler] keys are used, the script's options win, and a
+    config value outside its range is refused with the CLI's message."""
+    from cembond_jax import UserError
+
+    args = lab.argparse.Namespace(chains=2, warmup=10, draws=20)
+    cfg = {"model": {"clock_nodes": 3, "n_nodes": 6}, "sampler": {"target_accept": 0.9,
+                                                                   "chains": 7}}
+    run = lab.study_run(cfg, args, {}, 100_001)
+    assert (run.clock_nodes, run.n_nodes, run.target_accept) == (3, 6, 0.9)
+    assert (run.chains, run.warmup, run.draws, run.seed) == (2, 10, 20, 100_001)
+    assert lab.study_run(cfg, args, {"clock_nodes": 5}, 0).clock_nodes == 5
+    with pytest.raises(UserError, match="clock_nodes"):
+        lab.study_run({"model": {"clock_nodes": 99}}, args, {}, 0)
