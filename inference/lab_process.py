@@ -282,6 +282,21 @@ def write_campaigns(args, model: dict) -> None:
           f"  python inference/lab_process.py --collect RUNS --campaigns {root} --out DIR")
 
 
+def _generator_truth(truth: dict) -> dict:
+    """A campaign's truth without what ``write_campaign`` adds to ``truth.json`` (the
+    labels and the seed), so that in-process records and batch records compare alike."""
+    return {k: v for k, v in truth.items() if k not in ("synthetic", "note", "seed")}
+
+
+def _read_truth(f: Path) -> dict:
+    try:
+        truth = json.loads(f.read_text())
+        int(truth["seed"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise SystemExit(f"error: {f}: not a campaign's truth.json ({exc!r})") from None
+    return truth
+
+
 def collect(args) -> dict:
     """``--collect RUNS --campaigns DIR``: coverage from the batch's output folders."""
     import arviz
@@ -291,7 +306,7 @@ def collect(args) -> dict:
     records, missing = [], []
     for truth_file in sorted(root.glob("*/truth.json")):
         name = truth_file.parent.name
-        truth = json.loads(truth_file.read_text())
+        truth = _read_truth(truth_file)
         summary, run_json = runs / name / "summary.csv", runs / name / "run.json"
         if not (summary.is_file() and run_json.is_file()):
             missing.append(name)
@@ -313,21 +328,28 @@ def collect(args) -> dict:
             earlier = json.loads(mfile.read_text())["campaigns"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise SystemExit(f"error: --merge {mfile}: not a lab_coverage.json ({exc})") from None
-        names = {json.loads(f.read_text())["seed"]: f.parent.name
-                 for f in root.glob("*/truth.json")}
+        truths = {}
+        for f in root.glob("*/truth.json"):
+            t = _read_truth(f)
+            truths[t["seed"]] = (f.parent.name, _generator_truth(t))
         have = {r["seed"] for r in records}
-        for r in earlier:
-            known = names.get(r["seed"])
+        for i, r in enumerate(earlier):
+            if not (isinstance(r, dict) and isinstance(r.get("truth"), dict)
+                    and isinstance(r.get("seed"), int)):
+                raise SystemExit(f"error: --merge {mfile}: campaigns[{i}] has no seed and "
+                                 "truth (not a lab_coverage.json record)")
+            known, truth = truths.get(r["seed"], (None, None))
             if known is None:
                 raise SystemExit(f"error: --merge {mfile}: campaign seed {r['seed']} is not "
                                  f"among the campaigns in {root}")
-            if json.loads((root / known / "truth.json").read_text()) != r["truth"]:
+            if truth != _generator_truth(r["truth"]):
                 raise SystemExit(f"error: --merge {mfile}: the truth of seed {r['seed']} "
                                  f"differs from {root / known / 'truth.json'} (another "
                                  "generator or seed)")
             if r["seed"] not in have:  # a job finished here replaces the earlier record
                 records.append(r)
                 merged.append(known)
+                have.add(r["seed"])  # (and a seed twice in the earlier file counts once)
         missing = [m for m in missing if m not in set(merged)]
         records.sort(key=lambda r: r["seed"])
     if not records:
@@ -393,13 +415,16 @@ def main(argv=None) -> None:
     ap.add_argument("--merge", default=None, metavar="JSON",
                     help="with --collect: also count the campaigns of this earlier "
                          "lab_coverage.json that have no finished job in the folder (a study "
-                         "spread over machines or sessions; their truth must match)")
+                         "spread over machines or sessions; their truth must match; their "
+                         "sampler and model settings are not checked: keep them the same)")
     args = ap.parse_args(argv)
     model = {k: v for k, v in (("clock_nodes", args.clock_nodes),
                                ("clock_refine", args.clock_refine),
                                ("rounding_components", args.rounding_components),
                                ("outliers", False if args.no_outliers else None))
              if v is not None}
+    if args.merge and not args.collect:
+        raise SystemExit("error: --merge goes with --collect (nothing written)")
     if args.collect:
         if not args.campaigns:
             raise SystemExit("error: --collect needs --campaigns (the folder of truth.json)")
@@ -431,6 +456,10 @@ def main(argv=None) -> None:
     from cembond_jax.calibration import calibrate, configure_devices, record_inputs
     from cembond_jax.data import convert_samples
 
+    try:
+        study_run(user_config, args, model, args.seed)  # refused before any work
+    except UserError as exc:
+        raise SystemExit(f"error: {exc}") from None
     configure_devices(args.chains)
     records, t0 = [], time.perf_counter()
     for i in range(args.n):
@@ -446,9 +475,12 @@ def main(argv=None) -> None:
                                            mass_resolution_g=args.mass_resolution)
                              if not args.tables else (conv.ic, conv.strength, {}))
             run = study_run(user_config, args, model, seed)
-            cal = calibrate(ic, st, metadata={"R_mm": R_MM, "T_C": 20.0, "d_min_mm": 0.4,
-                                              "d_max_mm": 0.8, **extra}, run=run,
-                            config=user_config, predictive=False)
+            try:
+                cal = calibrate(ic, st, metadata={"R_mm": R_MM, "T_C": 20.0, "d_min_mm": 0.4,
+                                                  "d_max_mm": 0.8, **extra}, run=run,
+                                config=user_config, predictive=False)
+            except UserError as exc:  # the campaigns before it are in OUT already
+                raise SystemExit(f"error: campaign seed {seed}: {exc}") from None
         rec = {"seed": seed, "truth": truth, **checks(cal.summary, truth, cal.idata),
                "wall_s": cal.result.wall_s, "clock_refine": int(cal.attrs["clock_refine"]),
                **{k: cal.numbers[k] for k in ("divergences", "max_r_hat", "min_ess_bulk")}}

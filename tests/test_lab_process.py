@@ -98,10 +98,26 @@ def test_collect_merges_an_earlier_study_by_seed_and_checks_its_truth(lab, tmp_p
     assert out["settings"]["merged_jobs"] == ["c1"] and out["settings"]["missing_jobs"] == ["c2"]
     assert out["coverage"]["k"]["covered"] == 1  # c0's job here (a miss) replaced the earlier
     assert out["coverage"]["i_T"]["covered"] == 1 and out["coverage"]["i_T"]["of"] == 2
-    earlier["campaigns"][1]["truth"] = {**truths[1], "k": 99.0}
+    # an in-process record carries the generator's truth without truth.json's labels and
+    # seed, and a seed twice in the earlier file counts once
+    bare = {k: v for k, v in truths[1].items() if k not in ("seed", "synthetic")}
+    earlier["campaigns"].append({**earlier["campaigns"][1], "truth": bare})
     (tmp_path / "earlier.json").write_text(json.dumps(earlier))
-    with pytest.raises(SystemExit, match="truth of seed 1 differs"):
+    again = lab.collect(args)
+    assert [r["seed"] for r in again["campaigns"]] == [0, 1]
+    assert again["coverage"]["i_T"]["of"] == 2
+    for bad, match in [({**truths[1], "k": 99.0}, "truth of seed 1 differs"),
+                       (None, r"campaigns\[1\] has no seed and truth")]:
+        earlier["campaigns"][1]["truth"] = bad
+        (tmp_path / "earlier.json").write_text(json.dumps(earlier))
+        with pytest.raises(SystemExit, match=match):
+            lab.collect(args)
+    earlier["campaigns"][1] = {"seed": 7, "truth": truths[1]}
+    (tmp_path / "earlier.json").write_text(json.dumps(earlier))
+    with pytest.raises(SystemExit, match="seed 7 is not among the campaigns"):
         lab.collect(args)
+    with pytest.raises(SystemExit, match="--merge goes with --collect"):
+        lab.main(["--merge", str(tmp_path / "earlier.json")])
 
 
 def test_in_process_runs_read_the_configs_model_and_sampler_keys(lab):

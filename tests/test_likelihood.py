@@ -59,6 +59,42 @@ def test_log_ndtr_diff_matches_scipy_and_its_closed_form_derivative():
     np.testing.assert_allclose(gb[wide], np.exp(log_phi(b) - want)[wide], rtol=2e-5, atol=1e-12)
 
 
+def test_log_ndtr_diff_at_infinite_bounds_empty_intervals_and_by_finite_differences():
+    """Half-lines give log Φ (SciPy), (−∞, ∞) gives 0, an empty interval −∞; the gradient
+    agrees with central differences (not the closed form it is built from) across the
+    switch to the asymptotic series at |x| = 30, and is 0 at an infinite bound in forward
+    mode even when that bound's tangent is infinite. The truncated log-normal prior's
+    traced normaliser (its second caller) equals its NumPy constant."""
+    import jax
+    import jax.numpy as jnp
+    from scipy.special import log_ndtr
+
+    from cembond_jax.calibration._bounded import BoundedLogNormal
+
+    f = _log_ndtr_diff
+    x = np.array([-50.0, -31.0, -29.0, -2.0, 0.0, 1.5, 29.0, 31.0, 50.0])
+    # (beyond 30 the tail Φ(−x) ≈ 1e-198 is dropped: log Φ(31) = −2.7e-211 reads 0)
+    np.testing.assert_allclose(np.asarray(f(-jnp.inf, jnp.asarray(x))), log_ndtr(x),
+                               rtol=1e-13, atol=1e-190)
+    np.testing.assert_allclose(np.asarray(f(jnp.asarray(x), jnp.inf)), log_ndtr(-x),
+                               rtol=1e-13, atol=1e-190)
+    assert float(f(-jnp.inf, jnp.inf)) == 0.0
+    assert float(f(1.0, 1.0)) == -np.inf and float(f(2.0, 1.0)) == -np.inf
+    grad = jax.grad(f, argnums=(0, 1))
+    h = 1e-6
+    for a, b in [(-3.0, -1.0), (-30.5, -29.5), (29.5, 30.5), (-1.0, 2.0), (0.5, 4.0)]:
+        num = ((f(a + h, b) - f(a - h, b)) / (2 * h), (f(a, b + h) - f(a, b - h)) / (2 * h))
+        np.testing.assert_allclose(np.asarray(grad(a, b)), np.asarray(num), rtol=1e-7,
+                                   atol=1e-8)
+    # b = s·∞ moves at ∞ per unit of s: the tangent is φ(b)·∞ = 0·∞, which must read 0
+    _, dt = jax.jvp(lambda s: f(-1.0, s * jnp.inf), (1.0,), (1.0,))
+    assert float(dt) == 0.0
+    args = (0.3, 0.8, 0.5, 4.0)
+    const = BoundedLogNormal(*args)._log_mass
+    traced = jax.jit(lambda *p: BoundedLogNormal(*p)._log_mass)(*args)
+    np.testing.assert_allclose(float(traced), float(const), rtol=1e-13)
+
+
 def _records(I_nodes, y_nodes, sd_I, sd_log, pi, has_I=True, K=5):
     x, w = clock_nodes(K)
     n = np.shape(I_nodes)[0]

@@ -126,38 +126,41 @@ def _segments(f, x):
 
 _SERIES_AT = 30.0
 """``|x|`` beyond which :func:`_tail` takes the asymptotic series of ``log Φ(−|x|)``
-(terms to ``x⁻⁸``: error ≤ 4·10⁻¹⁴ there) instead of ``log erfc``, which would underflow
-near 38."""
+(terms to ``x⁻¹⁰``: the first one left out, ``55205/6 x⁻¹²``, is 1.7·10⁻¹⁴ at 30) instead
+of ``log erfc``, whose ``erfc`` would underflow near 38.5."""
 _LOG_SQRT_2PI = 0.5 * np.log(2.0 * np.pi)
 
 
 def _tail(x):
     """``Φ(−|x|)`` (0 where it underflows) and its log, from one ``erfc``; the log from the
-    asymptotic series ``−x²/2 − ln(|x|√2π) − x⁻² + 5/2 x⁻⁴ − 37/3 x⁻⁶ + 353/4 x⁻⁸`` beyond
-    :data:`_SERIES_AT`."""
-    import jax.numpy as jnp
-    from jax import lax
+    asymptotic series ``−x²/2 − ln(|x|√2π) − x⁻² + 5/2 x⁻⁴ − 37/3 x⁻⁶ + 353/4 x⁻⁸ −
+    4081/5 x⁻¹⁰`` beyond :data:`_SERIES_AT`."""
+    from .._jax import jax, jnp
+
+    lax = jax.lax
 
     ax = jnp.abs(x)
     q = 0.5 * lax.erfc(jnp.minimum(ax, _SERIES_AT) * np.sqrt(0.5))
     big = jnp.maximum(ax, _SERIES_AT)
     u = 1.0 / big**2
     series = (-0.5 * big**2 - jnp.log(big) - _LOG_SQRT_2PI
-              + u * (-1.0 + u * (2.5 + u * (-37.0 / 3.0 + u * 88.25))))
+              + u * (-1.0 + u * (2.5 + u * (-37.0 / 3.0 + u * (88.25 - u * 816.2)))))
     return jnp.where(ax > _SERIES_AT, 0.0, q), jnp.where(ax > _SERIES_AT, series, jnp.log(q))
 
 
 def _log_ndtr_diff_jvp(primals, tangents):
-    import jax.numpy as jnp
+    from .._jax import jnp
 
     (a, b), (da, db) = primals, tangents
     out = _log_ndtr_diff_impl(a, b)
-    return out, (jnp.exp(-0.5 * b**2 - _LOG_SQRT_2PI - out) * db
-                 - jnp.exp(-0.5 * a**2 - _LOG_SQRT_2PI - out) * da)
+    # at an infinite bound φ is 0 and its tangent may be infinite (a scale's): 0, not NaN
+    wb = jnp.exp(-0.5 * b**2 - _LOG_SQRT_2PI - out)
+    wa = jnp.exp(-0.5 * a**2 - _LOG_SQRT_2PI - out)
+    return out, (jnp.where(wb == 0.0, 0.0, wb * db) - jnp.where(wa == 0.0, 0.0, wa * da))
 
 
 def _log_ndtr_diff_impl(a, b):
-    import jax.numpy as jnp
+    from .._jax import jnp
 
     flip = a > 0.0  # Φ(b) − Φ(a) = Φ(−a) − Φ(−b): the lower bound is then ≤ 0
     lo, hi = jnp.where(flip, -b, a), jnp.where(flip, -a, b)
@@ -174,13 +177,16 @@ def _log_ndtr_diff(a, b):
     """``log(Φ(b) − Φ(a))`` for ``a < b``, accurate in both tails: two ``erfc`` (where
     ``log_ndtr`` twice took eight), and the closed-form derivative
     ``∂/∂a = −φ(a)/(Φ(b) − Φ(a))``, ``∂/∂b = φ(b)/(…)`` instead of differentiating the
-    branches."""
+    branches (0 at an infinite bound, whatever its tangent). ``a ≥ b`` gives ``−∞`` (its
+    gradient ∓∞): an empty interval has no mass. Very close bounds lose relative
+    precision (1e-6 at a width of 1e-9, tested; the callers' bounds, clock segments and
+    censoring thresholds, are far wider)."""
     return _log_ndtr_diff_custom()(a, b)
 
 
 @functools.lru_cache(maxsize=1)
 def _log_ndtr_diff_custom():
-    import jax
+    from .._jax import jax
 
     f = jax.custom_jvp(_log_ndtr_diff_impl)
     f.defjvp(_log_ndtr_diff_jvp)
