@@ -9,7 +9,14 @@ campaign, figures included, each run in a fresh process. In one run of this scri
 * ``cold``: cache on, an empty cache folder (a private ``XDG_CACHE_HOME``);
 * ``warm``: cache on, the same folder again.
 
-``--rounds N`` repeats the four N times, interleaved, each round on a fresh cache folder.
+``--against SRC`` instead times another version of the package side by side with this one
+(issue 16's "at most 1.5× today's"): ``SRC`` is the ``src`` folder of that version (``git
+archive REV src | tar -x -C DIR`` gives ``DIR/src``), put first on ``PYTHONPATH``; per round
+``against-cold``, ``cold``, ``against-warm``, ``warm`` (cache on, each version its own
+fresh cache folder), and the ratios this/against cold and warm. Each version calibrates
+its own bundled campaign: the main job as it was then.
+
+``--rounds N`` repeats the runs N times, interleaved, each round on a fresh cache folder.
 It prints each run's wall and CPU time, peak RSS (``os.wait4`` of the child), the load average when
 it started, the posterior.nc size and the diagnostics (R-hat, ESS, divergences), then the
 wall-time ratios of the same round. The user's own cache is never touched.
@@ -17,6 +24,7 @@ wall-time ratios of the same round. The user's own cache is never touched.
 Usage::
 
     python benchmarks/bench_mainjob.py [--rounds 1] [--json FILE] [-- EXTRA CALIBRATE ARGS]
+    python benchmarks/bench_mainjob.py --against /tmp/pre16/src   # git archive 21a15f9 src
 """
 
 from __future__ import annotations
@@ -31,13 +39,16 @@ import time
 from pathlib import Path
 
 
-def run_once(label: str, out: Path, xdg: Path, extra: list[str], no_cache: bool) -> dict:
+def run_once(label: str, out: Path, xdg: Path, extra: list[str], no_cache: bool,
+             src: str | None = None) -> dict:
     if label == "before":
         extra = [*extra, "--save-predictive"]
     exe = Path(sys.executable).with_name("cembond")
     env = {k: v for k, v in os.environ.items()
-           if k != "CEMBOND_NO_CACHE" and not k.startswith("JAX_")}
+           if k not in ("CEMBOND_NO_CACHE", "PYTHONPATH") and not k.startswith("JAX_")}
     env["XDG_CACHE_HOME"] = str(xdg)
+    if src is not None:
+        env["PYTHONPATH"] = src
     if no_cache:
         env["CEMBOND_NO_CACHE"] = "1"
     load = os.getloadavg()
@@ -69,21 +80,29 @@ def run_once(label: str, out: Path, xdg: Path, extra: list[str], no_cache: bool)
 
 
 RUNS = (("before", True), ("off", True), ("cold", False), ("warm", False))
+AGAINST = (("against-cold", False), ("cold", False), ("against-warm", False), ("warm", False))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=1)
     ap.add_argument("--json", default=None, help="also write the results here")
+    ap.add_argument("--against", default=None, metavar="SRC",
+                    help="time the package in SRC (its src folder) side by side with this one")
     ap.add_argument("extra", nargs="*", help="extra arguments for cembond calibrate")
     args = ap.parse_args(argv)
+    if args.against and not (Path(args.against) / "cembond_jax" / "__init__.py").is_file():
+        raise SystemExit(f"error: --against {args.against}: no cembond_jax package in it")
+    against = None if args.against is None else str(Path(args.against).resolve())
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for r in range(args.rounds):
             xdg = tmp / f"xdg{r}"
-            for label, no_cache in RUNS:
-                res = run_once(label, tmp / f"{label}{r}", xdg, args.extra, no_cache)
+            for label, no_cache in (RUNS if against is None else AGAINST):
+                other = label.startswith("against")
+                res = run_once(label, tmp / f"{label}{r}", tmp / f"xdg-against{r}" if other
+                               else xdg, args.extra, no_cache, against if other else None)
                 res["round"] = r
                 rows.append(res)
                 print(f"round {r} {label:6s}: {res['wall_s']:6.1f} s wall, "
@@ -97,7 +116,14 @@ def main(argv=None) -> int:
             size = sum(p.stat().st_size for p in cache.rglob("*") if p.is_file())
             print(f"round {r} cache: {n} entries, {size / 1e6:.1f} MB")
     print("\nwall-time ratios, same round:")
-    for r in range(args.rounds):
+    for r in range(args.rounds if against is not None else 0):
+        by = {x["run"]: x for x in rows if x["round"] == r}
+        ratio = {k: by[k]["wall_s"] / by[f"against-{k}"]["wall_s"] for k in ("cold", "warm")}
+        print(f"round {r}: this/against cold {ratio['cold']:.2f}, warm {ratio['warm']:.2f} "
+              f"(wall); CPU "
+              f"cold {by['cold']['cpu_s'] / by['against-cold']['cpu_s']:.2f}, warm "
+              f"{by['warm']['cpu_s'] / by['against-warm']['cpu_s']:.2f}")
+    for r in range(args.rounds if against is None else 0):
         by = {x["run"]: x for x in rows if x["round"] == r}
         w = {k: v["wall_s"] for k, v in by.items()}
         c = {k: v["cpu_s"] for k, v in by.items()}
