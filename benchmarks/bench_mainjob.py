@@ -116,15 +116,14 @@ def main(argv=None) -> int:
             size = sum(p.stat().st_size for p in cache.rglob("*") if p.is_file())
             print(f"round {r} cache: {n} entries, {size / 1e6:.1f} MB")
     print("\nwall-time ratios, same round:")
-    for r in range(args.rounds if against is not None else 0):
+    for r in range(args.rounds):
         by = {x["run"]: x for x in rows if x["round"] == r}
-        ratio = {k: by[k]["wall_s"] / by[f"against-{k}"]["wall_s"] for k in ("cold", "warm")}
-        print(f"round {r}: this/against cold {ratio['cold']:.2f}, warm {ratio['warm']:.2f} "
-              f"(wall); CPU "
-              f"cold {by['cold']['cpu_s'] / by['against-cold']['cpu_s']:.2f}, warm "
-              f"{by['warm']['cpu_s'] / by['against-warm']['cpu_s']:.2f}")
-    for r in range(args.rounds if against is None else 0):
-        by = {x["run"]: x for x in rows if x["round"] == r}
+        if against is not None:
+            w, c = ({k: by[k][q] / by[f"against-{k}"][q] for k in ("cold", "warm")}
+                    for q in ("wall_s", "cpu_s"))
+            print(f"round {r}: this/against cold {w['cold']:.2f}, warm {w['warm']:.2f} "
+                  f"(wall); CPU cold {c['cold']:.2f}, warm {c['warm']:.2f}")
+            continue
         w = {k: v["wall_s"] for k, v in by.items()}
         c = {k: v["cpu_s"] for k, v in by.items()}
         same = len({v["summary"] for v in by.values()}) == 1

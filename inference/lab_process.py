@@ -303,10 +303,11 @@ def collect(args) -> dict:
     import pandas as pd
 
     root, runs = Path(args.campaigns), Path(args.collect)
-    records, missing = [], []
+    records, missing, truths = [], [], {}
     for truth_file in sorted(root.glob("*/truth.json")):
         name = truth_file.parent.name
         truth = _read_truth(truth_file)
+        truths[truth["seed"]] = (name, _generator_truth(truth))  # for --merge
         summary, run_json = runs / name / "summary.csv", runs / name / "run.json"
         if not (summary.is_file() and run_json.is_file()):
             missing.append(name)
@@ -328,10 +329,6 @@ def collect(args) -> dict:
             earlier = json.loads(mfile.read_text())["campaigns"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise SystemExit(f"error: --merge {mfile}: not a lab_coverage.json ({exc})") from None
-        truths = {}
-        for f in root.glob("*/truth.json"):
-            t = _read_truth(f)
-            truths[t["seed"]] = (f.parent.name, _generator_truth(t))
         have = {r["seed"] for r in records}
         for i, r in enumerate(earlier):
             if not (isinstance(r, dict) and isinstance(r.get("truth"), dict)
@@ -350,7 +347,7 @@ def collect(args) -> dict:
                 records.append(r)
                 merged.append(known)
                 have.add(r["seed"])  # (and a seed twice in the earlier file counts once)
-        missing = [m for m in missing if m not in set(merged)]
+        missing = [m for m in missing if m not in merged]
         records.sort(key=lambda r: r["seed"])
     if not records:
         raise SystemExit(f"error: {runs}: no finished job for the campaigns in {root}")
