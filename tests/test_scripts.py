@@ -27,6 +27,8 @@ CHEAP = [
      "loso/glass-T20-RH30-w3/heldout.json"),
     ("inference/eig_gap.py", ["--out", "{out}/eig_gap.json"], "eig_gap.json"),
     ("inference/clock_interpolation.py", ["--refine", "1", "--json", "{out}/ci.json"], "ci.json"),
+    ("inference/score_check.py", ["--n", "2", "--hessians", "1", "--json", "{out}/sc.json"],
+     "sc.json"),
     ("inference/model_choice.py", ["--dry-run", "--n", "1", "--laws", "dirichlet", "--out",
                                    "{out}/mc"],
      "mc/campaigns.json"),
