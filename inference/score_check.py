@@ -24,10 +24,17 @@ left out) at the generator's truth. Per parameter, in units of the one-campaign 
 * the one-step ``z`` of the bundled campaign itself (seed 2011), to set beside the posterior
   ``z`` of ``inference/reference_recovery.py``.
 
-``--generator model`` is the control: the campaigns are drawn from the likelihood itself
-(``calibration_model(observe=False)`` at the same truth and design, the bundled campaign's
-floors), where the bias must vanish within its se and ``width²`` be 1 up to the Monte Carlo
-error of a variance (about ``√(2/n)``), whatever the approximations inside the likelihood.
+``--generator model`` is the control: the campaigns are drawn from the likelihood's own
+sampler (``calibration_model(observe=False)`` at the same truth and design, the bundled
+campaign's floors), where the bias must vanish within its se and ``width²`` be 1 up to the
+Monte Carlo error of a variance (about ``√(2/n)``). The sampler and the density agree
+exactly but for one approximation, the censored samples' clock (eqs. L2–L3: the sampler
+clips the exact interpolated curve), which the control therefore also tests.
+
+Scores, the information and the sds are in the unconstrained coordinates NUTS samples
+(logit i_T, log or log-interval of the positive parameters); ``sd_one_campaign`` in the
+JSON is on that scale. Biases, ``width²`` and z are ratios, the same on any smooth scale to
+first order.
 
 ``I`` is minus the mean Hessian over the first ``--hessians`` campaigns; ``J`` the
 covariance of the ``n`` scores. Two nuisances are held at the truth and left out of ``θ``:
@@ -73,12 +80,11 @@ def truth(series) -> dict:
     """The generator's parameters by model site (per-series arrays in ``series`` order)."""
     import tomllib
 
+    from cembond_jax.data import _make_reference as ref
     from cembond_jax.data import reference_campaign_path
 
     g = tomllib.loads((Path(reference_campaign_path()) / "campaign.toml").read_text())
     g = g["generator"]
-    from cembond_jax.data import _make_reference as ref
-
     return {"i_T": g["i_T"], "k": g["k"], "sigma_L_kPa": g["sigma_L_kPa"],
             "D_mm2_per_h": np.array([g["series"][s]["D_mm2_h"] for s in series]),
             "t_T_h": np.array([g["series"][s]["t_T_h"] for s in series]),
@@ -110,8 +116,8 @@ def observed(data) -> dict:
 
 
 def model_draws(data, priors, kw, params, n: int) -> list[dict]:
-    """``n`` campaigns of observed values drawn from the likelihood itself at ``params``
-    (the control of ``--generator model``), keys ``[1, i]``."""
+    """``n`` campaigns of observed values drawn from the likelihood's own sampler at
+    ``params`` (the control of ``--generator model``), PRNG keys 1…n."""
     from numpyro import handlers
 
     from cembond_jax._jax import jax, jnp  # float64
@@ -137,14 +143,12 @@ def model_draws(data, priors, kw, params, n: int) -> list[dict]:
 
 def one_step(scores, info) -> dict:
     """Bias, width² and one-step z from the scores (n, P) and the information (P, P)."""
+    np.linalg.cholesky(info)  # LinAlgError unless positive definite
     C = np.linalg.inv(info)
     sd = np.sqrt(np.diag(C))
-    n = scores.shape[0]
-    J = np.cov(scores.T)
-    bias = C @ scores.mean(0) / sd
-    bias_se = np.sqrt(np.diag(C @ J @ C) / n) / sd
-    return {"bias": bias, "bias_se": bias_se, "width2": np.diag(C @ J @ C) / sd**2,
-            "z": scores @ C / sd, "sd": sd, "C": C}
+    sandwich = np.diag(C @ np.cov(scores.T) @ C)
+    return {"bias": C @ scores.mean(0) / sd, "bias_se": np.sqrt(sandwich / len(scores)) / sd,
+            "width2": sandwich / sd**2, "z": scores @ C / sd, "sd": sd, "C": C}
 
 
 def main(argv=None) -> int:
@@ -166,19 +170,26 @@ def main(argv=None) -> int:
     if args.json is not None and args.json.exists():
         print(f"error: {args.json}: exists (nothing written)", file=sys.stderr)
         return 2
+    if args.json is not None and not args.json.parent.is_dir():
+        print(f"error: {args.json.parent}: no such folder (nothing written)", file=sys.stderr)
+        return 2
     from cembond_jax._errors import UserError
     from cembond_jax.calibration._calibrate import build_priors, load_config, run_config
     from cembond_jax.calibration._likelihood import clock_refinement
     from cembond_jax.data import _make_reference as ref
 
+    mass_res = ref.MASS_RES_G if args.mass_resolution is None else args.mass_resolution
+    if not (mass_res > 0 and math.log10(mass_res) == round(math.log10(mass_res))):
+        print(f"error: --mass-resolution must be a power of ten (g), got {mass_res!r}",
+              file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
     try:
         cfg = run_config(load_config(args.config) if args.config else {})
+        base = draw(BUNDLED_SEED, mass_res)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    mass_res = ref.MASS_RES_G if args.mass_resolution is None else args.mass_resolution
-    t0 = time.perf_counter()
-    base = draw(BUNDLED_SEED, mass_res)
     th = truth(base.series)
     refine = cfg.clock_refine or clock_refinement(th["clock_sd"], cfg.clock_nodes)
     kw = {**cfg.model_kwargs(), "clock_refine": refine}
@@ -199,7 +210,12 @@ def main(argv=None) -> int:
                 print(f"error: campaign shapes differ at {k}", file=sys.stderr)
                 return 2
     t_data = time.perf_counter() - t0
-    res = run(base, th, fixed, kw, obs, args.hessians, priors)
+    try:
+        res = run(base, th, fixed, kw, obs, args.hessians, priors)
+    except np.linalg.LinAlgError:
+        print(f"error: the information from {args.hessians} Hessian(s) is not positive "
+              "definite: use more (--hessians)", file=sys.stderr)
+        return 2
     res.update(settings={"n": args.n, "hessians": args.hessians, "config": args.config,
                          "generator": args.generator,
                          "mass_resolution_g": mass_res, "model": kw, "fixed": fixed,
@@ -209,7 +225,6 @@ def main(argv=None) -> int:
                synthetic=True)
     report(res)
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(res, indent=1) + "\n")
     return 0
 
@@ -230,17 +245,19 @@ def run(data, th, fixed, kw, obs, n_hess, priors) -> dict:
     held = {k: jnp.full(len(data.series), v) if k == "sigma_Ic" else jnp.asarray(v)
             for k, v in fixed.items()}
 
-    def loglik(u, o):
+    def observed_sites(u, o):
         p = {**held, **{k: to[k](u[k]) for k in names}}
         model = handlers.substitute(handlers.seed(calibration_model, 0), p)
         tr = handlers.trace(model).get_trace(data, priors, obs=o, **kw)
-        return sum(jnp.sum(site["fn"].log_prob(site["value"])) for site in tr.values()
-                   if site["type"] == "sample" and site["is_observed"])
+        return {k: site for k, site in tr.items()
+                if site["type"] == "sample" and site["is_observed"]}
+
+    def loglik(u, o):
+        return sum(jnp.sum(site["fn"].log_prob(site["value"]))
+                   for site in observed_sites(u, o).values())
 
     def loglik_each(u, o):  # per strength sample (raw records: the only observed site)
-        p = {**held, **{k: to[k](u[k]) for k in names}}
-        model = handlers.substitute(handlers.seed(calibration_model, 0), p)
-        site = handlers.trace(model).get_trace(data, priors, obs=o, **kw)["samples_obs"]
+        site = observed_sites(u, o)["samples_obs"]
         return site["fn"].log_prob(site["value"])
 
     stacked = {k: jnp.asarray(np.stack([o[k] for o in obs])) for k in obs[0]}
@@ -261,6 +278,8 @@ def run(data, th, fixed, kw, obs, n_hess, priors) -> dict:
     z0 = S[0] @ os_["C"] / os_["sd"]
     split = bundled_split(data, obs[0], labels, lambda u: jax.jacrev(loglik_each)(u, {
         k: jnp.asarray(v) for k, v in obs[0].items()}), u0, names, os_)
+    for lab, sp in split.items():  # the samples' parts add up to the campaign's z
+        assert abs(sp["z"] - z0[labels.index(lab)]) < 1e-3, lab  # (rounded to 3 decimals)
     phys = [j for j, lab in enumerate(labels) if lab.split("[")[0] in
             ("i_T", "k", "sigma_L_kPa", "D_mm2_per_h", "t_T_h")]
     covered = np.abs(os_["z"]) < 1.645

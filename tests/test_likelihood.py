@@ -412,6 +412,39 @@ def test_sample_records_draws_follow_the_density():
         0.03 * 0.3 / math.hypot(0.03, 0.006) / math.hypot(0.3, 0.12), rel=0.03)
 
 
+@pytest.mark.parametrize("rounding", [1, 3])
+def test_sample_records_score_has_mean_zero_under_its_own_draws(rounding):
+    """E[∇θ log p(v | θ)] = 0 when v is drawn by the distribution's own sampler: the
+    density (eqs. L1, L3, L4, L7) is normalised for every θ and is the law ``sample``
+    draws. θ: shifts of the two curves, log sds of I_c and ln σ, logit of the outlier
+    weight; kinked curves on refined nodes (zero-weight nodes between the Gauss–Hermite
+    ones), I_c below 1 (the censored clock is an approximation, checked elsewhere). The
+    same identity on whole campaigns: ``inference/score_check.py --generator model``."""
+    import jax
+    import jax.numpy as jnp
+
+    x, w = clock_nodes(5, 2)
+    n = 20000
+    I0 = 0.5 + 0.05 * x + 0.01 * x**2
+    y0 = np.log(4.0) + 0.6 * np.maximum(x, 0.0)
+
+    def dist(th):
+        dI, dy, lsI, lsy, lpi = th
+        sd_I = jnp.full(n, jnp.exp(lsI))
+        return SampleRecords(jnp.broadcast_to(I0 + dI, (n, x.size)),
+                             jnp.broadcast_to(y0 + dy, (n, x.size)), x, w, sd_I,
+                             jnp.full(n, jnp.exp(lsy)), jax.nn.sigmoid(lpi),
+                             np.ones(n, bool), sd_round=0.8 * sd_I, rounding=rounding)
+
+    th0 = jnp.array([0.0, 0.0, np.log(0.01), np.log(0.15), -3.0])
+    v = dist(th0).sample(jax.random.PRNGKey(3))
+    assert float(jnp.max(v[:, 0])) < 1.0  # no censored record
+    score = np.asarray(jax.jacfwd(lambda th: dist(th).log_prob(v))(th0))  # (n, 5)
+    mean, se = score.mean(0), score.std(0, ddof=1) / np.sqrt(n)
+    assert np.all(np.isfinite(score))
+    assert np.all(np.abs(mean) < 4.0 * se), (mean / se).round(2)
+
+
 # --------------------------------------------------------------------------- calibrations
 
 CLOCK_SD, K_TRUE = 0.10, 40.0
