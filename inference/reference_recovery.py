@@ -12,7 +12,12 @@ calibration.
 Usage::
 
     python inference/reference_recovery.py --out DIR [--mass-resolution 0.0001]
-        [--rounding gaussian] [--warmup 1000 --draws 1000 --chains 4] [--config FILE]
+        [--rounding gaussian] [--seed S] [--warmup 1000 --draws 1000 --chains 4]
+        [--config FILE]
+
+``--seed S`` calibrates another draw of the same generator (same design and truth; the
+bundled files are seed 2011), as ``python -m cembond_jax.data._make_reference --out DIR
+--seed S`` writes it.
 
 Writes ``DIR/recovery.json`` (and ``DIR/campaign`` for a variant, ``DIR/run`` the
 calibration's own outputs); ``DIR`` must not exist yet.
@@ -63,6 +68,9 @@ def main(argv=None) -> int:
     ap.add_argument("--rounding", choices=("balance", "gaussian"), default="balance",
                     help="gaussian: the final weighing's rounding replaced by a Gaussian error "
                          "of the same variance for the loss (a diagnostic variant)")
+    ap.add_argument("--seed", type=int, default=None,
+                    help="another draw of the bundled campaign's generator (default: the "
+                         "bundled files, seed 2011)")
     ap.add_argument("--chains", type=int, default=None)
     ap.add_argument("--warmup", type=int, default=None)
     ap.add_argument("--draws", type=int, default=None)
@@ -75,10 +83,11 @@ def main(argv=None) -> int:
 
     args.out.mkdir(parents=True)
     campaign = Path(reference_campaign_path())
-    if args.mass_resolution is not None or args.rounding != "balance":
+    if args.mass_resolution is not None or args.rounding != "balance" or args.seed is not None:
         from cembond_jax.data import _make_reference as ref
 
-        texts = ref.render(mass_resolution_g=args.mass_resolution or ref.MASS_RES_G,
+        texts = ref.render(seed=ref.SEED if args.seed is None else args.seed,
+                           mass_resolution_g=args.mass_resolution or ref.MASS_RES_G,
                            rounding=args.rounding)
         campaign = args.out / "campaign"
         campaign.mkdir()
@@ -99,6 +108,7 @@ def main(argv=None) -> int:
     diag = json.loads((args.out / "run" / "run.json").read_text()).get("diagnostics", {})
     result = {"synthetic": True, "command": " ".join(sys.argv), "calibrate": cmd[2:],
               "mass_resolution_g": args.mass_resolution or 0.01, "rounding": args.rounding,
+              "seed": 2011 if args.seed is None else args.seed,
               "wall_s": wall,
               "covered": sum(r["covered"] for r in rows), "of": len(rows),
               "diagnostics": {k: diag.get(k) for k in ("divergences", "max_r_hat",
