@@ -27,13 +27,14 @@ CHEAP = [
      "loso/glass-T20-RH30-w3/heldout.json"),
     ("inference/eig_gap.py", ["--out", "{out}/eig_gap.json"], "eig_gap.json"),
     ("inference/clock_interpolation.py", ["--refine", "1", "--json", "{out}/ci.json"], "ci.json"),
-    ("inference/score_check.py", ["--n", "2", "--hessians", "1", "--json", "{out}/sc.json"],
-     "sc.json"),
     ("inference/model_choice.py", ["--dry-run", "--n", "1", "--laws", "dirichlet", "--out",
                                    "{out}/mc"],
      "mc/campaigns.json"),
 ]
 SLOW = [
+    # the calibration's Hessian compiled (~25 s alone, ~60 s in the suite on 2 cores)
+    ("inference/score_check.py", ["--n", "2", "--hessians", "1", "--json", "{out}/sc.json"],
+     "sc.json"),
     ("inference/identifiability.py", NUTS_TINY + ["--out", "{out}/ident"], "ident"),
     ("inference/clock_spread.py", ["--seeds", "11", *NUTS_TINY, "--out", "{out}/cs"],
      "cs/clock_spread.json"),
