@@ -37,6 +37,9 @@ import tomllib
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from lab_process import check  # noqa: E402
 
+BUNDLED_SEED = 2011
+"""The seed of the bundled files (``_make_reference.SEED``)."""
+
 
 def truth_of(campaign: Path) -> dict:
     """The generator's parameters by summary.csv name."""
@@ -108,7 +111,7 @@ def main(argv=None) -> int:
     diag = json.loads((args.out / "run" / "run.json").read_text()).get("diagnostics", {})
     result = {"synthetic": True, "command": " ".join(sys.argv), "calibrate": cmd[2:],
               "mass_resolution_g": args.mass_resolution or 0.01, "rounding": args.rounding,
-              "seed": 2011 if args.seed is None else args.seed,
+              "seed": BUNDLED_SEED if args.seed is None else args.seed,
               "wall_s": wall,
               "covered": sum(r["covered"] for r in rows), "of": len(rows),
               "diagnostics": {k: diag.get(k) for k in ("divergences", "max_r_hat",

@@ -414,12 +414,13 @@ def test_sample_records_draws_follow_the_density():
 
 @pytest.mark.parametrize("rounding", [1, 3])
 def test_sample_records_score_has_mean_zero_under_its_own_draws(rounding):
-    """E[∇θ log p(v | θ)] = 0 when v is drawn by the distribution's own sampler: the
-    density (eqs. L1, L3, L4, L7) is normalised for every θ and is the law ``sample``
-    draws. θ: shifts of the two curves, log sds of I_c and ln σ, logit of the outlier
-    weight; kinked curves on refined nodes (zero-weight nodes between the Gauss–Hermite
-    ones), I_c below 1 (the censored clock is an approximation, checked elsewhere). The
-    same identity on whole campaigns: ``inference/score_check.py --generator model``."""
+    """E[∇θ log p(v | θ)] = 0 when v is drawn by the distribution's own sampler, in the
+    five directions of θ: the density (eqs. L1, L3, L4, L7) is normalised along them and
+    agrees with the law ``sample`` draws (the shape of the rounding error is tested apart).
+    θ: shifts of the two curves, log sds of I_c and ln σ, logit of the outlier weight;
+    kinked curves on refined nodes (zero-weight nodes between the Gauss–Hermite ones), I_c
+    below 1 (the censored clock is an approximation, checked elsewhere). The same identity
+    on whole campaigns: ``inference/score_check.py --generator model``."""
     import jax
     import jax.numpy as jnp
 
