@@ -106,14 +106,6 @@ def model_data(ic, st):
     return cal.prepare_data(ic, st, R_mm=R_MM, sample_ic_sd=IC_SD, sample_ic="all")
 
 
-def observations(data) -> dict:
-    """The observed values of the model's sites (``calibration_model(obs=...)``)."""
-    from cembond_jax.calibration._model import sample_values
-
-    return {"Ic_obs": data.ic_obs, "Ic_var_obs": data.ic_row_sd[data.var_rows] ** 2,
-            "samples_obs": sample_values(data)}
-
-
 class Law:
     """One surface law's compiled pipeline (start search + NUTS) and its LOO scoring."""
 
@@ -135,13 +127,14 @@ class Law:
         """NUTS on ``data`` (same shapes as the template): samples, stats and modes."""
         import jax.numpy as jnp
 
+        from cembond_jax.calibration._model import observed_values
         from cembond_jax.calibration._modes import flatten_draws, mode_weights
         from cembond_jax.calibration._runner import start_candidates
 
         cand = {k: jnp.asarray(v) for k, v in
                 start_candidates(data, self.priors, self.cfg.init_candidates, rng,
                                  self.cfg).items()}
-        obs = {k: jnp.asarray(v) for k, v in observations(data).items()}
+        obs = {k: jnp.asarray(v) for k, v in observed_values(data).items()}
         out = self.run(key, obs, cand)
         out = {k: (np.asarray(v) if not isinstance(v, dict) else
                    {s: np.asarray(x) for s, x in v.items()}) for k, v in out.items()}

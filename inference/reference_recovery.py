@@ -37,9 +37,6 @@ import tomllib
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from lab_process import check  # noqa: E402
 
-BUNDLED_SEED = 2011
-"""The seed of the bundled files (``_make_reference.SEED``)."""
-
 
 def truth_of(campaign: Path) -> dict:
     """The generator's parameters by summary.csv name."""
@@ -82,13 +79,12 @@ def main(argv=None) -> int:
     if args.out.exists():
         print(f"error: {args.out}: exists (nothing written)", file=sys.stderr)
         return 2
+    from cembond_jax.data import _make_reference as ref
     from cembond_jax.data import reference_campaign_path
 
     args.out.mkdir(parents=True)
     campaign = Path(reference_campaign_path())
     if args.mass_resolution is not None or args.rounding != "balance" or args.seed is not None:
-        from cembond_jax.data import _make_reference as ref
-
         texts = ref.render(seed=ref.SEED if args.seed is None else args.seed,
                            mass_resolution_g=args.mass_resolution or ref.MASS_RES_G,
                            rounding=args.rounding)
@@ -111,7 +107,7 @@ def main(argv=None) -> int:
     diag = json.loads((args.out / "run" / "run.json").read_text()).get("diagnostics", {})
     result = {"synthetic": True, "command": " ".join(sys.argv), "calibrate": cmd[2:],
               "mass_resolution_g": args.mass_resolution or 0.01, "rounding": args.rounding,
-              "seed": BUNDLED_SEED if args.seed is None else args.seed,
+              "seed": ref.SEED if args.seed is None else args.seed,
               "wall_s": wall,
               "covered": sum(r["covered"] for r in rows), "of": len(rows),
               "diagnostics": {k: diag.get(k) for k in ("divergences", "max_r_hat",

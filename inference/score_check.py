@@ -64,9 +64,11 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from reference_recovery import truth_of  # noqa: E402
+
 FIXED = {"sigma_Ic": 1e-4, "outlier_frac": 1e-3}
 """Nuisances held at (near) their boundary truth, left out of θ."""
-BUNDLED_SEED = 2011
 
 
 def clock_sd_truth() -> float:
@@ -77,17 +79,16 @@ def clock_sd_truth() -> float:
 
 
 def truth(series) -> dict:
-    """The generator's parameters by model site (per-series arrays in ``series`` order)."""
-    import tomllib
-
+    """The generator's parameters by model site (per-series arrays in ``series`` order):
+    ``campaign.toml [generator]`` as :func:`reference_recovery.truth_of` reads it, and the
+    generator's noise constants."""
     from cembond_jax.data import _make_reference as ref
     from cembond_jax.data import reference_campaign_path
 
-    g = tomllib.loads((Path(reference_campaign_path()) / "campaign.toml").read_text())
-    g = g["generator"]
+    g = truth_of(Path(reference_campaign_path()))
     return {"i_T": g["i_T"], "k": g["k"], "sigma_L_kPa": g["sigma_L_kPa"],
-            "D_mm2_per_h": np.array([g["series"][s]["D_mm2_h"] for s in series]),
-            "t_T_h": np.array([g["series"][s]["t_T_h"] for s in series]),
+            **{site: np.array([g[f"{site}[{s}]"] for s in series])
+               for site in ("D_mm2_per_h", "t_T_h")},
             "sigma_log": ref.LOAD_LOG_SD, "clock_sd": clock_sd_truth()}
 
 
@@ -106,39 +107,26 @@ def draw(seed: int, mass_res: float):
     return prepare_data(ic, st, R_mm=ref.R_MM, ic_sd_floor=meta["ic_sd_floor"])
 
 
-def observed(data) -> dict:
-    """The values of the observed sites of one campaign (``calibration_model(obs=…)``)."""
-    from cembond_jax.calibration._model import sample_values
-
-    vr = data.var_rows
-    return {"Ic_obs": data.ic_obs, "Ic_var_obs": data.ic_row_sd[vr] ** 2,
-            "samples_obs": sample_values(data)}
-
-
 def model_draws(data, priors, kw, params, n: int) -> list[dict]:
     """``n`` campaigns of observed values drawn from the likelihood's own sampler at
     ``params`` (the control of ``--generator model``), PRNG keys 1…n."""
     from numpyro import handlers
 
     from cembond_jax._jax import jax, jnp  # float64
-    from cembond_jax.calibration._model import calibration_model
+    from cembond_jax.calibration._model import calibration_model, observed_values
 
     p = {k: jnp.full(len(data.series), v) if k == "sigma_Ic" else jnp.asarray(v)
          for k, v in params.items()}
-    names = list(observed(data))
+    base = observed_values(data)
 
     @jax.jit
     def one(key):
         model = handlers.substitute(handlers.seed(calibration_model, key), p)
         tr = handlers.trace(model).get_trace(data, priors, observe=False, **kw)
-        return {k: tr[k]["value"] for k in names if k in tr}
+        return {k: tr[k]["value"] for k in base if k in tr}
 
-    out = []
-    for i in range(n):
-        o = observed(data)
-        o.update({k: np.asarray(v) for k, v in one(jax.random.PRNGKey(i + 1)).items()})
-        out.append(o)
-    return out
+    return [base | {k: np.asarray(v) for k, v in one(jax.random.PRNGKey(i + 1)).items()}
+            for i in range(n)]
 
 
 def one_step(scores, info) -> dict:
@@ -176,6 +164,7 @@ def main(argv=None) -> int:
     from cembond_jax._errors import UserError
     from cembond_jax.calibration._calibrate import build_priors, load_config, run_config
     from cembond_jax.calibration._likelihood import clock_refinement
+    from cembond_jax.calibration._model import observed_values
     from cembond_jax.data import _make_reference as ref
 
     mass_res = ref.MASS_RES_G if args.mass_resolution is None else args.mass_resolution
@@ -186,7 +175,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     try:
         cfg = run_config(load_config(args.config) if args.config else {})
-        base = draw(BUNDLED_SEED, mass_res)
+        base = draw(ref.SEED, mass_res)
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -201,9 +190,10 @@ def main(argv=None) -> int:
         fixed = dict(FIXED)
     priors = build_priors(None, None if base.unit != "kPa" else th["sigma_L_kPa"])
     if args.generator == "model":
-        obs = [observed(base)] + model_draws(base, priors, kw, {**th, **fixed}, args.n)
+        obs = [observed_values(base)] + model_draws(base, priors, kw, {**th, **fixed}, args.n)
     else:
-        obs = [observed(base)] + [observed(draw(s, mass_res)) for s in range(1, args.n + 1)]
+        obs = [observed_values(base)] + [observed_values(draw(s, mass_res))
+                                         for s in range(1, args.n + 1)]
     for o in obs:
         for k, v in o.items():
             if np.shape(v) != np.shape(obs[0][k]):
@@ -220,7 +210,7 @@ def main(argv=None) -> int:
                          "generator": args.generator,
                          "mass_resolution_g": mass_res, "model": kw, "fixed": fixed,
                          "truth": {k: np.asarray(v).tolist() for k, v in th.items()},
-                         "seeds": f"1..{args.n}", "bundled_seed": BUNDLED_SEED},
+                         "seeds": f"1..{args.n}", "bundled_seed": ref.SEED},
                data_s=round(t_data, 1), wall_s=round(time.perf_counter() - t0, 1),
                synthetic=True)
     report(res)
@@ -330,23 +320,24 @@ def bundled_split(data, o, labels, jac, u0, names, os_) -> dict:
 
 def report(res: dict) -> None:
     s = res["settings"]
+    seed = s["bundled_seed"]
     what = "the bundled generator" if s["generator"] == "reference" else "the likelihood itself"
     print(f"score at the truth over {s['n']} campaigns of {what} (SYNTHETIC), "
           f"information from {s['hessians']}; clock_refine {s['model']['clock_refine']}, "
           f"n_nodes {s['model']['n_nodes']}, balance {s['mass_resolution_g']:g} g; "
           f"{res['wall_s']:.0f} s")
     print(f"{'parameter':24s} {'bias/sd':>8s} {'± se':>6s} {'width²':>7s} {'1-step cov':>10s} "
-          f"{'z seed 2011':>11s}")
+          f"{f'z seed {seed}':>11s}")
     for r in res["parameters"]:
         print(f"{r['parameter']:24s} {r['bias_sd']:8.2f} {r['bias_se']:6.2f} {r['width2']:7.2f} "
               f"{r['one_step_coverage']:10.2f} {r['z_bundled']:11.2f}")
     print(f"of the {res['physical']} generator parameters, covered per campaign (one step): "
           + ", ".join(f"{c}: {n}" for c, n in res["covered_counts"].items())
           + f"; all {res['physical']}: {res['all_covered_fraction']:.2f} of campaigns; "
-          f"the bundled campaign (seed {BUNDLED_SEED}): {res['bundled_covered']}")
+          f"the bundled campaign (seed {seed}): {res['bundled_covered']}")
     for lab, sp in res["bundled_split"].items():
         top = sorted(sp["by_series"].items(), key=lambda kv: -abs(kv[1]))[:3]
-        print(f"seed {BUNDLED_SEED}, {lab} z {sp['z']:+.2f}: series " +
+        print(f"seed {seed}, {lab} z {sp['z']:+.2f}: series " +
               ", ".join(f"{k} {v:+.2f}" for k, v in top) +
               f"; censored samples {sp['censored']:+.2f}; largest one sample "
               f"{sp['largest_sample']:+.2f}")

@@ -391,8 +391,7 @@ def calibration_model(
     K = CLOCK_NODES if clock_nodes is None else int(clock_nodes)
     S = len(data.series)
     vr = data.var_rows
-    o = {"Ic_obs": data.ic_obs, "Ic_var_obs": data.ic_row_sd[vr] ** 2,
-         "samples_obs": sample_values(data), **(obs or {})}
+    o = {**observed_values(data), **(obs or {})}
     if bonds == "material":  # eq. H5: one i_T and one k per material
         with numpyro.plate("material", len(data.conditions.materials)):
             i_T = numpyro.sample("i_T", numpyro_dist(priors["i_T"]))[data.conditions.material]
@@ -516,6 +515,13 @@ def calibration_model(
                           rounding=rounding),
             obs=jnp.asarray(o["samples_obs"]) if observe else None,
         )
+
+
+def observed_values(data: ModelData) -> dict:
+    """The observed values of the model's sites, by name (what ``calibration_model(obs=…)``
+    replaces): ``Ic_obs`` (eq. L6), ``Ic_var_obs`` (eq. L5) and ``samples_obs`` (eq. L3)."""
+    return {"Ic_obs": data.ic_obs, "Ic_var_obs": data.ic_row_sd[data.var_rows] ** 2,
+            "samples_obs": sample_values(data)}
 
 
 def sample_values(data: ModelData) -> np.ndarray:
