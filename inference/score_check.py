@@ -56,7 +56,6 @@ default, is resolved at the true ``clock_sd`` as ``calibrate`` resolves it at it
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -162,6 +161,7 @@ def main(argv=None) -> int:
         print(f"error: {args.json.parent}: no such folder (nothing written)", file=sys.stderr)
         return 2
     from cembond_jax._errors import UserError
+    from cembond_jax._io import atomic_write_text, strict_json
     from cembond_jax.calibration._calibrate import build_priors, load_config, run_config
     from cembond_jax.calibration._likelihood import clock_refinement
     from cembond_jax.calibration._model import observed_values
@@ -214,8 +214,8 @@ def main(argv=None) -> int:
                data_s=round(t_data, 1), wall_s=round(time.perf_counter() - t0, 1),
                synthetic=True)
     report(res)
-    if args.json is not None:
-        args.json.write_text(json.dumps(res, indent=1) + "\n")
+    if args.json is not None:  # strict JSON (a NaN as null), written atomically
+        atomic_write_text(args.json, strict_json(res, indent=1) + "\n")
     return 0
 
 
