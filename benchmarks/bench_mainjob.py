@@ -16,6 +16,14 @@ archive REV src | tar -x -C DIR`` gives ``DIR/src``), put first on ``PYTHONPATH`
 fresh cache folder), and the ratios this/against cold and warm. Each version calibrates
 its own bundled campaign: the main job as it was then.
 
+``--scale R`` instead times issue 16's "a synthetic campaign of 5 000 raw samples
+calibrates in at most 5× the time of the bundled 390-sample one": per round ``cold`` (the
+bundled campaign) and ``scale-cold``, a campaign of the same generator and design with R
+samples per series and time (``_make_reference.render(replicates=R)``, SYNTHETIC; R = 65
+gives 6 × 13 × 65 = 5 070 samples), each on its own empty cache folder, the same
+calibrate arguments otherwise, and the ratio of their wall times. Each row also gives the
+mean leapfrog steps per draw, since a larger campaign changes the posterior's shape too.
+
 ``--rounds N`` repeats the runs N times, interleaved, each round on a fresh cache folder.
 It prints each run's wall and CPU time, peak RSS (``os.wait4`` of the child), the load average when
 it started, the posterior.nc size and the diagnostics (R-hat, ESS, divergences), then the
@@ -25,6 +33,7 @@ Usage::
 
     python benchmarks/bench_mainjob.py [--rounds 1] [--json FILE] [-- EXTRA CALIBRATE ARGS]
     python benchmarks/bench_mainjob.py --against /tmp/pre16/src   # git archive 21a15f9 src
+    python benchmarks/bench_mainjob.py --scale 65                 # 5 070 samples vs 390
 """
 
 from __future__ import annotations
@@ -64,6 +73,9 @@ def run_once(label: str, out: Path, xdg: Path, extra: list[str], no_cache: bool,
     diag = json.loads((out / "run.json").read_text())["diagnostics"]
     # run.json is strict JSON: a number that is not finite (R-hat of one chain) is null
     diag = {k: float("nan") if v is None else v for k, v in diag.items()}
+    from cembond_jax.calibration._arviz import from_netcdf
+
+    stats = from_netcdf(out / "posterior.nc").sample_stats
     return {
         "run": label,
         "wall_s": wall,
@@ -75,12 +87,25 @@ def run_once(label: str, out: Path, xdg: Path, extra: list[str], no_cache: bool,
         "max_r_hat": diag["max_r_hat"],
         "min_ess_bulk": diag["min_ess_bulk"],
         "divergences": diag["divergences"],
+        "steps_per_draw": float(stats["n_steps"].mean()),
         "summary": (out / "summary.csv").read_text(),
     }
 
 
 RUNS = (("before", True), ("off", True), ("cold", False), ("warm", False))
 AGAINST = (("against-cold", False), ("cold", False), ("against-warm", False), ("warm", False))
+SCALE = (("cold", False), ("scale-cold", False))
+
+
+def scale_campaign(folder: Path, replicates: int) -> int:
+    """Write the bundled generator's campaign with ``replicates`` samples per series and
+    time into ``folder`` (SYNTHETIC, labelled so in its files); its number of samples."""
+    from cembond_jax.data import _make_reference as ref
+
+    folder.mkdir(parents=True)
+    for name, text in ref.render(replicates=replicates).items():
+        (folder / name).write_text(text, encoding="utf-8")
+    return len(ref.TIMES_H) * len(ref._series()) * replicates
 
 
 def main(argv=None) -> int:
@@ -89,20 +114,34 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None, help="also write the results here")
     ap.add_argument("--against", default=None, metavar="SRC",
                     help="time the package in SRC (its src folder) side by side with this one")
+    ap.add_argument("--scale", type=int, default=None, metavar="R",
+                    help="time a campaign of R samples per series and time against the bundled")
     ap.add_argument("extra", nargs="*", help="extra arguments for cembond calibrate")
     args = ap.parse_args(argv)
     if args.against and not (Path(args.against) / "cembond_jax" / "__init__.py").is_file():
         raise SystemExit(f"error: --against {args.against}: no cembond_jax package in it")
+    if args.against and args.scale:
+        raise SystemExit("error: --against and --scale: one at a time")
+    if args.scale is not None and args.scale < 1:
+        raise SystemExit(f"error: --scale {args.scale}: must be at least 1")
     against = None if args.against is None else str(Path(args.against).resolve())
+    plan = RUNS if against is None else AGAINST
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        if args.scale is not None:
+            plan = SCALE
+            n = scale_campaign(tmp / "scale-campaign", args.scale)
+            print(f"scale-cold: {n} samples (SYNTHETIC, {args.scale} per series and time)")
         for r in range(args.rounds):
             xdg = tmp / f"xdg{r}"
-            for label, no_cache in (RUNS if against is None else AGAINST):
-                other = label.startswith("against")
-                res = run_once(label, tmp / f"{label}{r}", tmp / f"xdg-against{r}" if other
-                               else xdg, args.extra, no_cache, against if other else None)
+            for label, no_cache in plan:
+                other = label.startswith(("against", "scale"))
+                extra = ([*args.extra, "--campaign", str(tmp / "scale-campaign")]
+                         if label.startswith("scale") else args.extra)
+                res = run_once(label, tmp / f"{label}{r}", tmp / f"xdg-other{r}" if other
+                               else xdg, extra, no_cache,
+                               against if label.startswith("against") else None)
                 res["round"] = r
                 rows.append(res)
                 print(f"round {r} {label:6s}: {res['wall_s']:6.1f} s wall, "
@@ -110,7 +149,8 @@ def main(argv=None) -> int:
                       f"peak RSS {res['peak_rss_MB']:6.0f} MB, load {res['load_1min']:.2f}, "
                       f"posterior.nc {res['posterior_nc_MB']:.2f} MB, max R-hat "
                       f"{res['max_r_hat']:.4f}, min ESS bulk {res['min_ess_bulk']:.0f}, "
-                      f"divergences {res['divergences']}", flush=True)
+                      f"divergences {res['divergences']}, steps per draw "
+                      f"{res['steps_per_draw']:.1f}", flush=True)
             cache = xdg / "cembond_jax" / "compilation"
             n = sum(1 for p in cache.rglob("*-cache"))
             size = sum(p.stat().st_size for p in cache.rglob("*") if p.is_file())
@@ -118,6 +158,12 @@ def main(argv=None) -> int:
     print("\nwall-time ratios, same round:")
     for r in range(args.rounds):
         by = {x["run"]: x for x in rows if x["round"] == r}
+        if args.scale is not None:
+            big, ref = by["scale-cold"], by["cold"]
+            q = {k: big[k] / ref[k] for k in ("wall_s", "cpu_s", "sampler_wall_s")}
+            print(f"round {r}: scale/bundled cold {q['wall_s']:.2f} (wall), "
+                  f"{q['cpu_s']:.2f} (CPU), sampler {q['sampler_wall_s']:.2f}")
+            continue
         if against is not None:
             w, c = ({k: by[k][q] / by[f"against-{k}"][q] for k in ("cold", "warm")}
                     for q in ("wall_s", "cpu_s"))

@@ -1,10 +1,12 @@
-"""The persistent compilation cache: folder, opt-outs, info/clear, and what clear refuses.
+"""The persistent compilation cache: folder, opt-outs, info/clear, and what clear refuses;
+and the console script's other per-process setting, the cap on glibc's malloc arenas.
 
 Everything runs with a temporary XDG_CACHE_HOME; programs are compiled only in subprocesses
 (the test process keeps the cache off, tests/conftest.py), so the user's cache is untouched.
 """
 
 import os
+import platform
 import subprocess
 import sys
 from importlib import metadata
@@ -144,3 +146,18 @@ def test_clear_refuses_other_folders_and_links(tmp_path, xdg):
 
 def test_clear_of_missing_cache_is_a_no_op(xdg):
     assert _cache.clear_cache()["removed"] == []
+
+
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's mallopt")
+@pytest.mark.parametrize("env_value, capped", [(None, "True"), ("16", "False")])
+def test_malloc_arenas_capped_unless_the_environment_says(env_value, capped):
+    """``cembond`` caps glibc's arenas (docs/performance.md §5) in its own process only,
+    and a ``MALLOC_ARENA_MAX`` of the user's wins (run in a subprocess: the cap is for a
+    whole process)."""
+    env = {k: v for k, v in os.environ.items() if k != "MALLOC_ARENA_MAX"}
+    if env_value is not None:
+        env["MALLOC_ARENA_MAX"] = env_value
+    code = "from cembond_jax.cli import limit_malloc_arenas as f; print(f())"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True).stdout.strip()
+    assert out == capped

@@ -164,8 +164,30 @@ def main(argv: list[str] | None = None) -> int:
     return result["rc"]
 
 
+MALLOC_ARENAS = 2
+"""glibc malloc arenas of a ``cembond`` process (docs/performance.md §5): with glibc's
+default (8 per core) the XLA threads of the four chains each grow an arena of their own."""
+_M_ARENA_MAX = -8  # glibc's mallopt parameter number (malloc.h)
+
+
+def limit_malloc_arenas(n: int = MALLOC_ARENAS) -> bool:
+    """Cap glibc's malloc arenas at ``n`` for this process (``mallopt(M_ARENA_MAX, n)``),
+    before any thread starts; a ``MALLOC_ARENA_MAX`` in the environment wins (glibc read
+    it at start-up). True when the cap was set; False elsewhere (not glibc, or refused)."""
+    if os.environ.get("MALLOC_ARENA_MAX") or not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        return bool(ctypes.CDLL("libc.so.6").mallopt(_M_ARENA_MAX, int(n)))
+    except (OSError, AttributeError):  # musl or another libc: keep its allocator as it is
+        return False
+
+
 def run() -> None:
-    """Console-script entry: ``sys.exit(main())``."""
+    """Console-script entry: ``sys.exit(main())``, with the malloc arenas capped first
+    (:func:`limit_malloc_arenas`)."""
+    limit_malloc_arenas()
     sys.exit(main())
 
 

@@ -125,7 +125,8 @@ def gaussian_final_mass(m_initial_g, loss_g, resolution_g: float, seed: int) -> 
 
 
 def draw_samples(seed: int = SEED, mass_resolution_g: float = MASS_RES_G,
-                 rounding: str = "balance") -> tuple[SampleTable, dict]:
+                 rounding: str = "balance", replicates: int = REPLICATES,
+                 ) -> tuple[SampleTable, dict]:
     """Draw the raw records (rounded as the lab would record them) and the truth behind them.
 
     ``mass_resolution_g`` (a power of ten) is the balance's: the bundled campaign has 0.01 g;
@@ -133,12 +134,17 @@ def draw_samples(seed: int = SEED, mass_resolution_g: float = MASS_RES_G,
     ``rounding = "gaussian"`` (a diagnostic variant, not a lab's records) replaces the
     rounding of the final weighing by a Gaussian error that gives the loss the rounding's
     variance ``δ²/6``: the size of the error without its discreteness
-    (:func:`gaussian_final_mass`; every other draw is unchanged).
+    (:func:`gaussian_final_mass`; every other draw is unchanged). ``replicates`` per
+    series and time (the bundled campaign has 5; another count draws other samples: a
+    larger campaign of the same design, for ``benchmarks/bench_mainjob.py --scale``).
     """
+    if int(replicates) < 1:
+        raise ValueError(f"replicates must be at least 1, got {replicates}")
     if rounding not in ("balance", "gaussian"):
         raise ValueError(f"rounding must be 'balance' or 'gaussian', got {rounding!r}")
     mdec = resolution_decimals(mass_resolution_g)
-    rows = [(s, t, r) for s in _series() for t in range(len(TIMES_H)) for r in range(REPLICATES)]
+    rows = [(s, t, r) for s in _series() for t in range(len(TIMES_H))
+            for r in range(int(replicates))]
     n = len(rows)
     rng = np.random.default_rng(seed)
     e_phi, e_w, e_rate, e_load = (rng.standard_normal(n) for _ in range(4))
@@ -210,11 +216,12 @@ def _toml(tables: list[tuple[str | None, dict]], first_line: str) -> str:
 
 
 def render(seed: int = SEED, mass_resolution_g: float = MASS_RES_G,
-           rounding: str = "balance") -> dict[str, str]:
-    """The texts of the reference files, by file name (``mass_resolution_g``, ``rounding``:
-    see :func:`draw_samples`; the Gaussian variant's final masses are written to 1e-9 g)."""
+           rounding: str = "balance", replicates: int = REPLICATES) -> dict[str, str]:
+    """The texts of the reference files, by file name (``mass_resolution_g``, ``rounding``,
+    ``replicates``: see :func:`draw_samples`; the Gaussian variant's final masses are
+    written to 1e-9 g)."""
     res = mass_resolution_g
-    table, truth = draw_samples(seed, res, rounding)
+    table, truth = draw_samples(seed, res, rounding, replicates)
     why = _why(seed)
     samples_header = [
         why,
@@ -254,11 +261,12 @@ def render(seed: int = SEED, mass_resolution_g: float = MASS_RES_G,
         c = _nominal_clock(rho, w)
         series_truth[name] = (c, D_REF / c, T_T_REF * c, t_axis * c, *truth["nominal_last"][name])
     stats = _stats(conv, sigma_L)
-    variant = (None if res == MASS_RES_G and rounding == "balance" else
-               f"render(seed={seed}, mass_resolution_g={res:g}, rounding={rounding!r})")
+    variant = (None if res == MASS_RES_G and rounding == "balance" and replicates == REPLICATES
+               else f"render(seed={seed}, mass_resolution_g={res:g}, rounding={rounding!r}"
+               + ("" if replicates == REPLICATES else f", replicates={int(replicates)}") + ")")
     toml = _campaign_toml(seed, why, sigma_L, onset, series_truth, res, variant)
     readme = _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res, variant,
-                     rounding)
+                     rounding, replicates)
     return {
         "README.md": readme,
         "campaign.toml": toml,
@@ -360,7 +368,7 @@ def _campaign_toml(seed, why, sigma_L, onset, series_truth, res=MASS_RES_G,
 
 
 def _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res=MASS_RES_G,
-            variant=None, rounding="balance") -> str:
+            variant=None, rounding="balance", replicates=REPLICATES) -> str:
     rows = []
     for name, (c, D, tT, tax, I_last, r_last) in series_truth.items():
         st = stats[name]
@@ -401,7 +409,10 @@ def _readme(seed, sigma_L, onset, t_axis, series_truth, stats, conv, res=MASS_RE
         scatter += " (0.015 at\n3 %, 0.006 at 7 %)"
     if variant is not None:
         note = (f"\n**A variant of the bundled campaign, for studies** (`cembond_jax.data."
-                f"_make_reference.{variant}`): the same draws, the masses recorded "
+                f"_make_reference.{variant}`): "
+                + ("the same draws" if replicates == REPLICATES else
+                   f"{int(replicates)} samples per series and time (other draws)")
+                + ", the masses recorded "
                 + (f"on a {res:g} g balance" if res != MASS_RES_G else "on the 0.01 g balance")
                 + ("" if rounding == "balance" else ", the final weighing's rounding "
                    "replaced by a Gaussian error of the same variance (a diagnostic, not a "
@@ -438,7 +449,7 @@ Regenerate byte for byte (the round-trip test does):
   ({vol:.3f} cm³), packing fraction φ = {PHI}: about {PHI * vol * 2.5:.2f} g of glass beads or
   {PHI * vol * 2.65:.2f} g of sand.
 - Dried at T = {T_C:g} °C, RH = {RH * 100:g} %; tested at t = {times} h,
-  {REPLICATES} replicates per time (each sample is weighed, then crushed).
+  {replicates} replicates per time (each sample is weighed, then crushed).
 
 ## Model and parameters (the truth)
 
