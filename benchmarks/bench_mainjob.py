@@ -122,8 +122,8 @@ def main(argv=None) -> int:
         raise SystemExit(f"error: --against {args.against}: no cembond_jax package in it")
     if args.against and args.scale:
         raise SystemExit("error: --against and --scale: one at a time")
-    if args.scale is not None and args.scale < 1:
-        raise SystemExit(f"error: --scale {args.scale}: must be at least 1")
+    if args.scale is not None and args.scale < 2:
+        raise SystemExit(f"error: --scale {args.scale}: must be at least 2 (replicate sds)")
     against = None if args.against is None else str(Path(args.against).resolve())
     plan = RUNS if against is None else AGAINST
     rows = []
@@ -144,7 +144,7 @@ def main(argv=None) -> int:
                                against if label.startswith("against") else None)
                 res["round"] = r
                 rows.append(res)
-                print(f"round {r} {label:6s}: {res['wall_s']:6.1f} s wall, "
+                print(f"round {r} {label:10s}: {res['wall_s']:6.1f} s wall, "
                       f"{res['cpu_s']:6.1f} s CPU, sampler {res['sampler_wall_s']:5.1f} s, "
                       f"peak RSS {res['peak_rss_MB']:6.0f} MB, load {res['load_1min']:.2f}, "
                       f"posterior.nc {res['posterior_nc_MB']:.2f} MB, max R-hat "
@@ -154,7 +154,8 @@ def main(argv=None) -> int:
             cache = xdg / "cembond_jax" / "compilation"
             n = sum(1 for p in cache.rglob("*-cache"))
             size = sum(p.stat().st_size for p in cache.rglob("*") if p.is_file())
-            print(f"round {r} cache: {n} entries, {size / 1e6:.1f} MB")
+            which = " (the bundled run's)" if args.scale else ""
+            print(f"round {r} cache{which}: {n} entries, {size / 1e6:.1f} MB")
     print("\nwall-time ratios, same round:")
     for r in range(args.rounds):
         by = {x["run"]: x for x in rows if x["round"] == r}

@@ -149,15 +149,28 @@ def test_clear_of_missing_cache_is_a_no_op(xdg):
 
 
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's mallopt")
-@pytest.mark.parametrize("env_value, capped", [(None, "True"), ("16", "False")])
-def test_malloc_arenas_capped_unless_the_environment_says(env_value, capped):
+@pytest.mark.parametrize("env, capped", [({}, "True"), ({"MALLOC_ARENA_MAX": "16"}, "False"),
+                                         ({"GLIBC_TUNABLES": "glibc.malloc.arena_max=4"},
+                                          "False")])
+def test_malloc_arenas_capped_unless_the_environment_says(env, capped):
     """``cembond`` caps glibc's arenas (docs/performance.md §5) in its own process only,
     and a ``MALLOC_ARENA_MAX`` of the user's wins (run in a subprocess: the cap is for a
     whole process)."""
-    env = {k: v for k, v in os.environ.items() if k != "MALLOC_ARENA_MAX"}
-    if env_value is not None:
-        env["MALLOC_ARENA_MAX"] = env_value
+    env = {**{k: v for k, v in os.environ.items()
+              if k not in ("MALLOC_ARENA_MAX", "GLIBC_TUNABLES")}, **env}
     code = "from cembond_jax.cli import limit_malloc_arenas as f; print(f())"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                          text=True, check=True).stdout.strip()
     assert out == capped
+
+
+def test_console_script_caps_before_the_command_runs(monkeypatch):
+    """``cli.run`` (the console script) sets the cap first, then runs the command."""
+    from cembond_jax import cli
+
+    calls = []
+    monkeypatch.setattr(cli, "limit_malloc_arenas", lambda: calls.append("cap"))
+    monkeypatch.setattr(cli, "main", lambda: calls.append("main") or 0)
+    with pytest.raises(SystemExit) as exit_:
+        cli.run()
+    assert calls == ["cap", "main"] and exit_.value.code == 0

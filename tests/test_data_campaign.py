@@ -243,21 +243,23 @@ def test_reference_on_a_finer_balance_keeps_the_draws():
 
 @pytest.mark.filterwarnings("ignore:.*identical I_c")  # 2 replicates that rounded alike
 def test_reference_with_more_replicates_has_the_same_design():
-    """The campaign of ``bench_mainjob.py --scale``: R samples per series and time on the
-    bundled design (times, series, the generator's truth); R = 5 is the bundled campaign."""
+    """The campaign of ``bench_mainjob.py --scale``: R samples in each (series, time) cell
+    of the bundled design; R = 5 is the bundled campaign, byte for byte."""
+    from collections import Counter
+
     big, truth = gen.draw_samples(replicates=7)
-    n_cells = len(gen.TIMES_H) * len(gen._series())
-    assert len(big) == 7 * n_cells == len(truth["I_c"]) and len(set(big.sample_id)) == len(big)
-    cells = {(s, t) for s, t in zip(big.series, big.t_h, strict=True)}
-    assert len(cells) == n_cells
-    bundled, truth5 = gen.draw_samples()
-    assert truth["sigma_L_kPa"] == truth5["sigma_L_kPa"] and truth["I_T"] == truth5["I_T"]
+    bundled, _ = gen.draw_samples()
+    cells = Counter(zip(big.series, big.t_h, strict=True))
+    assert set(cells) == set(zip(bundled.series, bundled.t_h, strict=True))
+    assert set(cells.values()) == {7} and len(truth["I_c"]) == len(big)
+    assert len(set(big.sample_id)) == len(big)
     assert gen.render(replicates=5) == gen.render()
     texts = gen.render(replicates=2)
     assert "replicates=2" in texts["campaign.toml"]
     assert "2 replicates per time" in texts["README.md"]
+    assert "from the 2\nreplicates at 18 h" in texts["README.md"]
     with pytest.raises(ValueError, match="replicates"):
-        gen.draw_samples(replicates=0)
+        gen.draw_samples(replicates=1)
 
 
 def test_reference_with_a_gaussian_rounding_keeps_the_draws_and_the_variance():

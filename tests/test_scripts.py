@@ -56,7 +56,7 @@ SLOW = [
     ("benchmarks/bench_mainjob.py", ["--json", "{out}/mj.json", "--", "--chains", "1",
                                      "--warmup", "5", "--draws", "5", "--no-figures"],
      "mj.json"),
-    ("benchmarks/bench_mainjob.py", ["--scale", "1", "--json", "{out}/ms.json", "--",
+    ("benchmarks/bench_mainjob.py", ["--scale", "2", "--json", "{out}/ms.json", "--",
                                      "--chains", "1", "--warmup", "5", "--draws", "5",
                                      "--no-figures"], "ms.json"),
     ("benchmarks/bench_pmap_memory.py", ["--tile", "1", "--iters", "3"], None),

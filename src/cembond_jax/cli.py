@@ -172,9 +172,11 @@ _M_ARENA_MAX = -8  # glibc's mallopt parameter number (malloc.h)
 
 def limit_malloc_arenas(n: int = MALLOC_ARENAS) -> bool:
     """Cap glibc's malloc arenas at ``n`` for this process (``mallopt(M_ARENA_MAX, n)``),
-    before any thread starts; a ``MALLOC_ARENA_MAX`` in the environment wins (glibc read
-    it at start-up). True when the cap was set; False elsewhere (not glibc, or refused)."""
-    if os.environ.get("MALLOC_ARENA_MAX") or not sys.platform.startswith("linux"):
+    before any thread starts; a ``MALLOC_ARENA_MAX`` or ``GLIBC_TUNABLES`` arena setting in
+    the environment wins (glibc read it at start-up). True when the cap was set; False
+    elsewhere (not glibc, or refused)."""
+    if (os.environ.get("MALLOC_ARENA_MAX") or "malloc.arena_max" in
+            os.environ.get("GLIBC_TUNABLES", "") or not sys.platform.startswith("linux")):
         return False
     import ctypes
 

@@ -138,8 +138,8 @@ def draw_samples(seed: int = SEED, mass_resolution_g: float = MASS_RES_G,
     series and time (the bundled campaign has 5; another count draws other samples: a
     larger campaign of the same design, for ``benchmarks/bench_mainjob.py --scale``).
     """
-    if int(replicates) < 1:
-        raise ValueError(f"replicates must be at least 1, got {replicates}")
+    if int(replicates) < 2:  # the rows' replicate sds (eq. L5) need two
+        raise ValueError(f"replicates must be at least 2, got {replicates}")
     if rounding not in ("balance", "gaussian"):
         raise ValueError(f"rounding must be 'balance' or 'gaussian', got {rounding!r}")
     mdec = resolution_decimals(mass_resolution_g)
@@ -472,7 +472,7 @@ the cementation front needs {t_axis - T_T_REF:.2f}·c h to reach the axis after 
 |---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}
 
-(The model columns for the nominal sample of the series; the data columns from the 5
+(The model columns for the nominal sample of the series; the data columns from the {replicates}
 replicates at 18 h.) The measured strength ratio at 18 h is
 {min(ratio_last):.1f}–{max(ratio_last):.1f} by series, {np.mean(ratio_last):.1f} on average
 (the fast, low-water series have reached the ceiling k; the 7 % series are still
