@@ -125,12 +125,11 @@ def main(argv=None) -> int:
     if args.scale is not None and args.scale < 2:
         raise SystemExit(f"error: --scale {args.scale}: must be at least 2 (replicate sds)")
     against = None if args.against is None else str(Path(args.against).resolve())
-    plan = RUNS if against is None else AGAINST
+    plan = SCALE if args.scale is not None else RUNS if against is None else AGAINST
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if args.scale is not None:
-            plan = SCALE
             n = scale_campaign(tmp / "scale-campaign", args.scale)
             print(f"scale-cold: {n} samples (SYNTHETIC, {args.scale} per series and time)")
         for r in range(args.rounds):

@@ -84,8 +84,9 @@ def main(argv=None) -> int:
 
     args.out.mkdir(parents=True)
     campaign = Path(reference_campaign_path())
+    seed = ref.SEED if args.seed is None else args.seed
     if args.mass_resolution is not None or args.rounding != "balance" or args.seed is not None:
-        texts = ref.render(seed=ref.SEED if args.seed is None else args.seed,
+        texts = ref.render(seed=seed,
                            mass_resolution_g=args.mass_resolution or ref.MASS_RES_G,
                            rounding=args.rounding)
         campaign = args.out / "campaign"
@@ -107,7 +108,7 @@ def main(argv=None) -> int:
     diag = json.loads((args.out / "run" / "run.json").read_text()).get("diagnostics", {})
     result = {"synthetic": True, "command": " ".join(sys.argv), "calibrate": cmd[2:],
               "mass_resolution_g": args.mass_resolution or 0.01, "rounding": args.rounding,
-              "seed": ref.SEED if args.seed is None else args.seed,
+              "seed": seed,
               "wall_s": wall,
               "covered": sum(r["covered"] for r in rows), "of": len(rows),
               "diagnostics": {k: diag.get(k) for k in ("divergences", "max_r_hat",
