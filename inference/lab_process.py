@@ -154,11 +154,13 @@ def check(summary, name: str, value: float, idata=None) -> dict:
     the interval covers the truth, and with the draws of ``idata`` (ArviZ) the posterior CDF
     at the truth (PIT): uniform on (0, 1) over campaigns when the intervals are right,
     whatever the shape of each posterior (unlike z). Where the chains found several modes
-    the PIT weighs the draws by mode as the summary does (eq. W2)."""
+    the PIT weighs the draws by mode as the summary does (eq. W2). A posterior of sd 0
+    (chains that never moved) has no z: it is NaN, and :func:`summarise` counts it apart."""
     r = summary.loc[name]
     lo, hi, mean, sd = (float(r[c]) for c in ("hdi_5%", "hdi_95%", "mean", "sd"))
+    z = (mean - value) / sd if sd > 0 else math.nan
     out = {"parameter": name, "truth": float(value), "mean": mean, "sd": sd, "lo90": lo,
-           "hi90": hi, "z": (mean - value) / sd, "covered": bool(lo <= value <= hi)}
+           "hi90": hi, "z": z, "covered": bool(lo <= value <= hi)}
     if idata is not None:
         out["pit"] = pit(idata, name, value)
     return out
@@ -206,11 +208,13 @@ def summarise(records, settings) -> dict:
     for name in ("i_T", "D", "t_T", "k"):
         hits = [h for r in records for h in r["covers"][name]]
         k, n = sum(hits), len(hits)
-        z = [v for r in records for v in r.get("z", {}).get(name, [])]
+        every_z = [v for r in records for v in r.get("z", {}).get(name, [])]
+        z = [v for v in every_z if v is not None and math.isfinite(v)]
         result["coverage"][name] = {"covered": k, "of": n, "fraction": k / max(n, 1),
                                     "band95": clopper_pearson(k, n),
                                     "mean_z": float(np.mean(z)) if z else None,
-                                    "sd_z": float(np.std(z)) if z else None}
+                                    "sd_z": float(np.std(z)) if z else None,
+                                    "z_undefined": len(every_z) - len(z)}
         u = np.array([v for r in records for v in r.get("pit", {}).get(name, [])])
         if u.size:  # expected: 0.10 outside the central 90 %, 0.50 inside the central 50 %
             result["coverage"][name].update(

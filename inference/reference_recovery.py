@@ -79,6 +79,7 @@ def main(argv=None) -> int:
     if args.out.exists():
         print(f"error: {args.out}: exists (nothing written)", file=sys.stderr)
         return 2
+    from cembond_jax._io import atomic_write_text, strict_json
     from cembond_jax.data import _make_reference as ref
     from cembond_jax.data import reference_campaign_path
 
@@ -114,7 +115,7 @@ def main(argv=None) -> int:
               "diagnostics": {k: diag.get(k) for k in ("divergences", "max_r_hat",
                                                        "min_ess_bulk")},
               "parameters": rows}
-    (args.out / "recovery.json").write_text(json.dumps(result, indent=1) + "\n")
+    atomic_write_text(args.out / "recovery.json", strict_json(result, indent=1) + "\n")
     print(f"balance {result['mass_resolution_g']:g} g, rounding {args.rounding} "
           "(SYNTHETIC reference campaign)")
     for r in rows:

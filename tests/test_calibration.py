@@ -286,6 +286,30 @@ def test_same_seed_same_draws(tables):
     np.testing.assert_array_equal(a, b)
 
 
+def test_start_inverse_mass_is_the_reciprocal_curvature_in_numpyros_order():
+    """On a potential of known curvature — independent Gaussians of sd 0.01, 0.5 and 3 over
+    two sites (one of shape (2,)), plus a coordinate where U is concave — the first inverse
+    mass is sd² per coordinate, in numpyro's order (sites sorted by name, each flattened),
+    1 where the curvature is not positive; a batch smaller than the 2d + 1 points is
+    filled in several calls, each padded to the scoring program's batch."""
+    from cembond_jax.calibration._runner import start_inverse_mass
+
+    sd = {"b_site": np.array([0.01, 3.0]), "a_site": np.array(0.5)}
+    calls = []
+
+    def score(u):  # what initial_values passes: a vectorised potential over a batch
+        calls.append(u["a_site"].shape[0])
+        quad = sum(0.5 * np.sum(((u[k] - 1.0) / sd[k]).reshape(len(u[k]), -1) ** 2, axis=1)
+                   for k in sd)
+        return quad - 0.5 * u["c_site"] ** 2 / 0.2**2  # concave along c_site
+
+    start = {"b_site": np.array([1.2, 0.7]), "a_site": np.array(0.9), "c_site": np.array(0.3)}
+    got = start_inverse_mass(score, start, batch=4)
+    # (rounding: ~1e-16·|U|/h² = 2e-6 of the smallest curvature, 1/9)
+    np.testing.assert_allclose(got, [0.5**2, 0.01**2, 3.0**2, 1.0], rtol=1e-4)
+    assert calls == [4, 4, 4]  # 2·4 + 1 = 9 points in batches of 4, padded
+
+
 # --------------------------------------------------------------------------- CLI
 
 

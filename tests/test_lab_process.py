@@ -43,6 +43,22 @@ def test_check_gives_coverage_z_and_the_pit(lab):
     assert lab.check(sm, "k", 9.0)["covered"] and "pit" not in lab.check(sm, "k", 9.0)
 
 
+def test_a_posterior_that_never_moved_has_no_z_and_is_counted_apart(lab):
+    """sd 0 (a chain stuck at its start): z is NaN, not a ZeroDivisionError, and the
+    study's summary leaves it out of mean_z and counts it as undefined."""
+    sm = pd.DataFrame({"mean": [3.0], "sd": [0.0], "hdi_5%": [3.0], "hdi_95%": [3.0]},
+                      index=["k"])
+    c = lab.check(sm, "k", 3.5)
+    assert np.isnan(c["z"]) and not c["covered"]
+    recs = [{"covers": {g: [True] for g in ("i_T", "D", "t_T", "k")},
+             "z": {"i_T": [1.0], "D": [-1.0], "t_T": [0.5], "k": [c["z"]]}},
+            {"covers": {g: [False] for g in ("i_T", "D", "t_T", "k")},
+             "z": {"i_T": [3.0], "D": [1.0], "t_T": [0.5], "k": [2.0]}}]
+    cov = lab.summarise(recs, {})["coverage"]
+    assert cov["k"]["mean_z"] == pytest.approx(2.0) and cov["k"]["z_undefined"] == 1
+    assert cov["i_T"]["mean_z"] == pytest.approx(2.0) and cov["i_T"]["z_undefined"] == 0
+
+
 def test_checks_select_each_series_and_weigh_modes(lab):
     """Per-series draws are picked by coordinate; with two modes of weight 0.9 / 0.1 (one
     chain each) the PIT is the weighted fraction, not the plain one."""

@@ -4,7 +4,9 @@ TOML config (all sections optional; unknown sections or keys are errors)::
 
     [sampler]   chains, warmup, draws, seed, target_accept, max_tree_depth, dense_mass,
                 chain_method ("auto" | "parallel" | "vectorized" | "sequential"),
-                init_candidates
+                init_candidates, init_steps, init_mass ("curvature": NUTS's first
+                inverse mass matrix from the potential's curvature at the best start,
+                the default; "identity": numpyro's unit matrix)
     [model]     n_nodes, smoothing, solver ("exact" | "diffrax"), law ("field" |
                 "front": the strength law, cembond_jax.STRENGTH_LAWS), surface
                 ("dirichlet" | "flux": the surface law, eq. K2 with t_T_h or eq. K8 with
@@ -60,7 +62,7 @@ MODEL_CHECKS = {
 CONFIG_CHECKS = {
     "sampler": {k: FIELD_CHECKS[k] for k in (
         "chains", "warmup", "draws", "seed", "target_accept", "max_tree_depth", "dense_mass",
-        "chain_method", "init_candidates", "init_steps")},
+        "chain_method", "init_candidates", "init_steps", "init_mass")},
     "model": {**{k: FIELD_CHECKS[k] for k in ("n_nodes", "smoothing", "solver", "law",
                                                 "surface", "diffusion", "rtol", "atol",
                                                 "clock_nodes", "clock_refine",

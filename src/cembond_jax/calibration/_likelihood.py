@@ -140,12 +140,24 @@ def _tail(x):
     lax = jax.lax
 
     ax = jnp.abs(x)
-    q = 0.5 * lax.erfc(jnp.minimum(ax, _SERIES_AT) * np.sqrt(0.5))
-    big = jnp.maximum(ax, _SERIES_AT)
+    far = ax > _SERIES_AT
+    # where, not min/max: at |x| = 30 the derivative goes to one branch, not half to each
+    q = 0.5 * lax.erfc(jnp.where(far, _SERIES_AT, ax) * np.sqrt(0.5))
+    big = jnp.where(far, ax, _SERIES_AT)
     u = 1.0 / big**2
-    series = (-0.5 * big**2 - jnp.log(big) - _LOG_SQRT_2PI
+    log_ = jnp.log(jnp.where(far, big, q))  # one log per element: ln|x| far out, else ln q
+    series = (-0.5 * big**2 - log_ - _LOG_SQRT_2PI
               + u * (-1.0 + u * (2.5 + u * (-37.0 / 3.0 + u * (88.25 - u * 816.2)))))
-    return jnp.where(ax > _SERIES_AT, 0.0, q), jnp.where(ax > _SERIES_AT, series, jnp.log(q))
+    return jnp.where(far, 0.0, q), jnp.where(far, series, log_)
+
+
+def _log_ndtr(x):
+    """``log Φ(x)`` from one ``erfc`` (:func:`_tail`), where ``log_ndtr`` takes two ``erf`` and
+    two ``erfc``: ``log Φ(−|x|)`` below 0, ``log1p(−Φ(−x))`` above."""
+    from .._jax import jnp
+
+    q, log_q = _tail(x)
+    return jnp.where(x < 0.0, log_q, jnp.log1p(-q))
 
 
 def _log_ndtr_diff_jvp(primals, tangents):
@@ -259,8 +271,6 @@ class SampleRecords(dist.Distribution):
         and the mean and variance of the clock given it, from the statistical
         linearisation of I in ε over the nodes (exact when I is linear in ε)."""
         import jax.numpy as jnp
-        from jax.scipy.special import log_ndtr
-        from jax.scipy.stats import norm
 
         w, x = self.weights, self.nodes
         mI = self.I_nodes @ w
@@ -268,8 +278,8 @@ class SampleRecords(dist.Distribution):
         resid = jnp.maximum((self.I_nodes - mI[..., None]) ** 2 @ w - g**2, 0.0)
         sd_tot = jnp.sqrt(g**2 + self.sd_I**2 + resid)
         z = (1.0 - mI) / sd_tot
-        l_cens = log_ndtr(-z)
-        lam = jnp.exp(norm.logpdf(z) - l_cens)  # inverse Mills ratio
+        l_cens = _log_ndtr(-z)
+        lam = jnp.exp(-0.5 * z**2 - _LOG_SQRT_2PI - l_cens)  # inverse Mills ratio φ/Φ
         rho = g / sd_tot
         return l_cens, rho * lam, jnp.maximum(1.0 - rho**2 * lam * (lam - z), 1e-6)
 

@@ -31,6 +31,7 @@ from ._model import (
 )
 
 CHAIN_METHODS = ("auto", "parallel", "vectorized", "sequential")
+INIT_MASS = ("curvature", "identity")
 
 
 def _int(lo, hi=None):
@@ -91,6 +92,7 @@ FIELD_CHECKS = {
     "bonds": _choice(*BONDS),
     "init_candidates": _int(1),
     "init_steps": _int(0),
+    "init_mass": _choice(*INIT_MASS),
     "progress_bar": ((lambda v: v is None or isinstance(v, bool)), "true, false or unset"),
 }
 """What each :class:`RunConfig` field must be: ``(check, what)``; config files and CLI
@@ -131,6 +133,7 @@ class RunConfig:
     bonds: str = "shared"  # _hierarchy.BONDS: i_T and k shared or per material (eq. H5)
     init_candidates: int = 256
     init_steps: int = 300
+    init_mass: str = "curvature"  # NUTS's first inverse mass matrix (start_inverse_mass)
     progress_bar: bool | None = None  # None: sys.stderr.isatty()
 
     def __post_init__(self) -> None:
@@ -223,7 +226,8 @@ def _chain_method(cfg: RunConfig) -> str:
 
 
 def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
-    """Unconstrained starting points, one per chain, robust to bad starts.
+    """Unconstrained starting points, one per chain, robust to bad starts, and NUTS's first
+    inverse mass matrix (:func:`start_inverse_mass`; None: numpyro's unit matrix).
 
     ``init_candidates`` prior draws (NumPy) are scored by their potential (a failed solve
     scores +∞), the best ``cfg.n_opt`` (``max(2·chains, 8)``) descended by Adam for
@@ -266,7 +270,49 @@ def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
     _log(f"init search: {time.perf_counter() - t0:.1f} s; potentials {pe[:8]}")
     if not np.isfinite(pe[0]):
         raise UserError("no valid starting point: the optimisation from every start failed")
-    return starts
+    if cfg.init_mass == "curvature" and cfg.solver == "exact":
+        return starts, start_inverse_mass(score, {k: v[0] for k, v in starts.items()},
+                                          cfg.init_candidates)
+    return starts, None
+
+
+CURVATURE_STEP = 1e-4
+"""Step of :func:`start_inverse_mass`'s central differences in each unconstrained
+coordinate: its rounding error, about ``1e-16·|U|/h²``, is ``1e-4`` for a potential of
+``10⁴``, far below the curvatures it resolves (:data:`CURVATURE_MIN`)."""
+CURVATURE_MIN = 1e-2
+"""Curvatures at or below this (or not finite) keep numpyro's unit inverse mass."""
+
+
+def start_inverse_mass(score, start: dict, batch: int) -> np.ndarray:
+    """NUTS's first diagonal inverse mass matrix: ``1/∂²U/∂u_i²`` at the best chain start
+    ``start`` (the search has descended it near a mode), by central differences of the
+    potential ``U`` along each unconstrained coordinate ``u_i``; 1 (numpyro's default)
+    where that curvature is not above :data:`CURVATURE_MIN`. The 2d + 1 potentials go
+    through the start search's scoring program ``score`` in calls of its own ``batch``
+    (padded with the start), so nothing new is compiled. The order is numpyro's for a
+    diagonal mass matrix: the sites sorted by name, each flattened.
+
+    Why: from the unit matrix, NUTS's first adaptation window of the bundled campaign took
+    trees of ~700 leapfrog steps (the posterior's scales in ``u`` span ~0.005 to 1), 70 000
+    of a chain's 106 000 steps; from the curvature its trees stay near 25 steps
+    (docs/calibration.md §6). The adaptation then proceeds as before."""
+    names = sorted(start)
+    sizes = [int(np.size(start[k])) for k in names]
+    flat = np.concatenate([np.ravel(np.asarray(start[k], float)) for k in names])
+    d, h = flat.size, CURVATURE_STEP
+    pts = np.concatenate([flat[None], flat + h * np.eye(d), flat - h * np.eye(d)])
+    pe = []
+    for i in range(0, len(pts), batch):
+        chunk = pts[i:i + batch]
+        padded = np.concatenate([chunk, np.broadcast_to(flat, (batch - len(chunk), d))])
+        split = np.split(padded, np.cumsum(sizes)[:-1], axis=1)
+        u = {k: x.reshape((batch,) + np.shape(start[k])) for k, x in zip(names, split, strict=True)}
+        pe.append(np.asarray(score(u))[:len(chunk)])
+    pe = np.concatenate(pe)
+    curv = (pe[1:d + 1] + pe[d + 1:] - 2.0 * pe[0]) / h**2
+    ok = np.isfinite(curv) & (curv > CURVATURE_MIN)
+    return np.where(ok, 1.0 / np.where(ok, curv, 1.0), 1.0)
 
 
 def resolve_clock_refine(cfg: RunConfig, priors: dict, init: dict) -> RunConfig:
@@ -365,6 +411,7 @@ class RunResult:
 def run_nuts(data: ModelData, priors: dict, cfg: RunConfig) -> RunResult:
     """Run NUTS on the calibration model; same ``cfg.seed`` → same draws."""
     import jax
+    import jax.numpy as jnp
     from numpyro.infer import MCMC, NUTS
 
     cfg.check()
@@ -373,7 +420,7 @@ def run_nuts(data: ModelData, priors: dict, cfg: RunConfig) -> RunResult:
     t0 = time.perf_counter()
     key = jax.random.PRNGKey(cfg.seed)
     k_init, k_run = jax.random.split(key)
-    init = initial_values(data, priors, cfg, k_init)
+    init, inv_mass = initial_values(data, priors, cfg, k_init)
     cfg = resolve_clock_refine(cfg, priors, init)
     init_s = time.perf_counter() - t0
     kernel = NUTS(
@@ -381,6 +428,7 @@ def run_nuts(data: ModelData, priors: dict, cfg: RunConfig) -> RunResult:
         target_accept_prob=float(cfg.target_accept),
         max_tree_depth=int(cfg.max_tree_depth),
         dense_mass=bool(cfg.dense_mass),
+        inverse_mass_matrix=None if inv_mass is None else jnp.asarray(inv_mass),
         forward_mode_differentiation=cfg.solver == "diffrax",
     )
     mcmc = MCMC(
