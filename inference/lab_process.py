@@ -231,10 +231,10 @@ def summarise(records, settings) -> dict:
 
 
 def write_result(result, out: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = out / "lab_coverage.json.tmp"
-    tmp.write_text(json.dumps(result, indent=1, default=float) + "\n")
-    tmp.replace(out / "lab_coverage.json")
+    from cembond_jax._io import atomic_write_text, strict_json
+
+    out.mkdir(parents=True, exist_ok=True)  # strict JSON: a NaN z (sd 0) is null
+    atomic_write_text(out / "lab_coverage.json", strict_json(result, indent=1) + "\n")
 
 
 SYNTHETIC_LINE = ("SYNTHETIC DATA, not measurements: a lab-process campaign of "

@@ -305,9 +305,45 @@ def test_start_inverse_mass_is_the_reciprocal_curvature_in_numpyros_order():
 
     start = {"b_site": np.array([1.2, 0.7]), "a_site": np.array(0.9), "c_site": np.array(0.3)}
     got = start_inverse_mass(score, start, batch=4)
-    # (rounding: ~1e-16·|U|/h² = 2e-6 of the smallest curvature, 1/9)
-    np.testing.assert_allclose(got, [0.5**2, 0.01**2, 3.0**2, 1.0], rtol=1e-4)
+    # (rounding: ~4e-16·|U|/h² = 8e-8, against the smallest curvature, 1/9)
+    np.testing.assert_allclose(got, [0.5**2, 0.01**2, 3.0**2, 1.0], rtol=1e-5)
     assert calls == [4, 4, 4]  # 2·4 + 1 = 9 points in batches of 4, padded
+    # a flat coordinate is capped at 100, a potential that fails there keeps 1
+    sd["a_site"] = np.array(1e3)
+    assert start_inverse_mass(score, start, batch=16)[0] == 100.0
+    nan_at_a = lambda u: np.where(u["a_site"] != 0.9, np.nan, score(u))  # noqa: E731
+    assert start_inverse_mass(nan_at_a, start, batch=16)[0] == 1.0
+
+
+@pytest.mark.parametrize("dense", [False, True])
+def test_start_inverse_mass_lands_in_numpyros_mass_matrix_site_by_site(dense):
+    """The vector goes where numpyro 0.22 puts it: a model with a scalar site ``z_a`` and a
+    (2,) site ``b`` (created in that order, not sorted) of known sds, its potential
+    vectorised as the start search's scoring program is; numpyro's own initial state holds
+    sd² per coordinate of each site (with ``dense_mass``, on the diagonal)."""
+    import jax
+    import jax.numpy as jnp
+    import numpyro
+    import numpyro.distributions as dist
+    from numpyro.infer import NUTS
+    from numpyro.infer.util import potential_energy
+
+    from cembond_jax.calibration._runner import start_inverse_mass
+
+    def model():
+        numpyro.sample("z_a", dist.Normal(0.0, 5.0))
+        numpyro.sample("b", dist.Normal(0.0, jnp.array([0.3, 2.0])))
+
+    score = jax.vmap(lambda u: potential_energy(model, (), {}, u))
+    start = {"z_a": np.array(0.4), "b": np.array([0.1, -0.5])}
+    inv = start_inverse_mass(score, start, batch=8)
+    kernel = NUTS(model, inverse_mass_matrix=jnp.asarray(inv), dense_mass=dense)
+    state = kernel.init(jax.random.PRNGKey(0), 10, init_params=start, model_args=(),
+                        model_kwargs={})
+    (sites, m), = state.adapt_state.inverse_mass_matrix.items()
+    assert sites == ("b", "z_a")
+    m = np.diag(np.asarray(m)) if dense else np.asarray(m)
+    np.testing.assert_allclose(m, [0.3**2, 2.0**2, 5.0**2], rtol=1e-5)
 
 
 # --------------------------------------------------------------------------- CLI

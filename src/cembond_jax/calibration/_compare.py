@@ -198,8 +198,10 @@ def run_model(rf: RunFolder, inputs=None):
     ic, strength, meta, cfg = run_inputs(rf) if inputs is None else inputs
     rc = rf.run.get("run_config", decode_attr(rf.idata.posterior.attrs.get("run_config", "{}")))
     fields = {f.name for f in dataclasses.fields(RunConfig)}
-    # a run from before clock_refine ran its curves on the clock nodes alone: 1, not auto
-    run = RunConfig(**{"clock_refine": 1, **{k: v for k, v in dict(rc).items() if k in fields},
+    # a run from before clock_refine ran its curves on the clock nodes alone: 1, not auto;
+    # one from before init_mass started NUTS from the unit mass matrix
+    run = RunConfig(**{"clock_refine": 1, "init_mass": "identity",
+                       **{k: v for k, v in dict(rc).items() if k in fields},
                        "progress_bar": False})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DataWarning)

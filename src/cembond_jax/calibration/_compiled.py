@@ -100,7 +100,9 @@ def compiled_sampler(model, cfg):
 
     ``cfg``: the CLI's :class:`~._runner.RunConfig` (chains, warmup, draws, target_accept,
     max_tree_depth, dense_mass, init_steps, n_opt; forward-mode gradients for diffrax), so
-    that a study runs the calibration's own sampler settings.
+    that a study runs the calibration's own sampler settings — except ``init_mass``: NUTS
+    starts here from numpyro's unit mass matrix, as the CLI did before the curvature start
+    (:func:`~._runner.start_inverse_mass`; warmup then adapts both alike).
 
     ``cand``: unconstrained start candidates (:func:`search_starts`). The result holds the
     constrained draws ``samples[site]`` (chains, draws, ...), ``diverging`` (chains, draws),

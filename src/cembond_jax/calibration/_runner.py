@@ -264,6 +264,7 @@ def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
     res = [descend({k: jnp.asarray(v[i]) for k, v in unc.items()}) for i in top]
     u = {k: np.stack([np.asarray(r[0][k]) for r in res]) for k in unc}
     pe = np.array([float(r[1]) for r in res])
+    best = {k: v[int(np.argmin(np.where(np.isfinite(pe), pe, np.inf)))] for k, v in u.items()}
     noise = {k: rng.standard_normal((cfg.chains,) + v.shape[1:]) for k, v in u.items()}
     starts, pe = pick_starts(u, pe, noise, chains=cfg.chains, xp=np)
     starts = {k: jnp.asarray(v) for k, v in starts.items()}
@@ -271,48 +272,61 @@ def initial_values(data: ModelData, priors: dict, cfg: RunConfig, key):
     if not np.isfinite(pe[0]):
         raise UserError("no valid starting point: the optimisation from every start failed")
     if cfg.init_mass == "curvature" and cfg.solver == "exact":
-        return starts, start_inverse_mass(score, {k: v[0] for k, v in starts.items()},
-                                          cfg.init_candidates)
+        return starts, start_inverse_mass(score, best, cfg.init_candidates)
     return starts, None
 
 
-CURVATURE_STEP = 1e-4
+CURVATURE_STEP = 1e-3
 """Step of :func:`start_inverse_mass`'s central differences in each unconstrained
-coordinate: its rounding error, about ``1e-16·|U|/h²``, is ``1e-4`` for a potential of
-``10⁴``, far below the curvatures it resolves (:data:`CURVATURE_MIN`)."""
-CURVATURE_MIN = 1e-2
-"""Curvatures at or below this (or not finite) keep numpyro's unit inverse mass."""
+coordinate: 0.2 posterior sd of the tightest coordinate of the bundled campaign (~0.005 in
+``u``), so that the truncation error stays small, while the rounding error, about
+``4·1e-16·|U|/h²``, is ``4e-6`` for a potential of ``10⁴``."""
+INV_MASS_RANGE = (1e-8, 1e2)
+"""The inverse masses :func:`start_inverse_mass` may give: a curvature below ``0.01`` (a flat
+coordinate) gives 100, one above ``1e8`` (a kink of the potential within the step, read as
+a huge curvature) gives ``1e-8``."""
 
 
 def start_inverse_mass(score, start: dict, batch: int) -> np.ndarray:
-    """NUTS's first diagonal inverse mass matrix: ``1/∂²U/∂u_i²`` at the best chain start
-    ``start`` (the search has descended it near a mode), by central differences of the
-    potential ``U`` along each unconstrained coordinate ``u_i``; 1 (numpyro's default)
-    where that curvature is not above :data:`CURVATURE_MIN`. The 2d + 1 potentials go
-    through the start search's scoring program ``score`` in calls of its own ``batch``
-    (padded with the start), so nothing new is compiled. The order is numpyro's for a
-    diagonal mass matrix: the sites sorted by name, each flattened.
+    """NUTS's first diagonal inverse mass matrix (with ``dense_mass``, the diagonal of its
+    first dense one): ``1/∂²U/∂u_i²`` at ``start``, the best point of the start search
+    (descended near a mode, before the chains' jitter), by central differences of the
+    potential ``U`` along each unconstrained coordinate ``u_i``, clipped to
+    :data:`INV_MASS_RANGE`; 1 (numpyro's default) where the curvature is not positive or not
+    finite. ``1/∂²U/∂u_i²`` is the conditional variance of ``u_i``, smaller than its
+    marginal one where coordinates are correlated: a start that warmup then adapts. The
+    potentials are those of the search's scoring program ``score`` (the clock curves
+    unrefined, ``clock_refine`` 1, as the search runs) in calls of its own ``batch``, padded
+    with the start, so nothing new is compiled. The order is numpyro's for a diagonal mass
+    matrix: the sites sorted by name, each flattened.
 
     Why: from the unit matrix, NUTS's first adaptation window of the bundled campaign took
     trees of ~700 leapfrog steps (the posterior's scales in ``u`` span ~0.005 to 1), 70 000
     of a chain's 106 000 steps; from the curvature its trees stay near 25 steps
     (docs/calibration.md §6). The adaptation then proceeds as before."""
     names = sorted(start)
-    sizes = [int(np.size(start[k])) for k in names]
+    shapes = [np.shape(start[k]) for k in names]
     flat = np.concatenate([np.ravel(np.asarray(start[k], float)) for k in names])
     d, h = flat.size, CURVATURE_STEP
-    pts = np.concatenate([flat[None], flat + h * np.eye(d), flat - h * np.eye(d)])
+
+    def point(j):  # 0: the start; 1..d: +h along j−1; d+1..2d: −h along j−d−1
+        x = flat.copy()
+        if j > 0:
+            x[(j - 1) % d] += h if j <= d else -h
+        return x
+
     pe = []
-    for i in range(0, len(pts), batch):
-        chunk = pts[i:i + batch]
-        padded = np.concatenate([chunk, np.broadcast_to(flat, (batch - len(chunk), d))])
-        split = np.split(padded, np.cumsum(sizes)[:-1], axis=1)
-        u = {k: x.reshape((batch,) + np.shape(start[k])) for k, x in zip(names, split, strict=True)}
-        pe.append(np.asarray(score(u))[:len(chunk)])
+    for i in range(0, 2 * d + 1, batch):
+        idx = range(i, min(i + batch, 2 * d + 1))
+        rows = np.stack([point(j) for j in idx] + [flat] * (batch - len(idx)))
+        cols = np.split(rows, np.cumsum([int(np.prod(sh)) for sh in shapes])[:-1], axis=1)
+        u = {k: c.reshape((batch,) + sh) for k, c, sh in zip(names, cols, shapes, strict=True)}
+        pe.append(np.asarray(score(u), float)[:len(idx)])
     pe = np.concatenate(pe)
     curv = (pe[1:d + 1] + pe[d + 1:] - 2.0 * pe[0]) / h**2
-    ok = np.isfinite(curv) & (curv > CURVATURE_MIN)
-    return np.where(ok, 1.0 / np.where(ok, curv, 1.0), 1.0)
+    ok = np.isfinite(curv) & (curv > 0.0)
+    inv = np.clip(1.0 / np.where(ok, curv, 1.0), *INV_MASS_RANGE)
+    return np.where(ok, inv, 1.0)
 
 
 def resolve_clock_refine(cfg: RunConfig, priors: dict, init: dict) -> RunConfig:
@@ -421,6 +435,8 @@ def run_nuts(data: ModelData, priors: dict, cfg: RunConfig) -> RunResult:
     key = jax.random.PRNGKey(cfg.seed)
     k_init, k_run = jax.random.split(key)
     init, inv_mass = initial_values(data, priors, cfg, k_init)
+    if inv_mass is None:  # record what ran: the unit matrix (diffrax, or asked for)
+        cfg = dataclasses.replace(cfg, init_mass="identity")
     cfg = resolve_clock_refine(cfg, priors, init)
     init_s = time.perf_counter() - t0
     kernel = NUTS(
