@@ -17,7 +17,6 @@ from cembond_jax.calibration._likelihood import (
     OUTLIER_SD_LOG,
     ReplicateVariance,
     SampleRecords,
-    _log_ndtr,
     _log_ndtr_diff,
     clock_nodes,
     clock_refinement,
@@ -61,15 +60,18 @@ def test_log_ndtr_diff_matches_scipy_and_its_closed_form_derivative():
 
 
 def test_log_ndtr_matches_scipy_and_its_derivative_is_the_mills_ratio():
-    """The censored term's log Φ (eq. L2) from one erfc: SciPy's log_ndtr from −45 to 45
-    (across the switch to the asymptotic series at |x| = 30 and the sign change), and its
-    automatic derivative d/dx log Φ(x) = φ(x)/Φ(x)."""
+    """The censored term's log Φ (eq. L2), ``_log_ndtr_diff(−∞, x)``: SciPy's log_ndtr from
+    −45 to 45 (across the switch to the asymptotic series at |x| = 30 and the sign change),
+    and its derivative d/dx log Φ(x) = φ(x)/Φ(x)."""
     import jax
     import jax.numpy as jnp
     from scipy.special import log_ndtr
 
     rng = np.random.default_rng(5)
     x = np.concatenate([rng.uniform(-45.0, 45.0, 3000), [-30.0, -29.999, 0.0, 30.0, 31.0]])
+    def _log_ndtr(v):
+        return _log_ndtr_diff(-jnp.inf, v)
+
     got = np.asarray(_log_ndtr(jnp.asarray(x)))
     # (beyond 30 the tail Φ(−x) < 5e-198 is dropped: log Φ(31) = −4.9e-211 reads 0)
     np.testing.assert_allclose(got, log_ndtr(x), rtol=1e-12, atol=1e-190)

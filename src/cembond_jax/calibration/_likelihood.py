@@ -141,23 +141,13 @@ def _tail(x):
 
     ax = jnp.abs(x)
     far = ax > _SERIES_AT
-    # where, not min/max: at |x| = 30 the derivative goes to one branch, not half to each
-    q = 0.5 * lax.erfc(jnp.where(far, _SERIES_AT, ax) * np.sqrt(0.5))
-    big = jnp.where(far, ax, _SERIES_AT)
+    q = 0.5 * lax.erfc(jnp.minimum(ax, _SERIES_AT) * np.sqrt(0.5))
+    big = jnp.maximum(ax, _SERIES_AT)
     u = 1.0 / big**2
     log_ = jnp.log(jnp.where(far, big, q))  # one log per element: ln|x| far out, else ln q
     series = (-0.5 * big**2 - log_ - _LOG_SQRT_2PI
               + u * (-1.0 + u * (2.5 + u * (-37.0 / 3.0 + u * (88.25 - u * 816.2)))))
     return jnp.where(far, 0.0, q), jnp.where(far, series, log_)
-
-
-def _log_ndtr(x):
-    """``log Φ(x)`` from one ``erfc`` (:func:`_tail`), where ``log_ndtr`` takes two ``erf`` and
-    two ``erfc``: ``log Φ(−|x|)`` below 0, ``log1p(−Φ(−x))`` above."""
-    from .._jax import jnp
-
-    q, log_q = _tail(x)
-    return jnp.where(x < 0.0, log_q, jnp.log1p(-q))
 
 
 def _log_ndtr_diff_jvp(primals, tangents):
@@ -278,7 +268,7 @@ class SampleRecords(dist.Distribution):
         resid = jnp.maximum((self.I_nodes - mI[..., None]) ** 2 @ w - g**2, 0.0)
         sd_tot = jnp.sqrt(g**2 + self.sd_I**2 + resid)
         z = (1.0 - mI) / sd_tot
-        l_cens = _log_ndtr(-z)
+        l_cens = _log_ndtr_diff(-jnp.inf, -z)  # log Φ(−z), with its closed-form derivative
         lam = jnp.exp(-0.5 * z**2 - _LOG_SQRT_2PI - l_cens)  # inverse Mills ratio φ/Φ
         rho = g / sd_tot
         return l_cens, rho * lam, jnp.maximum(1.0 - rho**2 * lam * (lam - z), 1e-6)

@@ -315,11 +315,12 @@ def start_inverse_mass(score, start: dict, batch: int) -> np.ndarray:
             x[(j - 1) % d] += h if j <= d else -h
         return x
 
+    cuts = np.cumsum([int(np.prod(sh)) for sh in shapes])[:-1]  # the sites' columns
     pe = []
     for i in range(0, 2 * d + 1, batch):
         idx = range(i, min(i + batch, 2 * d + 1))
         rows = np.stack([point(j) for j in idx] + [flat] * (batch - len(idx)))
-        cols = np.split(rows, np.cumsum([int(np.prod(sh)) for sh in shapes])[:-1], axis=1)
+        cols = np.split(rows, cuts, axis=1)
         u = {k: c.reshape((batch,) + sh) for k, c, sh in zip(names, cols, shapes, strict=True)}
         pe.append(np.asarray(score(u), float)[:len(idx)])
     pe = np.concatenate(pe)
