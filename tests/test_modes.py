@@ -102,14 +102,16 @@ def test_compiled_sampler_compiles_once_and_recovers_a_normal_mean():
     assert run._cache_size() == 1  # the second data set reused the compiled pipeline
 
 
-@pytest.mark.parametrize("init_mass", ["curvature", "identity"])
-def test_compiled_sampler_starts_nuts_from_the_runners_curvature(init_mass):
+@pytest.mark.parametrize(("init_mass", "dense"),
+                         [("curvature", False), ("identity", False), ("curvature", True)])
+def test_compiled_sampler_starts_nuts_from_the_runners_curvature(init_mass, dense):
     """With ``init_mass = "curvature"`` the compiled pipeline (SBC, model choice) starts
     NUTS from the same inverse mass as the CLI's runner (``_runner.start_inverse_mass``;
     the potential is quadratic, so at any point): for independent normal sites of sds 0.02,
     3 and (0.5, 0.1),
     their variances, in numpyro's order (sites sorted, each flattened); ones for
-    ``identity``. The draws still have the posterior's sds."""
+    ``identity``. With ``dense_mass`` each chain's warmup starts from the diagonal matrix
+    of that vector (``sbc.py --dense-mass``). The draws still have the posterior's sds."""
     import numpyro
     import numpyro.distributions as dist
     from numpyro.infer.util import potential_energy
@@ -123,7 +125,8 @@ def test_compiled_sampler_starts_nuts_from_the_runners_curvature(init_mass):
             s = np.asarray(sds[name])
             numpyro.sample(name, dist.Normal(obs * np.ones(s.shape), s).to_event(s.ndim))
 
-    cfg = RunConfig(chains=2, warmup=150, draws=300, init_steps=200, init_mass=init_mass)
+    cfg = RunConfig(chains=2, warmup=150, draws=300, init_steps=200, init_mass=init_mass,
+                    dense_mass=dense)
     run = compiled_sampler(model, cfg)
     rng = np.random.default_rng(0)
     cand = {"a": jnp.asarray(rng.normal(size=16)), "b": jnp.asarray(rng.normal(size=(16, 2))),
@@ -133,7 +136,8 @@ def test_compiled_sampler_starts_nuts_from_the_runners_curvature(init_mass):
     # what each chain's warmup started from (numpyro's adapt_state, sites in its order)
     nuts = np.concatenate([np.asarray(v) for v in jax.tree.leaves(out["nuts_inverse_mass"])],
                           axis=-1)
-    np.testing.assert_array_equal(nuts, np.broadcast_to(inv, (2, 4)))
+    np.testing.assert_array_equal(nuts, np.broadcast_to(np.diag(inv) if dense else inv,
+                                                        (2, 4, 4) if dense else (2, 4)))
     if init_mass == "identity":
         np.testing.assert_array_equal(inv, np.ones(4))
     else:

@@ -62,6 +62,8 @@ SLOW = [
                                      "--chains", "1", "--warmup", "5", "--draws", "5",
                                      "--no-figures"], "ms.json"),
     ("benchmarks/bench_pmap_memory.py", ["--tile", "1", "--iters", "3"], None),
+    ("benchmarks/bench_sbc_vmap.py", ["--batch", "2", "--chains", "1", "--warmup", "3",
+                                      "--draws", "3", "--json", "{out}/sv.json"], "sv.json"),
     ("benchmarks/bench_batch.py", ["--jobs", "2", "--", "--chains", "1", "--warmup", "5",
                                    "--draws", "5"], None),
     ("inference/next_experiment.py", ["--reps", "1", "--budget", "2", "--mc-draws", "16",
