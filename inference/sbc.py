@@ -26,10 +26,13 @@ grow) and a rerun with other settings or other code into the same folder is refu
 Every data set draws from its own generator (``numpy.random.default_rng([seed, i])``, JAX
 key ``seed·100003 + i``), so a resumed study equals an uninterrupted one.
 
-The whole pipeline is one jitted function of (key, observations, start candidates),
-compiled once (:mod:`cembond_jax.calibration._compiled`): 7–67 s per data set at the
-defaults on a 2-core machine (``--n 10``, 2026-12-25: 254.7 s in all, the first data set
-with the compilation). The
+The pipeline is compiled once (:mod:`cembond_jax.calibration._compiled`) as a function of
+(key, observations, start candidates): the start search jitted, then the chains by ``pmap``,
+one per CPU device (``--chain-method parallel``, the CLI's choice, which ``auto`` takes:
+the script asks JAX for ``--chains`` devices before it starts), or all of it in one jitted
+program with the chains one after another (``--chain-method sequential``, the only way
+before 2026-12-25: 7–67 s per data set at the defaults on a 2-core machine, ``--n 10``
+254.7 s in all, the first data set with the compilation). The
 observations are drawn by one more jitted function, the model run with ``observe=False``
 under NumPyro's ``condition`` handler at θ.
 
@@ -39,6 +42,7 @@ Usage::
                             [--thin 99] [--bins 10] [--seed 0] [--out inference/results/sbc]
                             [--clock-nodes 5] [--no-outliers]
                             [--init-mass curvature|identity]
+                            [--chain-method auto|parallel|sequential]
 
 NUTS starts from the reciprocal curvature at the search's best point, as the CLI does
 (``--init-mass identity``: numpyro's unit matrix, as before 2026-12-25).
@@ -77,9 +81,15 @@ def main() -> None:
                     help="NUTS's first inverse mass matrix (the CLI's [sampler] init_mass)")
     ap.add_argument("--no-outliers", action="store_true",
                     help="no outlier component in the strength likelihood (eq. L4)")
+    ap.add_argument("--chain-method", choices=("auto", "parallel", "sequential"),
+                    default="auto", help="how the chains run (the CLI's --chain-method; "
+                    "auto: parallel on a CPU device per chain)")
     ap.add_argument("--out", default="inference/results/sbc")
     args = ap.parse_args()
 
+    from cembond_jax.calibration import configure_devices
+
+    configure_devices(args.chains)  # before JAX starts: a device per chain for pmap
     import jax
     import jax.numpy as jnp
     from numpyro import handlers
@@ -93,7 +103,7 @@ def main() -> None:
     from cembond_jax.calibration._compiled import compiled_sampler
     from cembond_jax.calibration._modes import flatten_draws, mode_weights, weighted_resample
     from cembond_jax.calibration._priors import PER_SERIES, numpy_draws
-    from cembond_jax.calibration._runner import start_candidates
+    from cembond_jax.calibration._runner import chain_method_for, start_candidates
 
     priors = cal.build_priors(None, 1.0)
     ic, st = cal.synthetic_tables(ic_times=TIMES, strength_times=TIMES, reps=2)
@@ -107,12 +117,13 @@ def main() -> None:
     extra = {} if args.clock_nodes is None else {"clock_nodes": args.clock_nodes}
     cfg = cal.RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws,
                         dense_mass=args.dense_mass, outliers=not args.no_outliers,
-                        init_mass=args.init_mass, **extra)
+                        init_mass=args.init_mass, chain_method=args.chain_method, **extra)
     outdir = Path(args.out)
     settings = {k: getattr(args, k) for k in ("chains", "warmup", "draws", "thin",
                                                 "dense_mass", "seed", "no_outliers")}
     settings["clock_nodes"] = cfg.clock_nodes
     settings["init_mass"] = cfg.init_mass
+    settings["chain_method"] = chain_method_for(cfg)
     settings["cembond_jax"] = _code_version()
     records = _resume(outdir / "datasets.jsonl", settings)[: args.n]
     kw = cfg.model_kwargs()
@@ -138,6 +149,7 @@ def main() -> None:
         return {k: tr[k]["value"] for k in OBS_SITES if k in tr}
 
     run = compiled_sampler(wrapped, cfg)
+    print(f"chains: {run.chain_method}", flush=True)
     t0 = time.perf_counter()
     idx = np.linspace(0, args.chains * args.draws - 1, args.thin).astype(int)
     for i in range(args.n):
@@ -194,6 +206,7 @@ def main() -> None:
               "clock_nodes": cfg.clock_nodes, "outliers": cfg.outliers,
               "rounding_components": cfg.rounding_components,
               "thin": args.thin, "bins": args.bins, "seed": args.seed, "wall_s": wall,
+              "chain_method": run.chain_method,
               "datasets_with_divergences": int(sum(r["divergences"] > 0 for r in records)),
               "datasets_rhat_over_1.01": int(sum(x > 1.01 for x in rhat)),
               "datasets_min_ess_under_thin": int(sum(

@@ -102,6 +102,63 @@ def test_compiled_sampler_compiles_once_and_recovers_a_normal_mean():
     assert run._cache_size() == 1  # the second data set reused the compiled pipeline
 
 
+_PARALLEL_SCRIPT = """
+import json, sys
+import numpy as np
+from cembond_jax.calibration import configure_devices
+configure_devices(2)
+import jax, jax.numpy as jnp
+import numpyro, numpyro.distributions as dist
+from cembond_jax.calibration._compiled import compiled_sampler
+from cembond_jax.calibration._runner import RunConfig
+
+def model(obs):
+    mu = numpyro.sample("mu", dist.Normal(0.0, 10.0))
+    with numpyro.plate("n", obs.shape[0]):
+        numpyro.sample("y", dist.Normal(mu, 1.0), obs=obs)
+
+y = jnp.asarray(1.5 + np.random.default_rng(1).standard_normal(50))
+cand = {"mu": jnp.asarray(np.random.default_rng(2).normal(size=16))}
+out = {}
+for method in ("auto", "sequential"):
+    run = compiled_sampler(model, RunConfig(chains=2, warmup=200, draws=400, init_steps=50,
+                                            chain_method=method))
+    r = run(jax.random.PRNGKey(0), y, cand)
+    mu = np.asarray(r["samples"]["mu"])
+    out[method] = {"method": run.chain_method, "shape": list(mu.shape),
+                   "mean": float(mu.mean()), "sd": float(mu.std()),
+                   "init_pe": np.asarray(r["init_pe"]).tolist(),
+                   "inv": np.asarray(r["inverse_mass"]).tolist(),
+                   "steps_shape": list(np.shape(r["num_steps"]))}
+out["ybar"] = float(y.mean())
+print(json.dumps(out))
+"""
+
+
+def test_compiled_sampler_runs_chains_in_parallel_on_the_devices_it_has():
+    """With a CPU device per chain (``configure_devices``, in a fresh process) the compiled
+    pipeline's ``auto`` runs the chains by ``pmap`` (the CLI's ``parallel``), the start search
+    and the first mass matrix as one after another (``sequential``) computes them, and the
+    draws have the posterior N(ȳ, 1/50) either way."""
+    import json
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", _PARALLEL_SCRIPT], capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    par, seq = out["auto"], out["sequential"]
+    assert par["method"] == "parallel" and seq["method"] == "sequential"
+    assert par["shape"] == seq["shape"] == [2, 400]
+    assert par["steps_shape"] == seq["steps_shape"] == [2, 400]
+    np.testing.assert_allclose(par["init_pe"], seq["init_pe"], rtol=1e-10)
+    np.testing.assert_allclose(par["inv"], seq["inv"], rtol=1e-10)
+    for r in (par, seq):
+        assert r["mean"] == pytest.approx(out["ybar"], abs=0.05)
+        assert r["sd"] == pytest.approx(50**-0.5, rel=0.15)
+
+
 @pytest.mark.parametrize(("init_mass", "dense"),
                          [("curvature", False), ("identity", False), ("curvature", True)])
 def test_compiled_sampler_starts_nuts_from_the_runners_curvature(init_mass, dense):

@@ -12,6 +12,8 @@ function of ``(key, obs, candidates)``, compiled once per design.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 CURVATURE_STEP = 1e-3
@@ -148,8 +150,8 @@ def compiled_sampler(model, cfg):
     """``run(key, obs, cand) -> dict`` for a NumPyro ``model(obs)`` of fixed shapes.
 
     ``cfg``: the CLI's :class:`~._runner.RunConfig` (chains, warmup, draws, target_accept,
-    max_tree_depth, dense_mass, init_steps, n_opt, init_mass; forward-mode gradients for
-    diffrax), so that a study runs the calibration's own sampler settings: with
+    max_tree_depth, dense_mass, init_steps, n_opt, init_mass, chain_method; forward-mode
+    gradients for diffrax), so that a study runs the calibration's own sampler settings: with
     ``init_mass = "curvature"`` (and the exact solver, as in the CLI) NUTS starts from the
     reciprocal curvature at the search's best point (:func:`compiled_inverse_mass`, the
     computation of :func:`~._runner.start_inverse_mass` inside the compiled program), else
@@ -161,56 +163,93 @@ def compiled_sampler(model, cfg):
     :func:`~cembond_jax.calibration._modes.mode_weights`), the candidates' potentials
     ``init_pe``, the first ``inverse_mass`` (d,) (ones for the unit matrix) and the matrix
     each chain's warmup started from, ``nuts_inverse_mass`` (numpyro's ``adapt_state``:
-    per chain (d,), or its diagonal matrix (d, d) with ``dense_mass``). Chains run
-    one after another inside the compiled function (``lax.map``), so NUTS trees do not run
-    in lock-step.
+    per chain (d,), or its diagonal matrix (d, d) with ``dense_mass``).
+
+    The chains run as ``cfg.chain_method`` resolves (:func:`~._runner.chain_method_for`,
+    the CLI's choice): ``"parallel"`` — one chain per CPU device by ``pmap`` (the caller
+    asked JAX for the devices first, :func:`~._runner.configure_devices`), the start search
+    in a jitted program of its own before it (docs/performance.md §8: 2.5–3× faster than
+    one after another on 2 cores); ``"sequential"`` — one after another inside one jitted
+    program (``lax.map``), so that NUTS trees do not run in lock-step; ``"vectorized"`` —
+    ``vmap`` over the chains (lock-step). ``run.chain_method`` says which.
     """
     import jax
     import jax.numpy as jnp
     from numpyro.infer.hmc import hmc
     from numpyro.infer.util import constrain_fn, potential_energy
 
+    from ._runner import chain_method_for
+
     cfg.check()  # the RunConfig's own field checks (init_mass among them), as run_nuts does
     forward_mode = cfg.solver == "diffrax"
     curvature = cfg.init_mass == "curvature" and not forward_mode
+    method = chain_method_for(cfg)
+    if method == "parallel" and jax.local_device_count() < cfg.chains:
+        import warnings
+
+        warnings.warn(f"chain_method 'parallel' needs {cfg.chains} devices, JAX has "
+                      f"{jax.local_device_count()}: the chains run one after another",
+                      stacklevel=2)
+        method = "sequential"
 
     def potential_gen(obs):
         return lambda z: potential_energy(model, (obs,), {}, z)
 
     init_kernel, sample_kernel = hmc(potential_fn_gen=potential_gen, algo="NUTS")
 
-    def run(key, obs, cand):
+    def start(key, obs, cand):
         k_init, k_chain = jax.random.split(key)
         starts, pe, best = search_starts(potential_gen(obs), cand, k_init, chains=cfg.chains,
                                          n_opt=cfg.n_opt, steps=cfg.init_steps,
                                          forward_mode=forward_mode)
         inv = (compiled_inverse_mass(potential_gen(obs), best) if curvature
                else jnp.ones(sum(int(np.size(x)) for x in jax.tree.leaves(best))))
+        return starts, jax.random.split(k_chain, cfg.chains), inv, pe
 
-        def chain(args):
-            z0, k = args
-            state = init_kernel(z0, cfg.warmup, inverse_mass_matrix=inv,
-                                target_accept_prob=cfg.target_accept,
-                                max_tree_depth=cfg.max_tree_depth, dense_mass=cfg.dense_mass,
-                                forward_mode_differentiation=forward_mode,
-                                model_args=(obs,), rng_key=k)
-            mass0 = state.adapt_state.inverse_mass_matrix  # what warmup starts from
+    def chain(z0, k, inv, obs):
+        state = init_kernel(z0, cfg.warmup, inverse_mass_matrix=inv,
+                            target_accept_prob=cfg.target_accept,
+                            max_tree_depth=cfg.max_tree_depth, dense_mass=cfg.dense_mass,
+                            forward_mode_differentiation=forward_mode,
+                            model_args=(obs,), rng_key=k)
+        mass0 = state.adapt_state.inverse_mass_matrix  # what warmup starts from
 
-            def step(s, _):
-                s = sample_kernel(s, model_args=(obs,))
-                return s, (s.z, s.potential_energy, s.diverging, s.num_steps)
+        def step(s, _):
+            s = sample_kernel(s, model_args=(obs,))
+            return s, (s.z, s.potential_energy, s.diverging, s.num_steps)
 
-            state, _ = jax.lax.scan(lambda s, _: (sample_kernel(s, model_args=(obs,)), None),
-                                    state, None, length=cfg.warmup)
-            _, (z, pe, div, nsteps) = jax.lax.scan(step, state, None, length=cfg.draws)
-            x = jax.vmap(lambda zz: constrain_fn(model, (obs,), {}, zz))(z)
-            return x, z, pe, div, nsteps, mass0
+        state, _ = jax.lax.scan(lambda s, _: (sample_kernel(s, model_args=(obs,)), None),
+                                state, None, length=cfg.warmup)
+        _, (z, pe, div, nsteps) = jax.lax.scan(step, state, None, length=cfg.draws)
+        x = jax.vmap(lambda zz: constrain_fn(model, (obs,), {}, zz))(z)
+        return x, z, pe, div, nsteps, mass0
 
-        keys = jax.random.split(k_chain, cfg.chains)
-        samples, z, pe_draws, div, nsteps, mass0 = jax.lax.map(chain, (starts, keys))
+    def result(pe, inv, chains):
+        samples, z, pe_draws, div, nsteps, mass0 = chains
         return {"samples": samples, "z": z, "potential_energy": pe_draws, "diverging": div,
                 "num_steps": nsteps, "init_pe": pe, "inverse_mass": inv,
                 "nuts_inverse_mass": mass0}
 
-    return jax.jit(run)
+    if method == "parallel":
+        start_jit = jax.jit(start)
+        chains_pmap = jax.pmap(chain, in_axes=(0, 0, None, None))
 
+        def run(key, obs, cand):
+            starts, keys, inv, pe = start_jit(key, obs, cand)
+            return result(pe, inv, chains_pmap(starts, keys, inv, obs))
+
+        run.chain_method = method
+        return run
+
+    def run_one(key, obs, cand):
+        starts, keys, inv, pe = start(key, obs, cand)
+
+        def one(a):
+            return chain(*a, inv, obs)
+
+        mapped = jax.vmap(one) if method == "vectorized" else functools.partial(jax.lax.map, one)
+        return result(pe, inv, mapped((starts, keys)))
+
+    run = jax.jit(run_one)
+    run.chain_method = method
+    return run

@@ -209,7 +209,11 @@ def configure_devices(chains: int, solver: str = "exact") -> int:
     return n
 
 
-def _chain_method(cfg: RunConfig) -> str:
+def chain_method_for(cfg: RunConfig) -> str:
+    """How the chains of ``cfg`` run: ``cfg.chain_method``, or for ``"auto"`` ``"parallel"``
+    (``pmap``, one chain per CPU device) where the exact solver has a device per chain
+    (:func:`configure_devices`), else ``"sequential"`` (the CLI's sampler and the studies'
+    compiled one, :func:`~._compiled.compiled_sampler`, alike)."""
     import jax
 
     if cfg.chain_method != "auto":
@@ -410,7 +414,7 @@ def run_nuts(data: ModelData, priors: dict, cfg: RunConfig) -> RunResult:
     from numpyro.infer import MCMC, NUTS
 
     cfg.check()
-    method = _chain_method(cfg)
+    method = chain_method_for(cfg)
     progress = sys.stderr.isatty() if cfg.progress_bar is None else cfg.progress_bar
     t0 = time.perf_counter()
     key = jax.random.PRNGKey(cfg.seed)
