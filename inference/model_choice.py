@@ -32,13 +32,20 @@ where dirichlet wins.
 
 Resumable: ``model_choice.json`` is rewritten after every campaign and a rerun with the
 same settings skips the campaigns it holds (campaign ``i`` of a law always has the same
-truth and data for a given ``--seed``). Campaigns alternate between the laws, so a partial
-run has both.
+truth and data for a given ``--seed``); one with other settings into the same folder is
+refused (``error: …``), not started afresh over the study there. Campaigns
+alternate between the laws, so a partial run has both.
+
+The chains run as the CLI's (``--chain-method``, default ``auto``: one chain per CPU device
+by ``pmap``, the script asking JAX for ``--chains`` devices before it starts; ``sequential``:
+one after another in one compiled program, the only way before 2026-12-25); the settings
+record which.
 
 Usage::
 
     python inference/model_choice.py [--n 20] [--seed 0] [--chains 2] [--warmup 300]
-        [--draws 300] [--out inference/results/model_choice]
+        [--draws 300] [--chain-method auto|parallel|sequential]
+        [--out inference/results/model_choice]
     python inference/model_choice.py --smoke --out DIR      # 1 + 1 tiny campaigns, seconds of NUTS
     python inference/model_choice.py --dry-run --out DIR    # truths and data only, no NUTS
     python inference/model_choice.py --report --out DIR     # figure + counts of DIR's JSON
@@ -308,6 +315,9 @@ def main() -> None:
                     "(e.g. of a stopped run)")
     ap.add_argument("--laws", default=",".join(LAWS),
                     help="generating laws to run (comma-separated; default both)")
+    ap.add_argument("--chain-method", choices=("auto", "parallel", "sequential"),
+                    default="auto", help="how the chains run (RunConfig.chain_method; "
+                    "auto: parallel on a CPU device per chain)")
     ap.add_argument("--out", default="inference/results/model_choice")
     args = ap.parse_args()
     laws = [x.strip() for x in args.laws.split(",") if x.strip()]
@@ -326,6 +336,9 @@ def main() -> None:
         return
     out.mkdir(parents=True, exist_ok=True)
 
+    from cembond_jax.calibration import configure_devices
+
+    configure_devices(args.chains)  # before JAX starts: a device per chain for pmap
     import cembond_jax._jax  # noqa: F401  (float64)
 
     order = [(law, i) for i in range(args.n) for law in laws]  # alternate the laws
@@ -347,12 +360,17 @@ def main() -> None:
     import jax
 
     from cembond_jax.calibration import RunConfig
+    from cembond_jax.calibration._runner import chain_method_for
 
     cfg_kw = dict(chains=args.chains, warmup=args.warmup, draws=args.draws,
                   clock_nodes=1, outliers=False, init_candidates=args.init_candidates,
-                  init_steps=args.init_steps, seed=args.seed, progress_bar=False)
-    settings = {"n": args.n, "seed": args.seed, **{k: v for k, v in cfg_kw.items()
-                                                    if k != "progress_bar"},
+                  init_steps=args.init_steps, seed=args.seed, progress_bar=False,
+                  chain_method=args.chain_method)
+    settings = {"n": args.n, "seed": args.seed,
+                **{k: v for k, v in cfg_kw.items() if k not in ("progress_bar", "chain_method")},
+                # how the chains ran (the CLI's resolution of --chain-method): the same
+                # computation either way, so a resume may mix them (not compared below)
+                "chain_method": chain_method_for(RunConfig(**cfg_kw)),
                 "n_nodes": RunConfig(**cfg_kw).n_nodes, "solver": "exact", "law": "field",
                 # NUTS's first mass matrix (the compiled sampler's, as the CLI's since
                 # 2026-12-25): a resume does not mix unit-matrix fits with curvature ones
@@ -369,13 +387,15 @@ def main() -> None:
     records = []
     if path.exists():
         old = json.loads(path.read_text())
-        same = {k: v for k, v in old.get("settings", {}).items() if k != "n"} == \
-            {k: v for k, v in settings.items() if k != "n"}
-        if same:
-            records = [r for r in old["campaigns"] if r["index"] < args.n]
-            print(f"resuming: {len(records)} campaigns in {path}", flush=True)
-        else:
-            print(f"{path}: other settings; starting afresh", flush=True)
+        free = ("n", "chain_method")
+        theirs = {k: v for k, v in old.get("settings", {}).items() if k not in free}
+        ours = {k: v for k, v in settings.items() if k not in free}
+        if theirs != ours:  # refused, not overwritten: the study there is someone's result
+            diff = sorted(k for k in theirs.keys() | ours.keys() if theirs.get(k) != ours.get(k))
+            raise SystemExit(f"error: {path}: made with other settings ({', '.join(diff)}); "
+                             "choose another --out")
+        records = [r for r in old["campaigns"] if r["index"] < args.n]
+        print(f"resuming: {len(records)} campaigns in {path}", flush=True)
     done = {(r["generated_by"], r["index"]) for r in records}
 
     from cembond_jax.calibration._arviz import PARAM_ORDER, compare_elpd

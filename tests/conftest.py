@@ -13,13 +13,9 @@ os.environ["CEMBOND_NO_CACHE"] = "1"
 import pytest  # noqa: E402
 
 
-@pytest.fixture(scope="session")
-def calibration_run(tmp_path_factory):
-    """Output folder of one tiny CLI calibration of the bundled reference campaign (SYNTHETIC
-    data), made once per session for the report, browser and docs-example tests."""
+def _tiny_calibration(base):
     from cembond_jax.cli import main
 
-    base = tmp_path_factory.mktemp("calibration_run")
     cfg = base / "tiny.toml"
     # no clock spread (clock_nodes = 1): the folder's contents are what these tests read,
     # and the spread's nodes multiply the forward cost by five
@@ -30,3 +26,26 @@ def calibration_run(tmp_path_factory):
             "--config", str(cfg), "--out", str(out)]
     assert main(argv) == 0
     return out
+
+
+@pytest.fixture(scope="session")
+def calibration_run(tmp_path_factory):
+    """Output folder of one tiny CLI calibration of the bundled reference campaign (SYNTHETIC
+    data), made once per session for the report, browser and docs-example tests.
+
+    Under pytest-xdist the workers share it (pytest-xdist's recipe for a session fixture
+    computed once): the first to need it calibrates in this session's base folder under a
+    file lock, the others wait and read the same folder. (Each worker used to calibrate
+    its own copy, both compiling at once: ~4 min of a cold CI suite.) The tests only
+    read it, or copy it first."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return _tiny_calibration(tmp_path_factory.mktemp("calibration_run"))
+    from filelock import FileLock
+
+    root = tmp_path_factory.getbasetemp().parent  # this session's, shared by its workers
+    base = root / "calibration_run"
+    with FileLock(str(root / "calibration_run.lock")):
+        if (base / "reference" / "run.json").is_file():
+            return base / "reference"
+        base.mkdir(exist_ok=True)
+        return _tiny_calibration(base)

@@ -116,3 +116,26 @@ def test_cheap_script_runs(script, args, expected, tmp_path):
 @pytest.mark.parametrize(("script", "args", "expected"), SLOW, ids=[s for s, _, _ in SLOW])
 def test_slow_script_runs(script, args, expected, tmp_path):
     _run(script, args, expected, tmp_path)
+
+
+def test_model_choice_refuses_a_folder_of_other_settings(tmp_path):
+    """A rerun into a folder whose study has other settings stops with one ``error:`` line
+    naming what differs and leaves the study's file as it was (it used to start afresh and
+    overwrite it). The check runs before anything is compiled."""
+    import json
+
+    path = tmp_path / "mc" / "model_choice.json"
+    path.parent.mkdir()
+    old = {"synthetic": True, "settings": {"n": 1, "seed": 99}, "campaigns": []}
+    path.write_text(json.dumps(old))
+    before = path.read_bytes()
+    proc = subprocess.run([sys.executable, "inference/model_choice.py", "--smoke", "--out",
+                           str(path.parent)], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "MPLBACKEND": "Agg"})
+    assert proc.returncode != 0
+    assert "Traceback" not in proc.stderr
+    line = proc.stderr.strip().splitlines()[-1]
+    assert line.startswith(f"error: {path}: made with other settings (")
+    assert "seed" in line
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in path.parent.iterdir()) == ["model_choice.json"]
