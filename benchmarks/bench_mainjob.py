@@ -89,7 +89,7 @@ def run_once(label: str, out: Path, xdg: Path, extra: list[str], no_cache: bool,
         "run": label,
         "wall_s": wall,
         "cpu_s": usage.ru_utime + usage.ru_stime,  # less sensitive to the others' load
-        "peak_rss_MB": usage.ru_maxrss / 1024,  # kB on Linux
+        "peak_rss_MB": usage.ru_maxrss / 1024,  # KiB on Linux: this is MiB (2**20 bytes)
         "load_1min": load[0],
         "posterior_nc_MB": (out / "posterior.nc").stat().st_size / 1e6,
         "sampler_wall_s": diag["wall_s"],
@@ -154,7 +154,7 @@ def main(argv=None) -> int:
                 rows.append(res)
                 print(f"round {r} {label:10s}: {res['wall_s']:6.1f} s wall, "
                       f"{res['cpu_s']:6.1f} s CPU, sampler {res['sampler_wall_s']:5.1f} s, "
-                      f"peak RSS {res['peak_rss_MB']:6.0f} MB, load {res['load_1min']:.2f}, "
+                      f"peak RSS {res['peak_rss_MB']:6.0f} MiB, load {res['load_1min']:.2f}, "
                       f"posterior.nc {res['posterior_nc_MB']:.2f} MB, max R-hat "
                       f"{res['max_r_hat']:.4f}, min ESS bulk {res['min_ess_bulk']:.0f}, "
                       f"divergences {res['divergences']}, steps per draw "

@@ -1,13 +1,15 @@
 """SBC's pipeline on many data sets at once: ``vmap`` over data sets against one at a time
 (issue 13's "vectorised studies"; docs/performance.md §8).
 
-``inference/sbc.py`` runs its compiled pipeline (``calibration._compiled.compiled_sampler``:
-start search, NUTS chains one after another by ``lax.map``, draws) on one data set per call.
+``inference/sbc.py`` runs its compiled pipeline (``calibration._compiled.compiled_sampler``)
+on one data set per call. The pipeline measured here is its ``sequential`` form (start
+search, NUTS chains one after another by ``lax.map``, draws, all in one jitted program: what
+``sbc.py`` ran until 2026-12-25, before its chains went to ``pmap``), the form ``vmap`` can batch.
 This benchmark draws ``--batch`` data sets of the SBC design (one series, SYNTHETIC, drawn
 from the prior and simulated by the model, as ``sbc.py`` does) and times, in one process
 and after compiling each, the same pipeline
 
-* called on the data sets one after another (``sbc.py``'s way), and
+* called on the data sets one after another, and
 * ``jax.vmap``-ed over the data sets in one call (``jax.jit(jax.vmap(run))``).
 
 Under ``vmap`` every data set's NUTS trees run in lock-step: each tree doubling and each
@@ -61,7 +63,10 @@ def main(argv=None) -> None:
     priors = cal.build_priors(None, 1.0)
     ic, st = cal.synthetic_tables(ic_times=TIMES, strength_times=TIMES, reps=2)
     data = cal.prepare_data(ic, st, sample_ic_sd=0.01, sample_ic="all")
-    cfg = cal.RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws)
+    # the sequential pipeline (one jitted program, chains by lax.map), which vmap can batch:
+    # whatever devices the process has (the studies now run their chains by pmap, §8)
+    cfg = cal.RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws,
+                        chain_method="sequential")
     model = functools.partial(cal.calibration_model, data, priors, **cfg.model_kwargs())
     params = ["i_T", "D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa", "sigma_log", "clock_sd",
               "outlier_frac"]

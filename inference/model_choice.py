@@ -32,14 +32,15 @@ where dirichlet wins.
 
 Resumable: ``model_choice.json`` is rewritten after every campaign and a rerun with the
 same settings skips the campaigns it holds (campaign ``i`` of a law always has the same
-truth and data for a given ``--seed``); one with other settings into the same folder is
-refused (``error: …``), not started afresh over the study there. Campaigns
+truth and data for a given ``--seed``) and keeps every campaign the file holds (a smaller
+``--n`` runs none and drops none); one with other settings into the same folder is refused
+(``error: …``), not started afresh over the study there. Campaigns
 alternate between the laws, so a partial run has both.
 
 The chains run as the CLI's (``--chain-method``, default ``auto``: one chain per CPU device
 by ``pmap``, the script asking JAX for ``--chains`` devices before it starts; ``sequential``:
-one after another in one compiled program, the only way before 2026-12-25); the settings
-record which.
+one after another in one compiled program, the only way before 2026-12-25); each fit
+records which (``chain_method``).
 
 Usage::
 
@@ -360,17 +361,15 @@ def main() -> None:
     import jax
 
     from cembond_jax.calibration import RunConfig
-    from cembond_jax.calibration._runner import chain_method_for
 
     cfg_kw = dict(chains=args.chains, warmup=args.warmup, draws=args.draws,
                   clock_nodes=1, outliers=False, init_candidates=args.init_candidates,
                   init_steps=args.init_steps, seed=args.seed, progress_bar=False,
                   chain_method=args.chain_method)
     settings = {"n": args.n, "seed": args.seed,
+                # how the chains run is recorded per fit (the same computation either way,
+                # so a resumed study may mix them): not a setting
                 **{k: v for k, v in cfg_kw.items() if k not in ("progress_bar", "chain_method")},
-                # how the chains ran (the CLI's resolution of --chain-method): the same
-                # computation either way, so a resume may mix them (not compared below)
-                "chain_method": chain_method_for(RunConfig(**cfg_kw)),
                 "n_nodes": RunConfig(**cfg_kw).n_nodes, "solver": "exact", "law": "field",
                 # NUTS's first mass matrix (the compiled sampler's, as the CLI's since
                 # 2026-12-25): a resume does not mix unit-matrix fits with curvature ones
@@ -387,14 +386,16 @@ def main() -> None:
     records = []
     if path.exists():
         old = json.loads(path.read_text())
-        free = ("n", "chain_method")
+        free = ("n", "chain_method")  # (chain_method: a setting in files of 2026-12-25)
         theirs = {k: v for k, v in old.get("settings", {}).items() if k not in free}
         ours = {k: v for k, v in settings.items() if k not in free}
         if theirs != ours:  # refused, not overwritten: the study there is someone's result
             diff = sorted(k for k in theirs.keys() | ours.keys() if theirs.get(k) != ours.get(k))
             raise SystemExit(f"error: {path}: made with other settings ({', '.join(diff)}); "
                              "choose another --out")
-        records = [r for r in old["campaigns"] if r["index"] < args.n]
+        # every finished campaign stays in the file, also those beyond a smaller --n
+        records = list(old["campaigns"])
+        settings["n"] = max(args.n, int(old.get("settings", {}).get("n", 0)))
         print(f"resuming: {len(records)} campaigns in {path}", flush=True)
     done = {(r["generated_by"], r["index"]) for r in records}
 
@@ -432,6 +433,7 @@ def main() -> None:
                 fit["samples"][p])[2:]).mean(axis=0).tolist() for p in params}
             rec["models"][name] = {**summ, **diagnostics(fit, params),
                                    "posterior_mean": post, "fit_s": t_fit,
+                                   "chain_method": m.run.chain_method,
                                    "loo_s": time.perf_counter() - ts - t_fit}
         # where the difference comes from: pointwise Δ by unit kind and drying time
         diff = np.asarray(elpds["flux"].loo_i.values) - np.asarray(elpds["dirichlet"].loo_i.values)
@@ -468,7 +470,9 @@ def main() -> None:
               f"(total {time.perf_counter() - t0:.0f} s)", flush=True)
     result = {"synthetic": True, "note": SYNTHETIC_NOTE, "settings": settings,
               "counts": counts(records), "campaigns": records}
-    path.write_text(json.dumps(result, indent=1))
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=1))
+    tmp.replace(path)
     figure(result, out / "model_choice.png")
     (out / "model_choice.md").write_text(table(result))
     print(json.dumps(result["counts"], indent=1))

@@ -103,7 +103,7 @@ def main() -> None:
     from cembond_jax.calibration._compiled import compiled_sampler
     from cembond_jax.calibration._modes import flatten_draws, mode_weights, weighted_resample
     from cembond_jax.calibration._priors import PER_SERIES, numpy_draws
-    from cembond_jax.calibration._runner import chain_method_for, start_candidates
+    from cembond_jax.calibration._runner import start_candidates
 
     priors = cal.build_priors(None, 1.0)
     ic, st = cal.synthetic_tables(ic_times=TIMES, strength_times=TIMES, reps=2)
@@ -123,7 +123,6 @@ def main() -> None:
                                                 "dense_mass", "seed", "no_outliers")}
     settings["clock_nodes"] = cfg.clock_nodes
     settings["init_mass"] = cfg.init_mass
-    settings["chain_method"] = chain_method_for(cfg)
     settings["cembond_jax"] = _code_version()
     records = _resume(outdir / "datasets.jsonl", settings)[: args.n]
     kw = cfg.model_kwargs()
@@ -186,6 +185,7 @@ def main() -> None:
             rec["rank_equal"][p] = int(np.sum(x[idx] < th[p]))
             rec["r_hat"][p] = float(split_gelman_rubin(s[p])) if args.chains > 1 else None
             rec["ess_bulk"][p] = float(effective_sample_size(s[p]))
+        rec["chain_method"] = run.chain_method  # how this data set's chains ran
         rec["wall_s"] = time.perf_counter() - t_i
         records.append(rec)
         with open(outdir / "datasets.jsonl", "a", encoding="utf-8") as f:
@@ -206,7 +206,10 @@ def main() -> None:
               "clock_nodes": cfg.clock_nodes, "outliers": cfg.outliers,
               "rounding_components": cfg.rounding_components,
               "thin": args.thin, "bins": args.bins, "seed": args.seed, "wall_s": wall,
-              "chain_method": run.chain_method,
+              # per data set in its record: a resumed study may mix them (the same
+              # computation, chains scheduled apart), so it is not a resume setting
+              "chain_methods": sorted({r["chain_method"] for r in records
+                                       if "chain_method" in r}),
               "datasets_with_divergences": int(sum(r["divergences"] > 0 for r in records)),
               "datasets_rhat_over_1.01": int(sum(x > 1.01 for x in rhat)),
               "datasets_min_ess_under_thin": int(sum(

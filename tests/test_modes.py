@@ -88,7 +88,9 @@ def test_compiled_sampler_compiles_once_and_recovers_a_normal_mean():
         with numpyro.plate("n", obs.shape[0]):
             numpyro.sample("y", dist.Normal(mu, 1.0), obs=obs)
 
-    run = compiled_sampler(model, RunConfig(chains=2, warmup=200, draws=400, init_steps=50))
+    # one jitted program (the chains one after another), whatever devices this process has
+    run = compiled_sampler(model, RunConfig(chains=2, warmup=200, draws=400, init_steps=50,
+                                            chain_method="sequential"))
     rng = np.random.default_rng(0)
     cand = {"mu": jnp.asarray(rng.normal(0, 10, 16))}
     for i, true in enumerate((1.5, -3.0)):
@@ -117,7 +119,11 @@ def model(obs):
     with numpyro.plate("n", obs.shape[0]):
         numpyro.sample("y", dist.Normal(mu, 1.0), obs=obs)
 
+compiles = []  # XLA compilations, as JAX reports them
+jax.monitoring.register_event_duration_secs_listener(
+    lambda name, *a, **k: compiles.append(name) if "backend_compile" in name else None)
 y = jnp.asarray(1.5 + np.random.default_rng(1).standard_normal(50))
+y2 = jnp.asarray(-3.0 + np.random.default_rng(3).standard_normal(50))
 cand = {"mu": jnp.asarray(np.random.default_rng(2).normal(size=16))}
 out = {}
 for method in ("auto", "sequential"):
@@ -125,12 +131,16 @@ for method in ("auto", "sequential"):
                                             chain_method=method))
     r = run(jax.random.PRNGKey(0), y, cand)
     mu = np.asarray(r["samples"]["mu"])
+    n0 = len(compiles)
+    mu2 = np.asarray(run(jax.random.PRNGKey(1), y2, cand)["samples"]["mu"])
     out[method] = {"method": run.chain_method, "shape": list(mu.shape),
                    "mean": float(mu.mean()), "sd": float(mu.std()),
                    "init_pe": np.asarray(r["init_pe"]).tolist(),
                    "inv": np.asarray(r["inverse_mass"]).tolist(),
-                   "steps_shape": list(np.shape(r["num_steps"]))}
-out["ybar"] = float(y.mean())
+                   "steps_shape": list(np.shape(r["num_steps"])),
+                   "first_compiles": n0, "recompiles": len(compiles) - n0,
+                   "mean2": float(mu2.mean())}
+out["ybar"], out["ybar2"] = float(y.mean()), float(y2.mean())
 print(json.dumps(out))
 """
 
@@ -138,8 +148,9 @@ print(json.dumps(out))
 def test_compiled_sampler_runs_chains_in_parallel_on_the_devices_it_has():
     """With a CPU device per chain (``configure_devices``, in a fresh process) the compiled
     pipeline's ``auto`` runs the chains by ``pmap`` (the CLI's ``parallel``), the start search
-    and the first mass matrix as one after another (``sequential``) computes them, and the
-    draws have the posterior N(ȳ, 1/50) either way."""
+    and the first mass matrix as one after another (``sequential``) computes them, the
+    draws have the posterior N(ȳ, 1/50) either way, and a second data set of the same
+    shapes compiles nothing (the pipeline compiled once per design, as the studies need)."""
     import json
     import subprocess
     import sys
@@ -152,10 +163,14 @@ def test_compiled_sampler_runs_chains_in_parallel_on_the_devices_it_has():
     assert par["method"] == "parallel" and seq["method"] == "sequential"
     assert par["shape"] == seq["shape"] == [2, 400]
     assert par["steps_shape"] == seq["steps_shape"] == [2, 400]
-    np.testing.assert_allclose(par["init_pe"], seq["init_pe"], rtol=1e-10)
-    np.testing.assert_allclose(par["inv"], seq["inv"], rtol=1e-10)
+    # two programs compiled apart, the same arithmetic: equal to rounding
+    np.testing.assert_allclose(par["init_pe"], seq["init_pe"], rtol=1e-8)
+    np.testing.assert_allclose(par["inv"], seq["inv"], rtol=1e-8)
     for r in (par, seq):
+        assert r["first_compiles"] > 0  # the listener sees compilations
+        assert r["recompiles"] == 0
         assert r["mean"] == pytest.approx(out["ybar"], abs=0.05)
+        assert r["mean2"] == pytest.approx(out["ybar2"], abs=0.05)
         assert r["sd"] == pytest.approx(50**-0.5, rel=0.15)
 
 
@@ -227,3 +242,19 @@ def test_pick_starts_numpy_and_jax_agree():
     # candidate 3 (29 nats worse) is not used; the fourth chain reuses the best again
     base = u["a"][[0, 6, 4, 0]]
     np.testing.assert_allclose(s_np["a"] - 0.05 * noise["a"], base)
+
+
+def test_compiled_sampler_runs_the_chains_in_turn_without_a_device_per_chain():
+    """``chain_method = "parallel"`` with fewer CPU devices than chains (the caller did not
+    ask JAX for them first) warns and runs the chains one after another."""
+    import numpyro
+    import numpyro.distributions as dist
+
+    def model(obs):
+        numpyro.sample("y", dist.Normal(numpyro.sample("mu", dist.Normal(0.0, 1.0)), 1.0),
+                       obs=obs)
+
+    chains = jax.local_device_count() + 1
+    with pytest.warns(UserWarning, match=f"needs {chains} devices"):
+        run = compiled_sampler(model, RunConfig(chains=chains, chain_method="parallel"))
+    assert run.chain_method == "sequential"

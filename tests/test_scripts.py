@@ -139,3 +139,25 @@ def test_model_choice_refuses_a_folder_of_other_settings(tmp_path):
     assert "seed" in line
     assert path.read_bytes() == before
     assert sorted(p.name for p in path.parent.iterdir()) == ["model_choice.json"]
+
+
+@pytest.mark.slow
+def test_model_choice_resumes_a_folder_of_its_own_settings(tmp_path):
+    """A rerun with the same settings resumes: it fits nothing again and keeps every
+    campaign of the file (each fit records how its chains ran)."""
+    import json
+
+    cmd = [sys.executable, "inference/model_choice.py", "--smoke", "--out", str(tmp_path)]
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    first = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
+    assert first.returncode == 0, first.stderr[-3000:]
+    path = tmp_path / "model_choice.json"
+    before = json.loads(path.read_text())
+    assert len(before["campaigns"]) == 2  # one campaign per generating law
+    assert {m["chain_method"] for c in before["campaigns"] for m in c["models"].values()} \
+        == {"sequential"}  # --smoke runs one chain
+    again = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600, env=env)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert f"resuming: 2 campaigns in {path}" in again.stdout
+    assert "d_elpd" not in again.stdout  # no campaign fitted again
+    assert json.loads(path.read_text())["campaigns"] == before["campaigns"]

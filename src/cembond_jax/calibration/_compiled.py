@@ -168,9 +168,10 @@ def compiled_sampler(model, cfg):
     The chains run as ``cfg.chain_method`` resolves (:func:`~._runner.chain_method_for`,
     the CLI's choice): ``"parallel"`` — one chain per CPU device by ``pmap`` (the caller
     asked JAX for the devices first, :func:`~._runner.configure_devices`), the start search
-    in a jitted program of its own before it (docs/performance.md §8: 2.5–3× faster than
-    one after another on 2 cores); ``"sequential"`` — one after another inside one jitted
-    program (``lax.map``), so that NUTS trees do not run in lock-step; ``"vectorized"`` —
+    in a jitted program of its own before it (docs/performance.md §8: 1.8× faster than one
+    after another on 2 cores over 10 SBC data sets, 2.3× after the first);
+    ``"sequential"`` — one after another inside one jitted program (``lax.map``), so that
+    NUTS trees do not run in lock-step; ``"vectorized"`` —
     ``vmap`` over the chains (lock-step). ``run.chain_method`` says which.
     """
     import jax
