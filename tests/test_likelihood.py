@@ -116,6 +116,18 @@ def test_log_ndtr_diff_at_infinite_bounds_empty_intervals_and_by_finite_differen
     np.testing.assert_allclose(float(traced), float(const), rtol=1e-13)
 
 
+def _npdf(x, loc=0.0, scale=1.0):
+    """Normal density at a scalar, from ``math`` (the quadratures' integrands call it ~10⁵
+    times: scipy.stats' per-call overhead made those tests take half a minute)."""
+    z = (x - loc) / scale
+    return math.exp(-0.5 * z * z) / (scale * math.sqrt(2.0 * math.pi))
+
+
+def _ncdf(x, loc=0.0, scale=1.0):
+    """Normal CDF at a scalar, ``erfc`` from ``math`` (accurate in the lower tail)."""
+    return 0.5 * math.erfc(-(x - loc) / (scale * math.sqrt(2.0)))
+
+
 def _records(I_nodes, y_nodes, sd_I, sd_log, pi, has_I=True, K=5):
     x, w = clock_nodes(K)
     n = np.shape(I_nodes)[0]
@@ -140,12 +152,12 @@ def _direct(d, j, val, pi, has_I=True):
         if not has_I:
             pI = 1.0
         elif I_obs >= 1.0:
-            pI = stats.norm.sf(1.0, lin(e, I_n), sI)
+            pI = _ncdf(-1.0, -lin(e, I_n), sI)  # P(I > 1)
         else:
-            pI = stats.norm.pdf(I_obs, lin(e, I_n), sI)
+            pI = _npdf(I_obs, lin(e, I_n), sI)
         m = lin(e, y_n)
-        py = (1 - pi) * stats.norm.pdf(yv, m, sy) + pi * stats.norm.pdf(yv, m, OUTLIER_SD_LOG)
-        return stats.norm.pdf(e) * pI * py
+        py = (1 - pi) * _npdf(yv, m, sy) + pi * _npdf(yv, m, OUTLIER_SD_LOG)
+        return _npdf(e) * pI * py
 
     return integrate.quad(f, -9, 9, points=list(x), limit=400, epsabs=0, epsrel=1e-10)[0]
 
@@ -217,8 +229,8 @@ def _triangle_kernel(e, half, sig):
     tot = 0.0
     for u0, u1, al, be in ((-half, 0.0, half, 1.0), (0.0, half, half, -1.0)):
         z0, z1 = (u0 - e) / sig, (u1 - e) / sig
-        tot += ((al + be * e) * (stats.norm.cdf(z1) - stats.norm.cdf(z0))
-                + be * sig * (stats.norm.pdf(z0) - stats.norm.pdf(z1)))
+        tot += ((al + be * e) * (_ncdf(z1) - _ncdf(z0))
+                + be * sig * (_npdf(z0) - _npdf(z1)))
     return tot / half**2
 
 
@@ -229,6 +241,8 @@ def test_rounding_mixture_converges_to_the_triangular_error():
     sample in regime 2, whose strength pins its clock: the one Gaussian of the same
     variance (``rounding = 1``) is off by up to ~0.65 in log density where the measured
     I_c and strength disagree; the mixture's error falls with M, below 0.005 at M = 4."""
+    import jax
+
     x, w = clock_nodes(5, 2)
     I_n = 0.93 + 0.04 * x + 0.003 * x**2
     y_n = math.log(20.0) + 1.4 * x
@@ -244,8 +258,8 @@ def test_rounding_mixture_converges_to_the_triangular_error():
         yv = math.log(sigma)
 
         def f(e):
-            return (stats.norm.pdf(e) * _triangle_kernel(I_obs - lin(e, I_n), half, extra)
-                    * stats.norm.pdf(yv, lin(e, y_n), s_y))
+            return (_npdf(e) * _triangle_kernel(I_obs - lin(e, I_n), half, extra)
+                    * _npdf(yv, lin(e, y_n), s_y))
 
         return math.log(integrate.quad(f, -9, 9, points=list(x), limit=800, epsabs=0,
                                        epsrel=1e-10)[0] / sigma)
@@ -253,11 +267,12 @@ def test_rounding_mixture_converges_to_the_triangular_error():
     ref = np.array([exact(*v) for v in vals])
     n = len(vals)
     err = {}
+    log_prob = jax.jit(lambda d, v: d.log_prob(v))  # op by op it took ~5 s per M
     for M in (1, 2, 3, 4):
         d = SampleRecords(np.broadcast_to(I_n, (n, x.size)), np.broadcast_to(y_n, (n, x.size)),
                           x, w, np.full(n, math.hypot(extra, floor)), np.full(n, s_y), 0.0,
                           np.full(n, True), sd_round=np.full(n, floor), rounding=M)
-        err[M] = float(np.max(np.abs(np.asarray(d.log_prob(vals)) - ref)))
+        err[M] = float(np.max(np.abs(np.asarray(log_prob(d, vals)) - ref)))
     assert err[1] > 0.3
     assert err[1] > err[2] > err[3] > err[4]
     assert err[4] < 5e-3
@@ -461,7 +476,8 @@ def test_sample_records_score_has_mean_zero_under_its_own_draws(rounding):
     th0 = jnp.array([0.0, 0.0, np.log(0.01), np.log(0.15), -3.0])
     v = dist(th0).sample(jax.random.PRNGKey(3))
     assert float(jnp.max(v[:, 0])) < 1.0  # no censored record
-    score = np.asarray(jax.jacfwd(lambda th: dist(th).log_prob(v))(th0))  # (n, 5)
+    # (n, 5); compiled: op by op, the jvp of 20 000 records took ~20 s
+    score = np.asarray(jax.jit(jax.jacfwd(lambda th: dist(th).log_prob(v)))(th0))
     mean, se = score.mean(0), score.std(0, ddof=1) / np.sqrt(n)
     assert np.all(np.isfinite(score))
     assert np.all(np.abs(mean) < 4.0 * se), (mean / se).round(2)
