@@ -49,6 +49,7 @@ Usage::
         [--out inference/results/model_choice]
     python inference/model_choice.py --smoke --out DIR      # 1 + 1 tiny campaigns, seconds of NUTS
     python inference/model_choice.py --dry-run --out DIR    # truths and data only, no NUTS
+                                                            # (other campaigns in DIR: refused)
     python inference/model_choice.py --report --out DIR     # figure + counts of DIR's JSON
 
 ``--laws flux`` (or ``dirichlet``) runs the campaigns of one generating law only (a rerun
@@ -352,10 +353,16 @@ def main() -> None:
             rows.append({"generated_by": law, "index": i, "truth": truth,
                          "n_units": int(data.ic_obs.size + data.st_sigma.size),
                          "I_c": np.asarray(ic.I_c).round(5).tolist()})
-        (out / "campaigns.json").write_text(json.dumps(
-            {"synthetic": True, "note": SYNTHETIC_NOTE, "seed": args.seed,
-             "campaigns": rows}, indent=1))
-        print(f"{len(rows)} SYNTHETIC campaigns written to {out / 'campaigns.json'}")
+        path = out / "campaigns.json"
+        text = json.dumps({"synthetic": True, "note": SYNTHETIC_NOTE, "seed": args.seed,
+                           "campaigns": rows}, indent=1)
+        if path.exists() and path.read_text() != text:  # not replaced: someone's file
+            raise SystemExit(f"error: {path}: holds other campaigns (another --seed, --n or "
+                             "--laws); choose another --out")
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+        print(f"{len(rows)} SYNTHETIC campaigns written to {path}")
         return
 
     import jax

@@ -3,10 +3,9 @@ examples in README.md and docs/*.md run."""
 
 import doctest
 import importlib
-import re
-from pathlib import Path
 
 import pytest
+from _markdown import python_blocks, run_block
 
 MODULES = [
     "cembond_jax._params",
@@ -26,30 +25,11 @@ def test_docstring_examples(name):
 
 
 # --------------------------------------------------------------------------- Markdown examples
-
-ROOT = Path(__file__).resolve().parents[1]
-DOC_FILES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
-# A block right after "<!-- example not run: REASON -->" is skipped, with its reason shown.
-_BLOCK = re.compile(r"(?:<!-- example not run: (.*?) -->\n)?^```python\n(.*?)^```", re.S | re.M)
+# The blocks that read a run folder run in tests/test_report.py, beside the other readers of
+# the session's tiny calibration, so that one worker makes it while the other goes on.
 
 
-def _python_blocks():
-    for path in DOC_FILES:
-        text = path.read_text()
-        for m in _BLOCK.finditer(text):
-            line = text.count("\n", 0, m.start(2))
-            marks = [pytest.mark.skip(reason=m.group(1))] if m.group(1) else []
-            yield pytest.param(m.group(2), id=f"{path.relative_to(ROOT)}:{line}", marks=marks)
-
-
-@pytest.mark.parametrize("code", list(_python_blocks()))
+@pytest.mark.parametrize("code", list(python_blocks(needs_run=False)))
 def test_markdown_examples_run(code, request, tmp_path, monkeypatch):
-    """Every ```python block of README.md and docs/*.md runs; blocks that read a run folder
-    (``run/`` or ``runs/reference``) get the session's tiny calibration there."""
-    if "run/" in code or "runs/" in code:
-        run = request.getfixturevalue("calibration_run")
-        (tmp_path / "runs").mkdir()
-        (tmp_path / "runs" / "reference").symlink_to(run)
-        (tmp_path / "run").symlink_to(run)
-    monkeypatch.chdir(tmp_path)
-    exec(compile(code, request.node.callspec.id, "exec"), {"__name__": "__doc_example__"})
+    """Every ```python block of README.md and docs/*.md that needs no run folder runs."""
+    run_block(code, request, tmp_path, monkeypatch)

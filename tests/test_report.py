@@ -11,6 +11,7 @@ import shutil
 import numpy as np
 import pytest
 from _browser import find_browser, open_page
+from _markdown import python_blocks, run_block
 
 from cembond_jax.cli import main
 from cembond_jax.report import misfit_rows, provenance, sampler_verdicts
@@ -209,3 +210,11 @@ def test_rebuilding_keeps_the_folder_an_unchanged_output(calibration_run, tmp_pa
     assert main(["report", str(run), "--overwrite"]) == 0
     assert _folder_owner(run, "calibrate") is None
     release_all()
+
+
+@pytest.mark.parametrize("code", list(python_blocks(needs_run=True)))
+def test_markdown_examples_that_read_a_run_folder_run(code, request, tmp_path, monkeypatch):
+    """The ```python blocks of README.md and docs/*.md that read a run folder (``run/`` or
+    ``runs/reference``) run on the session's tiny calibration (the others:
+    tests/test_doctests.py)."""
+    run_block(code, request, tmp_path, monkeypatch)

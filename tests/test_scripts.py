@@ -27,10 +27,7 @@ CHEAP = [
      "loso/glass-T20-RH30-w3/heldout.json"),
     ("inference/eig_gap.py", ["--out", "{out}/eig_gap.json"], "eig_gap.json"),
     ("inference/clock_interpolation.py", ["--refine", "1", "--json", "{out}/ci.json"], "ci.json"),
-    ("inference/model_choice.py", ["--dry-run", "--n", "1", "--laws", "dirichlet", "--out",
-                                   "{out}/mc"],
-     "mc/campaigns.json"),
-]
+]  # (model_choice.py --dry-run: test_model_choice_dry_run_keeps_a_file_of_other_campaigns)
 SLOW = [
     # the calibration's Hessian compiled (~25 s alone, ~60 s in the suite on 2 cores)
     ("inference/score_check.py", ["--n", "2", "--hessians", "1", "--json", "{out}/sc.json"],
@@ -161,3 +158,24 @@ def test_model_choice_resumes_a_folder_of_its_own_settings(tmp_path):
     assert f"resuming: 2 campaigns in {path}" in again.stdout
     assert "d_elpd" not in again.stdout  # no campaign fitted again
     assert json.loads(path.read_text())["campaigns"] == before["campaigns"]
+
+
+def test_model_choice_dry_run_keeps_a_file_of_other_campaigns(tmp_path):
+    """``--dry-run`` writes the campaigns; into a folder whose ``campaigns.json`` holds
+    other campaigns it stops with one ``error:`` line and leaves the file."""
+    import json
+
+    cmd = [sys.executable, "inference/model_choice.py", "--dry-run", "--n", "1", "--laws",
+           "dirichlet", "--out", str(tmp_path)]
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    first = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300, env=env)
+    assert first.returncode == 0, first.stderr[-2000:]
+    path = tmp_path / "campaigns.json"
+    before = path.read_bytes()
+    assert json.loads(before)["synthetic"] is True
+    other = subprocess.run([*cmd, "--seed", "5"], cwd=ROOT, capture_output=True, text=True,
+                           timeout=300, env=env)
+    assert other.returncode != 0 and "Traceback" not in other.stderr
+    assert other.stderr.strip().splitlines()[-1].startswith(f"error: {path}: holds other")
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["campaigns.json"]
