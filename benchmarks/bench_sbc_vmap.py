@@ -25,7 +25,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import sys
 import time
@@ -50,47 +49,20 @@ def main(argv=None) -> None:
 
     import jax
     import jax.numpy as jnp
-    from numpyro import handlers
 
     from cembond_jax import calibration as cal
     from cembond_jax.calibration._compiled import compiled_sampler
-    from cembond_jax.calibration._priors import PER_SERIES, numpy_draws
-    from cembond_jax.calibration._runner import start_candidates
 
     sys.path.insert(0, str(ROOT / "inference"))
-    from sbc import OBS_SITES, TIMES  # the SBC study's design
+    from sbc import Study  # the SBC study's design and data sets
 
-    priors = cal.build_priors(None, 1.0)
-    ic, st = cal.synthetic_tables(ic_times=TIMES, strength_times=TIMES, reps=2)
-    data = cal.prepare_data(ic, st, sample_ic_sd=0.01, sample_ic="all")
     # the sequential pipeline (one jitted program, chains by lax.map), which vmap can batch:
     # whatever devices the process has (the studies now run their chains by pmap, §8)
     cfg = cal.RunConfig(chains=args.chains, warmup=args.warmup, draws=args.draws,
                         chain_method="sequential")
-    model = functools.partial(cal.calibration_model, data, priors, **cfg.model_kwargs())
-    params = ["i_T", "D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa", "sigma_log", "clock_sd",
-              "outlier_frac"]
-
-    @jax.jit
-    def simulate(key, theta):
-        tr = handlers.trace(handlers.seed(handlers.condition(model, data=theta), key)
-                            ).get_trace(observe=False)
-        return {k: tr[k]["value"] for k in OBS_SITES if k in tr}
-
-    def inputs(i):
-        rng = np.random.default_rng([args.seed, i])
-        theta = {p: numpy_draws(priors[p], (1,) if p in PER_SERIES else (), rng)
-                 for p in params}
-        key = jax.random.PRNGKey(args.seed * 100003 + i)
-        obs = simulate(jax.random.fold_in(key, 1),
-                       {p: jnp.asarray(v) for p, v in theta.items()})
-        obs["samples_obs"] = jnp.nan_to_num(obs["samples_obs"], nan=0.0)
-        cand = {k: jnp.asarray(v) for k, v in
-                start_candidates(data, priors, cfg.init_candidates, rng, cfg).items()}
-        return key, obs, cand
-
-    run = compiled_sampler(lambda obs: model(obs=obs), cfg)
-    sets = [inputs(i) for i in range(args.batch)]
+    study = Study(cfg, args.seed)
+    run = compiled_sampler(lambda obs: study.model(obs=obs), cfg)
+    sets = [study.dataset(i)[1:4] for i in range(args.batch)]  # (key, obs, candidates)
     t0 = time.perf_counter()
     jax.block_until_ready(run(*sets[0]))
     compile_seq = time.perf_counter() - t0

@@ -60,10 +60,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from sbc import check_settings  # noqa: E402  (the studies' one refusal of other settings)
 
 LAWS = ("flux", "dirichlet")
 SERIES = ("s1", "s2")
@@ -299,6 +303,11 @@ def table(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _other_campaigns(path: Path):
+    raise SystemExit(f"error: {path}: holds other campaigns (another --seed, --n or --laws, "
+                     "or other code); choose another --out")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=20, help="campaigns per generating law")
@@ -345,6 +354,12 @@ def main() -> None:
 
     order = [(law, i) for i in range(args.n) for law in laws]  # alternate the laws
     if args.dry_run:
+        path = out / "campaigns.json"
+        if path.exists():  # refused before anything is simulated: someone's file
+            old = json.loads(path.read_text())
+            theirs = [[c.get("generated_by"), c.get("index")] for c in old.get("campaigns", [])]
+            if old.get("seed") != args.seed or theirs != [list(o) for o in order]:
+                _other_campaigns(path)
         rows = []
         for law, i in order:
             truth = draw_truth(law, i, args.seed)
@@ -353,12 +368,10 @@ def main() -> None:
             rows.append({"generated_by": law, "index": i, "truth": truth,
                          "n_units": int(data.ic_obs.size + data.st_sigma.size),
                          "I_c": np.asarray(ic.I_c).round(5).tolist()})
-        path = out / "campaigns.json"
         text = json.dumps({"synthetic": True, "note": SYNTHETIC_NOTE, "seed": args.seed,
                            "campaigns": rows}, indent=1)
-        if path.exists() and path.read_text() != text:  # not replaced: someone's file
-            raise SystemExit(f"error: {path}: holds other campaigns (another --seed, --n or "
-                             "--laws); choose another --out")
+        if path.exists() and path.read_text() != text:  # the same design, other data
+            _other_campaigns(path)
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(text)
         tmp.replace(path)
@@ -393,13 +406,9 @@ def main() -> None:
     records = []
     if path.exists():
         old = json.loads(path.read_text())
-        free = ("n", "chain_method")  # (chain_method: a setting in files of 2026-12-25)
-        theirs = {k: v for k, v in old.get("settings", {}).items() if k not in free}
-        ours = {k: v for k, v in settings.items() if k not in free}
-        if theirs != ours:  # refused, not overwritten: the study there is someone's result
-            diff = sorted(k for k in theirs.keys() | ours.keys() if theirs.get(k) != ours.get(k))
-            raise SystemExit(f"error: {path}: made with other settings ({', '.join(diff)}); "
-                             "choose another --out")
+        # refused, not overwritten: the study there is someone's result
+        # (chain_method: a setting in files of 2026-12-25)
+        check_settings(path, old.get("settings"), settings, free=("n", "chain_method"))
         # every finished campaign stays in the file, also those beyond a smaller --n
         records = list(old["campaigns"])
         settings["n"] = max(args.n, int(old.get("settings", {}).get("n", 0)))

@@ -90,9 +90,6 @@ def main() -> None:
     from cembond_jax.calibration import configure_devices
 
     configure_devices(args.chains)  # before JAX starts: a device per chain for pmap
-    import jax
-    import jax.numpy as jnp
-    from numpyro import handlers
     from numpyro.diagnostics import effective_sample_size, split_gelman_rubin
     from scipy import stats
 
@@ -102,12 +99,6 @@ def main() -> None:
     # the sampler's internals this study reuses (one compiled sampler for every data set)
     from cembond_jax.calibration._compiled import compiled_sampler
     from cembond_jax.calibration._modes import flatten_draws, mode_weights, weighted_resample
-    from cembond_jax.calibration._priors import PER_SERIES, numpy_draws
-    from cembond_jax.calibration._runner import start_candidates
-
-    priors = cal.build_priors(None, 1.0)
-    ic, st = cal.synthetic_tables(ic_times=TIMES, strength_times=TIMES, reps=2)
-    data = cal.prepare_data(ic, st, sample_ic_sd=0.01, sample_ic="all")  # independent samples
 
     # the CLI's settings (RunConfig defaults: N = 32, exact path, 5 clock nodes, outliers,
     # 256 start candidates, the best max(2·chains, 8) descended for 300 steps) with this
@@ -125,29 +116,10 @@ def main() -> None:
     settings["init_mass"] = cfg.init_mass
     settings["cembond_jax"] = _code_version()
     records = _resume(outdir / "datasets.jsonl", settings)[: args.n]
-    kw = cfg.model_kwargs()
-    params = ["i_T", "D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa", "sigma_log"]
-    if data.infer_sigma_Ic:
-        params.insert(5, "sigma_Ic")
-    if cfg.clock_nodes > 1:
-        params.append("clock_sd")
-    if cfg.outliers:
-        params.append("outlier_frac")
-    S = len(data.series)  # 1
+    study = Study(cfg, args.seed)
+    params = study.params
 
-    model = functools.partial(cal.calibration_model, data, priors, **kw)
-
-    def wrapped(obs):
-        return model(obs=obs)
-
-    @jax.jit
-    def simulate(key, theta):
-        """The observed sites drawn from the model's measurement model at ``theta``."""
-        tr = handlers.trace(handlers.seed(handlers.condition(model, data=theta), key)
-                            ).get_trace(observe=False)
-        return {k: tr[k]["value"] for k in OBS_SITES if k in tr}
-
-    run = compiled_sampler(wrapped, cfg)
+    run = compiled_sampler(lambda obs: study.model(obs=obs), cfg)
     print(f"chains: {run.chain_method}", flush=True)
     t0 = time.perf_counter()
     idx = np.linspace(0, args.chains * args.draws - 1, args.thin).astype(int)
@@ -155,17 +127,7 @@ def main() -> None:
         if i < len(records):
             continue
         t_i = time.perf_counter()
-        rng = np.random.default_rng([args.seed, i])
-        theta = {p: numpy_draws(priors[p], (S,) if p in PER_SERIES else (), rng)
-                 for p in params}
-        th = {p: float(np.ravel(v)[0]) for p, v in theta.items()}
-        key = jax.random.PRNGKey(args.seed * 100003 + i)
-        obs = simulate(jax.random.fold_in(key, 1), {p: jnp.asarray(v) for p, v in theta.items()})
-        # the [I_c, σ] records mark an unobserved I_c by NaN; the model's value by 0
-        # (sample_values): every record's I_c is observed here (sample_ic="all")
-        obs["samples_obs"] = jnp.nan_to_num(obs["samples_obs"], nan=0.0)
-        cand = {k: jnp.asarray(v) for k, v in
-                start_candidates(data, priors, cfg.init_candidates, rng, cfg).items()}
+        th, key, obs, cand, rng = study.dataset(i)
         out = run(key, obs, cand)
         s = {p: np.asarray(out["samples"][p]).reshape(args.chains, args.draws) for p in params}
         rec = {"index": i, "truth": th, "rank": {}, "r_hat": {}, "ess_bulk": {},
@@ -246,6 +208,74 @@ def main() -> None:
     print(json.dumps({k: v for k, v in result.items() if k != "datasets"}, indent=2))
 
 
+class Study:
+    """The SBC design (one series, SYNTHETIC: 13 drying times, 2 strength samples per time,
+    every record's I_c observed) and its data sets, shared by this study and
+    ``benchmarks/bench_sbc_vmap.py``.
+
+    ``Study(cfg, seed).dataset(i)`` is data set ``i``: θ drawn from the prior by its own
+    generator (``default_rng([seed, i])``), the observed sites simulated by the model at θ
+    (JAX key ``seed·100003 + i``), and the start candidates of the CLI's search.
+    """
+
+    def __init__(self, cfg, seed: int):
+        import jax
+        from numpyro import handlers
+
+        from cembond_jax import calibration as cal
+
+        self.cfg, self.seed = cfg, seed
+        self.priors = cal.build_priors(None, 1.0)
+        ic, st = cal.synthetic_tables(ic_times=TIMES, strength_times=TIMES, reps=2)
+        # independent samples, each with its measured I_c
+        self.data = cal.prepare_data(ic, st, sample_ic_sd=0.01, sample_ic="all")
+        self.model = functools.partial(cal.calibration_model, self.data, self.priors,
+                                       **cfg.model_kwargs())
+        # every global latent site of the model: θ
+        params = ["i_T", "D_mm2_per_h", "t_T_h", "k", "sigma_L_kPa", "sigma_log"]
+        if self.data.infer_sigma_Ic:
+            params.insert(5, "sigma_Ic")
+        if cfg.clock_nodes > 1:
+            params.append("clock_sd")
+        if cfg.outliers:
+            params.append("outlier_frac")
+        self.params = params
+
+        @jax.jit
+        def simulate(key, theta):
+            """The observed sites drawn from the model's measurement model at ``theta``."""
+            tr = handlers.trace(handlers.seed(handlers.condition(self.model, data=theta), key)
+                                ).get_trace(observe=False)
+            return {k: tr[k]["value"] for k in OBS_SITES if k in tr}
+
+        self._simulate = simulate
+
+    def dataset(self, i: int):
+        """``(truth, key, obs, candidates, rng)`` of data set ``i``: ``truth`` θ as floats,
+        ``key`` the sampler's, ``rng`` the data set's generator after its draws (the
+        study's resampling goes on from it)."""
+        import jax
+        import jax.numpy as jnp
+
+        from cembond_jax.calibration._priors import PER_SERIES, numpy_draws
+        from cembond_jax.calibration._runner import start_candidates
+
+        rng = np.random.default_rng([self.seed, i])
+        S = len(self.data.series)  # 1
+        theta = {p: numpy_draws(self.priors[p], (S,) if p in PER_SERIES else (), rng)
+                 for p in self.params}
+        truth = {p: float(np.ravel(v)[0]) for p, v in theta.items()}
+        key = jax.random.PRNGKey(self.seed * 100003 + i)
+        obs = self._simulate(jax.random.fold_in(key, 1),
+                             {p: jnp.asarray(v) for p, v in theta.items()})
+        # the [I_c, σ] records mark an unobserved I_c by NaN; the model's value by 0
+        # (sample_values): every record's I_c is observed here (sample_ic="all")
+        obs["samples_obs"] = jnp.nan_to_num(obs["samples_obs"], nan=0.0)
+        cand = {k: jnp.asarray(v) for k, v in start_candidates(
+            self.data, self.priors, self.cfg.init_candidates, rng, self.cfg).items()}
+        return truth, key, obs, cand, rng
+
+
 def _resume(path: Path, settings: dict) -> list[dict]:
     """The data sets already in ``path`` (creating it, with ``settings`` as its first line,
     when absent); a file made with other settings is refused rather than mixed in."""
@@ -254,10 +284,7 @@ def _resume(path: Path, settings: dict) -> list[dict]:
         path.write_text(json.dumps({"settings": settings}) + "\n", encoding="utf-8")
         return []
     lines = path.read_text(encoding="utf-8").splitlines()
-    head = json.loads(lines[0]).get("settings") if lines else None
-    if head != settings:
-        raise SystemExit(f"error: {path}: made with settings {head}, not {settings}; "
-                         "choose another --out")
+    check_settings(path, json.loads(lines[0]).get("settings") if lines else None, settings)
     records = []
     for line in lines[1:]:
         try:
@@ -273,6 +300,19 @@ def _resume(path: Path, settings: dict) -> list[dict]:
         os.replace(tmp, path)
     print(f"{path}: {len(records)} data sets done, resuming", flush=True)
     return records
+
+
+def check_settings(path: Path, theirs: dict | None, ours: dict, free=()) -> None:
+    """Refuse a study file made with other settings than ``ours`` (those in ``free`` aside):
+    one ``error:`` line naming the settings that differ, and the file left as it is (its
+    results are someone's, neither to be mixed with these nor overwritten). Shared by the
+    resumable studies (this one and ``model_choice.py``)."""
+    a = {k: v for k, v in (theirs or {}).items() if k not in free}
+    b = {k: v for k, v in ours.items() if k not in free}
+    if a != b:
+        diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+        raise SystemExit(f"error: {path}: made with other settings ({', '.join(diff)}); "
+                         "choose another --out")
 
 
 def _code_version() -> str:

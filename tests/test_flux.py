@@ -216,7 +216,8 @@ def test_simulate_front_law_before_and_after_onset(exact32):
     assert np.all(np.asarray(sim.sigma_ratio)[before] == 1.0)
     assert np.all(np.asarray(sim.r_T)[before] == PAR["R"])
     assert np.all(np.diff(np.asarray(sim.sigma_ratio)[~before]) > 0)
-    assert float(sim.t_onset) == float(exact32.t_onset)
+    # the same root solve, compiled in one program (simulate) or op by op: last bits differ
+    assert float(sim.t_onset) == pytest.approx(float(exact32.t_onset), rel=1e-10)
 
 
 # ---------------------------------------------------------------- the CLI

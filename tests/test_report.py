@@ -62,7 +62,7 @@ def test_synthetic_label_clears_the_title():
     for a in ax:
         a.set_title("series")
     fig.suptitle("a long centred title that used to run into the label " * 2)
-    fig.tight_layout()
+    fig.set_layout_engine("tight")  # as the figure functions do: laid out when drawn
     label_synthetic(fig, True)
     fig.canvas.draw()
     r = fig.canvas.get_renderer()

@@ -93,16 +93,41 @@ def simulate(
             raise UserError(f"diffusion law {type(diffusion).__name__} has no exact solution: "
                             "pass solver='diffrax'")
         solver_options["diffusion"] = diffusion
-    op = radial_operator() if n_nodes is None else radial_operator(n_nodes)
+    if (params.t_T is None and not isinstance(surface, FluxSurface)
+            and (surface is None or strength.needs_onset)):
+        raise UserError("the paper's surface law (and the front law on a prescribed "
+                        "surface) needs t_T; pass surface=FluxSurface(h) for the flux law")
+    # One compiled program per call signature (shapes, solver, law, options): run op by op,
+    # a first call and its gradient compiled every primitive apart (the README's example
+    # took 5.0 s and 8.1 s, now 0.9 s and 2.8 s; docs/performance.md §9). The parameters and
+    # the laws' Python floats are traced, so that new values reuse the program.
+    params = jax.tree.map(lambda x: jnp.asarray(x, dtype=float), params)
+    surface, solver_options = _floats_traced((surface, solver_options))
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
+    return _simulate(params, t, n_nodes, solve, strength, smoothing, surface, solver_options)
+
+
+def _floats_traced(tree):
+    """The Python floats among the fields of the surface and diffusion laws as arrays
+    (``eqx.filter_jit`` would compile a program per value); tolerances stay static."""
+    surface, opts = tree
+    if isinstance(surface, eqx.Module):
+        surface = jax.tree.map(lambda x: jnp.asarray(x) if type(x) is float else x, surface)
+    if isinstance(opts.get("diffusion"), eqx.Module):
+        opts = {**opts, "diffusion": jax.tree.map(
+            lambda x: jnp.asarray(x) if type(x) is float else x, opts["diffusion"])}
+    return surface, opts
+
+
+@eqx.filter_jit
+def _simulate(params, t, n_nodes, solve, strength, smoothing, surface, solver_options):
+    """The arrays of :func:`simulate`, compiled (the checks stay outside)."""
+    op = radial_operator() if n_nodes is None else radial_operator(n_nodes)
     if isinstance(surface, FluxSurface):
         # The onset index I_c(t_T) is an output of the solve (eq. K10).
         sol = solve(params, t, op, surface=surface, **solver_options)
         return _observables(params, t, op, sol.field, sol.ok, strength, sol.I_onset, smoothing,
                             t_onset=sol.t_onset)
-    if params.t_T is None and (surface is None or strength.needs_onset):
-        raise UserError("the paper's surface law (and the front law on a prescribed "
-                        "surface) needs t_T; pass surface=FluxSurface(h) for the flux law")
     if strength.needs_onset:
         # I_T = I_c(t_T) is needed as well: solve at t_T together with the outputs.
         t_all = jnp.sort(jnp.concatenate([t, jnp.atleast_1d(params.t_T)]))

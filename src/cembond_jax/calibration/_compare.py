@@ -651,8 +651,8 @@ def comparison_figure(cmp: Comparison, path) -> None:
     ax.set_xlabel(f"expected log predictive density ({cmp.method})")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     fig.suptitle("Model comparison")
+    fig.set_layout_engine("tight")  # laid out once, as it is saved
     label_synthetic(fig, cmp.synthetic)
-    fig.tight_layout()
     fig.savefig(path, dpi=120, format="png", bbox_inches="tight")
     plt.close(fig)
 

@@ -50,7 +50,7 @@ def trace_figure(idata):
         ax[i, 1].set_yticks([])
     ax[-1, 0].set_xlabel("draw")
     fig.suptitle("traces (one colour per chain)")
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     return fig
 
 
@@ -82,7 +82,7 @@ def pair_figure(idata, max_params: int = 7, n: int = 1000):
             if j == 0 and i > 0:
                 a.set_ylabel(rows[i][0], fontsize=6)
     fig.suptitle("pair plot (red: divergent transitions)")
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     return fig
 
 
@@ -163,8 +163,8 @@ def fit_figures(cal, n_draws: int = 400):
     a1[0].legend(fontsize=7)
     f1.suptitle("I_c(t): posterior median, 50/90 % bands, data (± standard error)")
     f2.suptitle("strength vs I_c: posterior median, 50/90 % bands, samples")
-    f1.tight_layout()
-    f2.tight_layout()
+    f1.set_layout_engine("tight")
+    f2.set_layout_engine("tight")
     return f1, f2
 
 
@@ -184,7 +184,7 @@ def label_synthetic(fig, synthetic) -> None:
     if title:
         fig.suptitle(title, y=top, va="top")
         top -= 20.0 / (72.0 * fig.get_figheight())  # the title's line (12 pt) and its gap
-    fig.tight_layout(rect=(0.0, 0.0, 1.0, top))
+    fig.set_layout_engine("tight", rect=(0.0, 0.0, 1.0, top))
 
 
 def residual_figure(idata):
@@ -219,7 +219,7 @@ def residual_figure(idata):
     if sites:
         axes[0][0].legend(fontsize=6, ncol=2)
     fig.suptitle("posterior predictive PIT by time and series (uniform under the model)")
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     return fig
 
 
@@ -310,7 +310,7 @@ def prior_predictive_figure(cal, n_draws: int = 200, seed: int = 0):
     axes[0][0].legend(fontsize=7)
     fig.suptitle(f"prior predictive: {int(good.sum())} joint draws of the priors, "
                  "before the data")
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     return fig
 
 
@@ -363,6 +363,6 @@ def prediction_figure(post, bands, sig, prof=None):
         ax[3].set_ylabel("i_c(r), median")
     ax[0].legend(fontsize=6)
     fig.suptitle("posterior median with 50 % and 95 % bands (90 % for r_T)")
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     label_synthetic(fig, post.attrs.get("synthetic", False))
     return fig

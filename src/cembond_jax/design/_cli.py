@@ -396,7 +396,7 @@ def _figure(problem, res):
                 transform=ax.transAxes, ha="right", va="bottom", fontsize=8, color="C3",
                 bbox={"facecolor": "white", "edgecolor": "C3", "alpha": 0.9})
     ax.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     return fig
 
 

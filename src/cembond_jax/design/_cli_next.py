@@ -323,7 +323,7 @@ def _figure(res: dict, synthetic: bool) -> bytes:
         a2.invert_yaxis()
         a2.set_xlabel("expected gain (nats)")
         a2.legend(fontsize=8)
-        fig.tight_layout()
+        fig.set_layout_engine("tight")
         if synthetic:
             from ..calibration.internal import label_synthetic
 

@@ -90,7 +90,7 @@ def prior_posterior_figure(idata, priors: dict, synthetic: bool, n_prior: int = 
         a.set_title(name + ("" if pri is not None else " (prior not recorded)"), fontsize=9)
     ax[0].legend(fontsize=6)
     fig.suptitle("priors (grey) against posteriors")
-    fig.tight_layout()
+    fig.set_layout_engine("tight")
     label_synthetic(fig, synthetic)
     return fig
 
