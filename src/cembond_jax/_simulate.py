@@ -5,7 +5,7 @@ from __future__ import annotations
 import equinox as eqx
 
 from ._errors import UserError
-from ._jax import jax, jnp
+from ._jax import jax, jnp, traced_floats
 from ._params import Params
 from .kinetics import (
     ConstantDiffusion,
@@ -101,22 +101,12 @@ def simulate(
     # a first call and its gradient compiled every primitive apart (the README's example
     # took 5.0 s and 8.1 s, now 0.9 s and 2.8 s; docs/performance.md §9). The parameters and
     # the laws' Python floats are traced, so that new values reuse the program.
-    params = jax.tree.map(lambda x: jnp.asarray(x, dtype=float), params)
-    surface, solver_options = _floats_traced((surface, solver_options))
+    opts = dict(solver_options)
+    params, surface, opts["diffusion"] = traced_floats((params, surface, opts.get("diffusion")))
+    if opts["diffusion"] is None:
+        del opts["diffusion"]
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
-    return _simulate(params, t, n_nodes, solve, strength, smoothing, surface, solver_options)
-
-
-def _floats_traced(tree):
-    """The Python floats among the fields of the surface and diffusion laws as arrays
-    (``eqx.filter_jit`` would compile a program per value); tolerances stay static."""
-    surface, opts = tree
-    if isinstance(surface, eqx.Module):
-        surface = jax.tree.map(lambda x: jnp.asarray(x) if type(x) is float else x, surface)
-    if isinstance(opts.get("diffusion"), eqx.Module):
-        opts = {**opts, "diffusion": jax.tree.map(
-            lambda x: jnp.asarray(x) if type(x) is float else x, opts["diffusion"])}
-    return surface, opts
+    return _simulate(params, t, n_nodes, solve, strength, smoothing, surface, opts)
 
 
 @eqx.filter_jit

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import equinox as eqx
 
-from .._jax import jax, jnp
+from .._jax import jax, jnp, traced_floats
 from .._params import Params
 from ._boundary import ExponentialSurface, PaperSurface, SurfaceLaw
 from ._flux import FluxSurface, solve_flux_exact
@@ -179,10 +179,17 @@ def solve_exact(
         >>> [round(float(x), 3) for x in sol.I_c]
         [0.0, 0.853]
     """
+    # one compiled program per call signature (op by op, each new shape compiled every
+    # primitive apart: ~5 s against ~1 s); the numbers traced, so new values reuse it
+    params, surface = traced_floats((params, surface))
+    return _solve_exact(params, jnp.atleast_1d(jnp.asarray(t_h, dtype=float)), op, surface)
+
+
+@eqx.filter_jit
+def _solve_exact(params, t, op, surface):
     if isinstance(surface, FluxSurface):
-        return solve_flux_exact(params, t_h, op, surface)
+        return solve_flux_exact(params, t, op, surface)
     op = radial_operator() if op is None else op
-    t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
     field = exact_field(params, t, op, surface)
     I_c = field @ op.weights
     return KineticsSolution(
