@@ -356,9 +356,13 @@ def main() -> None:
     if args.dry_run:
         path = out / "campaigns.json"
         if path.exists():  # refused before anything is simulated: someone's file
-            old = json.loads(path.read_text())
-            theirs = [[c.get("generated_by"), c.get("index")] for c in old.get("campaigns", [])]
-            if old.get("seed") != args.seed or theirs != [list(o) for o in order]:
+            try:
+                old = json.loads(path.read_text())
+                theirs = [[c.get("generated_by"), c.get("index")] for c in old["campaigns"]]
+                same = old.get("seed") == args.seed and theirs == [list(o) for o in order]
+            except (ValueError, KeyError, TypeError, AttributeError):  # not a campaigns file
+                same = False
+            if not same:
                 _other_campaigns(path)
         rows = []
         for law, i in order:

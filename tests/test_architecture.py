@@ -171,3 +171,35 @@ def test_adding_a_strength_law_is_one_entry(monkeypatch):
     sim = cj.simulate(p, T_H, n_nodes=N, law="linear")
     np.testing.assert_allclose(sim.sigma_ratio, 1 + (K - 1) / (1 - I_T) * (sim.I_c - I_T),
                                rtol=1e-13)
+
+
+def test_simulate_and_solve_exact_compile_once_for_new_values():
+    """``simulate`` and ``solve_exact`` run as one compiled program per call signature
+    (docs/performance.md §9): other parameter values, a FluxSurface of another h, Python
+    or NumPy numbers all reuse it; another number of times compiles a second one. Settings
+    given as NumPy scalars (``n_nodes``, ``smoothing``) are fixed in the program as the
+    Python ones are, with the same curves."""
+    import numpy as np
+
+    from cembond_jax._simulate import _simulate
+    from cembond_jax.kinetics import FluxSurface, radial_operator
+    from cembond_jax.kinetics._exact import _solve_exact
+
+    t = np.array([1.0, 4.0, 12.0])
+    op = radial_operator(8)
+    before = _simulate._cached._cache_size(), _solve_exact._cached._cache_size()
+    a = cj.simulate(cj.Params(i_T=0.9, D=17.0, k=7.0), t, n_nodes=8,
+                    surface=FluxSurface(2.0))
+    b = cj.simulate(cj.Params(i_T=0.85, D=np.float64(20.0), k=9), t, n_nodes=8,
+                    surface=FluxSurface(3.0))
+    cj.solve_exact(cj.Params(i_T=0.9, D=17.0, t_T=9.0), t, op)
+    cj.solve_exact(cj.Params(i_T=0.8, D=np.float64(25.0), t_T=6), t, op)
+    assert (_simulate._cached._cache_size() - before[0],
+            _solve_exact._cached._cache_size() - before[1]) == (1, 1)
+    assert not np.allclose(a.I_c, b.I_c)
+    cj.solve_exact(cj.Params(i_T=0.9, D=17.0, t_T=9.0), t[:2], op)  # another shape
+    assert _solve_exact._cached._cache_size() - before[1] == 2
+    p = cj.Params(i_T=0.9, D=17.0, t_T=9.0, k=7.0)
+    ref = cj.simulate(p, t, n_nodes=8, smoothing=0.002)
+    got = cj.simulate(p, t, n_nodes=np.int64(8), smoothing=np.float64(0.002))
+    np.testing.assert_array_equal(got.sigma_ratio, ref.sigma_ratio)

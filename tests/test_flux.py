@@ -216,7 +216,8 @@ def test_simulate_front_law_before_and_after_onset(exact32):
     assert np.all(np.asarray(sim.sigma_ratio)[before] == 1.0)
     assert np.all(np.asarray(sim.r_T)[before] == PAR["R"])
     assert np.all(np.diff(np.asarray(sim.sigma_ratio)[~before]) > 0)
-    # the same root solve, compiled in one program (simulate) or op by op: last bits differ
+    # the same root solve in two programs (simulate builds the operator inside its own,
+    # solve_exact takes it as an argument): the last bits differ
     assert float(sim.t_onset) == pytest.approx(float(exact32.t_onset), rel=1e-10)
 
 

@@ -179,3 +179,12 @@ def test_model_choice_dry_run_keeps_a_file_of_other_campaigns(tmp_path):
     assert other.stderr.strip().splitlines()[-1].startswith(f"error: {path}: holds other")
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["campaigns.json"]
+    mine = tmp_path / "mine"  # a file of the same name that is not a campaigns file
+    mine.mkdir()
+    (mine / "campaigns.json").write_text("my notes, not JSON")
+    cmd[cmd.index(str(tmp_path))] = str(mine)
+    refused = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300,
+                             env=env)
+    assert refused.returncode != 0 and "Traceback" not in refused.stderr
+    assert refused.stderr.strip().splitlines()[-1].startswith(f"error: {mine}/campaigns.json")
+    assert (mine / "campaigns.json").read_text() == "my notes, not JSON"

@@ -17,13 +17,19 @@ __all__ = ["jax", "jnp", "traced_floats"]
 
 
 def traced_floats(tree):
-    """``tree`` with its Python ``float`` and ``int`` leaves (not ``bool``) as float64 arrays.
+    """``tree`` with its Python ``float`` and ``int`` leaves (not ``bool``) and its NumPy
+    scalars as float64 arrays.
 
-    The public solvers and :func:`~cembond_jax.simulate` run as one compiled program per
-    call signature (``equinox.filter_jit``), which traces arrays and keys the program on
-    everything else: a parameter passed as a Python number would compile a new program for
-    every value. Their numeric arguments (``Params``, surface and diffusion laws) go
-    through here first; names, options and tolerances stay static.
+    :func:`~cembond_jax.simulate` and :func:`~cembond_jax.solve_exact` run as one compiled
+    program per call signature (``equinox.filter_jit``), which traces arrays and keys the
+    program on everything else: a parameter passed as a Python number would compile a new
+    program for every value. Their numeric arguments (``Params``, surface and diffusion
+    laws) go through here first; names, options and tolerances stay static. So every field
+    of a surface or diffusion law is traced there: a field that fixes a shape, a loop count
+    or a Python ``if`` must be declared ``eqx.field(static=True)`` (docs/architecture.md,
+    "adding a surface law").
     """
-    return jax.tree.map(
-        lambda x: jnp.asarray(x, dtype=float) if type(x) in (float, int) else x, tree)
+    import numpy as np
+
+    return jax.tree.map(lambda x: jnp.asarray(x, dtype=float)
+                        if type(x) in (float, int) or isinstance(x, np.number) else x, tree)

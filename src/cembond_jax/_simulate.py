@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import equinox as eqx
+import numpy as np
 
 from ._errors import UserError
 from ._jax import jax, jnp, traced_floats
@@ -88,30 +89,40 @@ def simulate(
         raise UserError(f"solver options {', '.join(solver_options)} need solver='diffrax'")
     if isinstance(diffusion, ConstantDiffusion):
         diffusion = None
-    if diffusion is not None:
-        if solver == "exact":
-            raise UserError(f"diffusion law {type(diffusion).__name__} has no exact solution: "
-                            "pass solver='diffrax'")
-        solver_options["diffusion"] = diffusion
+    if diffusion is not None and solver == "exact":
+        raise UserError(f"diffusion law {type(diffusion).__name__} has no exact solution: "
+                        "pass solver='diffrax'")
     if (params.t_T is None and not isinstance(surface, FluxSurface)
             and (surface is None or strength.needs_onset)):
         raise UserError("the paper's surface law (and the front law on a prescribed "
                         "surface) needs t_T; pass surface=FluxSurface(h) for the flux law")
-    # One compiled program per call signature (shapes, solver, law, options): run op by op,
+    # One compiled program per call signature (shapes, solver, law, settings): run op by op,
     # a first call and its gradient compiled every primitive apart (the README's example
     # took 5.0 s and 8.1 s, now 0.9 s and 2.8 s; docs/performance.md §9). The parameters and
-    # the laws' Python floats are traced, so that new values reuse the program.
-    opts = dict(solver_options)
-    params, surface, opts["diffusion"] = traced_floats((params, surface, opts.get("diffusion")))
-    if opts["diffusion"] is None:
-        del opts["diffusion"]
+    # the laws' numbers are traced, so that new values reuse the program; the settings are
+    # Python scalars, fixed in it (a NumPy scalar would be traced as an array).
+    params, surface, diffusion = traced_floats((params, surface, diffusion))
+    opts = {k: _setting(v) for k, v in solver_options.items()}
+    if diffusion is not None:
+        opts["diffusion"] = diffusion
     t = jnp.atleast_1d(jnp.asarray(t_h, dtype=float))
-    return _simulate(params, t, n_nodes, solve, strength, smoothing, surface, opts)
+    return _simulate(params, t, _setting(n_nodes), solve, strength, _setting(smoothing),
+                     surface, opts)
+
+
+def _setting(x):
+    """A setting given as a concrete NumPy or JAX scalar, as the Python scalar (a static
+    argument of the compiled program); anything else as it is."""
+    if isinstance(x, np.generic) or (isinstance(x, np.ndarray | jax.Array) and x.ndim == 0
+                                     and not isinstance(x, jax.core.Tracer)):
+        return x.item()
+    return x
 
 
 @eqx.filter_jit
 def _simulate(params, t, n_nodes, solve, strength, smoothing, surface, solver_options):
-    """The arrays of :func:`simulate`, compiled (the checks stay outside)."""
+    """The arrays of :func:`simulate`, compiled (its argument checks run before; those of
+    the solvers, on their options, run as it is traced, with the same ``UserError``s)."""
     op = radial_operator() if n_nodes is None else radial_operator(n_nodes)
     if isinstance(surface, FluxSurface):
         # The onset index I_c(t_T) is an output of the solve (eq. K10).

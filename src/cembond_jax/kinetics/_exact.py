@@ -180,7 +180,7 @@ def solve_exact(
         [0.0, 0.853]
     """
     # one compiled program per call signature (op by op, each new shape compiled every
-    # primitive apart: ~5 s against ~1 s); the numbers traced, so new values reuse it
+    # primitive apart: 4.4-5.7 s against 1.3 s); the numbers traced, so new values reuse it
     params, surface = traced_floats((params, surface))
     return _solve_exact(params, jnp.atleast_1d(jnp.asarray(t_h, dtype=float)), op, surface)
 
