@@ -203,3 +203,31 @@ def test_simulate_and_solve_exact_compile_once_for_new_values():
     ref = cj.simulate(p, t, n_nodes=8, smoothing=0.002)
     got = cj.simulate(p, t, n_nodes=np.int64(8), smoothing=np.float64(0.002))
     np.testing.assert_array_equal(got.sigma_ratio, ref.sigma_ratio)
+
+
+def test_nothing_private_crosses_a_subpackage():
+    """docs/architecture.md §1: a module of one subpackage imports another subpackage only
+    through its ``__init__`` or ``calibration/internal.py``; the one exception is ``cli.py``
+    registering each subpackage's ``_cli``. (Found broken 2026-12-25: ``design/_eig.py`` and
+    ``data/_make_conditions.py`` imported the calibration's private modules.)"""
+    import ast
+    import pathlib
+
+    root = pathlib.Path(cj.__file__).parent
+    subs = {p.name for p in root.iterdir() if (p / "__init__.py").exists()}
+    bad = []
+    for f in sorted(root.rglob("*.py")):
+        parts = f.relative_to(root.parent).with_suffix("").parts
+        pkg = parts[:-1]
+        for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            if node.level:
+                mod = [*pkg[: len(pkg) - node.level + 1], *(node.module or "").split(".")]
+            else:
+                mod = (node.module or "").split(".")
+            if (len(mod) >= 3 and mod[0] == "cembond_jax" and mod[1] in subs
+                    and parts[1:2] != (mod[1],) and mod[2].startswith("_")
+                    and not (parts == ("cembond_jax", "cli") and mod[2] == "_cli")):
+                bad.append(f"{f.relative_to(root)}:{node.lineno} {'.'.join(mod)}")
+    assert not bad, bad

@@ -30,3 +30,15 @@ def test_default_file_leaves_out_the_predictive_groups(idata, tmp_path):
     np.testing.assert_array_equal(back.log_likelihood["sigma_obs"].values,
                                   idata.log_likelihood["sigma_obs"].values)
     assert light.stat().st_size < full.stat().st_size
+
+
+def test_tree_depth_and_its_saturation_count():
+    """A NUTS tree at depth d has 2^(d-1) .. 2^d - 1 leapfrog steps; a transition that
+    reached max_tree_depth counts as saturated (it was never counted before 2026-12-25:
+    the test was depth > max, which 2^max - 1 steps cannot pass)."""
+    from cembond_jax.calibration._arviz import depth_saturated, tree_depth
+
+    steps = np.array([1, 2, 3, 4, 7, 511, 512, 1023])
+    assert tree_depth(steps).tolist() == [1, 2, 2, 3, 3, 9, 10, 10]
+    assert depth_saturated(tree_depth(steps), 10) == 2
+    assert depth_saturated(tree_depth(steps), 3) == 5

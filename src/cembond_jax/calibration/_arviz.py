@@ -69,6 +69,20 @@ def hdi(x: np.ndarray, prob: float, axis: int = 0) -> tuple[np.ndarray, np.ndarr
     return lo, hi
 
 
+def tree_depth(num_steps) -> np.ndarray:
+    """NUTS tree depth of each transition from its leapfrog steps: a tree that finished its
+    d-th doubling has ``2^d − 1`` steps, one stopped inside it (a U-turn) fewer, at least
+    ``2^(d−1)``; so ``floor(log2 n) + 1``."""
+    n = np.maximum(np.asarray(num_steps), 1)
+    return (np.floor(np.log2(n)) + 1).astype(np.int64)
+
+
+def depth_saturated(depth, max_tree_depth: int) -> int:
+    """Transitions that reached ``max_tree_depth`` (Stan's count): their last doubling was
+    the last one allowed, so the trajectory may have been cut short."""
+    return int((np.asarray(depth) >= int(max_tree_depth)).sum())
+
+
 def coords_of(data) -> dict:
     mats = {} if data.conditions is None else {"material": list(data.conditions.materials)}
     return {
@@ -91,8 +105,7 @@ def build_idata(result, *, log_lik: dict, post_pred: dict, attrs: dict):
     stats = {
         "diverging": result.extra["diverging"].astype(bool),
         "n_steps": result.extra["num_steps"].astype(np.int64),
-        "tree_depth": np.floor(np.log2(np.maximum(result.extra["num_steps"], 1))).astype(np.int64)
-        + 1,
+        "tree_depth": tree_depth(result.extra["num_steps"]),
         "acceptance_rate": result.extra["accept_prob"],
         "energy": result.extra["energy"],
         "lp": -result.extra["potential_energy"],
@@ -336,7 +349,7 @@ def diagnostics_text(idata, summary, *, wall_s: float, chain_method: str, cfg) -
     st = idata.sample_stats
     n_div = int(st["diverging"].values.sum())
     n_tot = int(st["diverging"].size)
-    depth_sat = int((st["tree_depth"].values > cfg.max_tree_depth).sum())
+    depth_sat = depth_saturated(st["tree_depth"].values, cfg.max_tree_depth)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:

@@ -501,7 +501,7 @@ def write_outputs(cal: Calibration, out_dir, *, figures: bool = True, plan=None,
     empty folder or an earlier, unchanged output of ``cembond calibrate``; ``plan`` is the
     :class:`~cembond_jax._outputs.OutputPlan` that checked it (made here when None).
     posterior.nc holds the log-likelihood and posterior-predictive groups only with
-    ``save_predictive`` (they are ~85 % of the file: docs/calibration.md §6).
+    ``save_predictive`` (nearly all of the file when written: docs/calibration.md §6).
     """
     from .._io import strict_json
     from .._outputs import OutputPlan

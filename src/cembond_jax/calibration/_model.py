@@ -437,13 +437,17 @@ def calibration_model(
     tau_ok = jnp.isfinite(tau) & (tau <= TAU_MAX)
     tau_c = jnp.where(tau_ok, tau, 0.0)
     tk = (jnp.asarray(data.times)[:, None] * jnp.exp(tau_c * jnp.asarray(x))[None, :]).ravel()
-    order = jnp.argsort(tk)  # diffrax saves at ascending times
     kw = dict(R_mm=data.R_mm, n_nodes=n_nodes, smoothing=smoothing, solver=solver,
               solver_opts=solver_opts, law=law, surface=surface, diffusion=law_d)
-    I_f, r_f, _, ok = forward(i_T, D, x_surf, k, tk[order], **kw)
-    inv = jnp.argsort(order)
-    I_all = I_f[:, inv].reshape(S, T, Kf)
-    ratio_all = r_f[:, inv].reshape(S, T, Kf)
+    if solver == "diffrax":  # diffrax saves at ascending times; the exact path takes any order
+        order = jnp.argsort(tk)
+        I_f, r_f, _, ok = forward(i_T, D, x_surf, k, tk[order], **kw)
+        inv = jnp.argsort(order)
+        I_f, r_f = I_f[:, inv], r_f[:, inv]
+    else:
+        I_f, r_f, _, ok = forward(i_T, D, x_surf, k, tk, **kw)
+    I_all = I_f.reshape(S, T, Kf)
+    ratio_all = r_f.reshape(S, T, Kf)
     ok_all = jnp.all(ok) & jnp.all(jnp.isfinite(I_all)) & jnp.all(jnp.isfinite(ratio_all)) & tau_ok
     # A failed solve (diffrax only) rejects the proposal instead of crashing the run.
     numpyro.factor("solver_ok", jnp.where(ok_all, 0.0, -jnp.inf))

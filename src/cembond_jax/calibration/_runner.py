@@ -195,7 +195,7 @@ def configure_devices(chains: int, solver: str = "exact") -> int:
     """Ask JAX for ``chains`` CPU devices (parallel chains); call before JAX computes.
 
     Returns the number of devices JAX will have. With the exact path 4 devices on 2 cores
-    time-share and still beat vectorized chains (docs/calibration.md §6); the diffrax path
+    time-share and still beat vectorized chains (docs/calibration.md §3); the diffrax path
     cannot run under ``pmap`` (diffrax #765) and needs one device.
     """
     os.environ.setdefault("EQX_ON_ERROR", "nan")
@@ -221,7 +221,7 @@ def chain_method_for(cfg: RunConfig) -> str:
             raise UserError("chain_method 'parallel' does not work with --solver diffrax "
                             "(diffrax issue #765): use 'vectorized' or 'sequential'")
         return cfg.chain_method
-    # Measured (docs/calibration.md §6): pmap over chains (4 CPU devices time-sharing 2
+    # Measured (docs/calibration.md §3): pmap over chains (4 CPU devices time-sharing 2
     # cores) is ~3x faster than vectorized chains, whose NUTS trees run in lock-step; without
     # enough devices (or with diffrax, which breaks under pmap) chains run one after another.
     if cfg.chains > 1 and cfg.solver == "exact" and jax.local_device_count() >= cfg.chains:
@@ -297,7 +297,7 @@ def start_inverse_mass(score, start: dict, batch: int) -> np.ndarray:
     Why: from the unit matrix, NUTS's first adaptation window of the bundled campaign took
     trees of ~700 leapfrog steps (the posterior's scales in ``u`` span ~0.005 to 1), 70 000
     of a chain's 106 000 steps; from the curvature its trees stay near 25 steps
-    (docs/calibration.md §6). The adaptation then proceeds as before."""
+    (docs/calibration.md §3). The adaptation then proceeds as before."""
     names = sorted(start)
     shapes = [np.shape(start[k]) for k in names]
     flat = np.concatenate([np.ravel(np.asarray(start[k], float)) for k in names])

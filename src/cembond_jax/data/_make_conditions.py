@@ -59,7 +59,7 @@ def _series():
 
 def true_map(series, z_D, z_tT):
     """The generator's D, t_T per series (eqs. H1–H2 at the true coefficients)."""
-    from cembond_jax.calibration._hierarchy import Conditions, map_kinetics
+    from cembond_jax.calibration.internal import Conditions, map_kinetics
 
     mats = tuple(m[0] for m in ref.MATERIALS)
     cond = Conditions(

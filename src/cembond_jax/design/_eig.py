@@ -363,7 +363,7 @@ class EigModel(eqx.Module):
 
     # --- the exact likelihood (eqs. L3, L6) ------------------------------------------
     def _records(self, I, y):
-        from ..calibration._likelihood import SampleRecords
+        from ..calibration.internal import SampleRecords
 
         n = I.shape[0]
         return SampleRecords(I, y, self.nodes, self.weights, jnp.full(n, self.s_I),
@@ -426,8 +426,7 @@ def eig_model(post, *, series: str | None = None, n_draws: int = 256, seed: int 
     conditions hierarchy (:func:`~cembond_jax.calibration.internal.new_series_posterior`),
     which has no noise of its own (§9.7).
     """
-    from ..calibration._likelihood import clock_nodes
-    from ..calibration._posterior import decode_attr
+    from ..calibration.internal import clock_nodes, decode_attr
     from ._posterior import refuse_diffusion_law
 
     refuse_diffusion_law(post, source)
