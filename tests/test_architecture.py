@@ -220,14 +220,21 @@ def test_nothing_private_crosses_a_subpackage():
         parts = f.relative_to(root.parent).with_suffix("").parts
         pkg = parts[:-1]
         for node in ast.walk(ast.parse(f.read_text(encoding="utf-8"))):
-            if not isinstance(node, ast.ImportFrom):
-                continue
-            if node.level:
-                mod = [*pkg[: len(pkg) - node.level + 1], *(node.module or "").split(".")]
+            if isinstance(node, ast.Import):  # import cembond_jax.sub._mod
+                targets = [a.name.split(".") for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                if node.level:
+                    mod = [*pkg[: len(pkg) - node.level + 1],
+                           *(node.module.split(".") if node.module else [])]
+                else:
+                    mod = node.module.split(".")
+                # from ..sub._mod import x, and from ..sub import _mod / _name
+                targets = [mod + [a.name] for a in node.names]
             else:
-                mod = (node.module or "").split(".")
-            if (len(mod) >= 3 and mod[0] == "cembond_jax" and mod[1] in subs
-                    and parts[1:2] != (mod[1],) and mod[2].startswith("_")
-                    and not (parts == ("cembond_jax", "cli") and mod[2] == "_cli")):
-                bad.append(f"{f.relative_to(root)}:{node.lineno} {'.'.join(mod)}")
+                continue
+            for t in targets:
+                if (len(t) >= 3 and t[0] == "cembond_jax" and t[1] in subs
+                        and parts[1:2] != (t[1],) and t[2].startswith("_")
+                        and not (parts == ("cembond_jax", "cli") and t[2] == "_cli")):
+                    bad.append(f"{f.relative_to(root)}:{node.lineno} {'.'.join(t)}")
     assert not bad, bad

@@ -243,11 +243,11 @@ def test_duhamel_phi_and_its_gradient_against_60_digit_arithmetic():
     """Eq. E1's φ where the rate meets a mode (|μ − b| s from 1e-16 to 1e3, on both sides
     of the ``expm1`` ratio's switch at 1e-8), at small and large s, against exact decimal
     arithmetic: values to 3e-13 relative plus the ulps of ``e^{−bs}`` itself (its argument's
-    rounding, ``bs`` ulps, as in any formula); the derivatives to 3e-8 only: near ``y = 0``
-    the ratio's derivative is good to about ``max(y/3, ε/y)`` (1.1e-8 at ``y`` = 2.25e-8,
-    measured), 1e-12 or better where ``|y| ≥ 1e-4`` or ``≤ 1e-12``."""
+    rounding, ``bs`` ulps, as in any formula); the derivatives to 1e-12 where ``|y| ≥ 1e-4``
+    or ``≤ 1e-12``, and to 3e-8 only between: there the ratio's derivative is good to about
+    ``max(y/3, ε/y)`` (1.6e-8 at ``y`` = 1.01e-8, just above its switch, measured)."""
     mu = 7.5
-    cases = [(mu * (1 + d), s) for d in (1e-13, -1e-11, 3e-9, -4e-4, 6.6e-3, -6.7e-3, 0.02,
+    cases = [(mu * (1 + d), s) for d in (1e-13, -1e-11, 1.5e-10, 3e-9, -4e-4, 6.6e-3, -6.7e-3, 0.02,
                                          -0.1, -0.3, 2.0, 12.0) for s in (1e-3, 0.13, 1.0, 9.0)]
     cases += [(mu * 0.3, 90.0), (mu * 3.0, 30.0)]  # e^{−μs}, e^{−bs} near underflow
     b, s = (np.array(v) for v in zip(*cases, strict=True))
@@ -259,7 +259,9 @@ def test_duhamel_phi_and_its_gradient_against_60_digit_arithmetic():
         mine = (got, gb, gs)[j]
         ref = want[:, j]
         rel = np.abs(mine - ref) / np.maximum(np.abs(ref), 1e-300)
-        tol = 3e-13 + 2.3e-16 * b * s if j == 0 else 3e-8
+        ay = np.abs(mu - b) * s
+        tol = (3e-13 + 2.3e-16 * b * s if j == 0
+               else np.where((ay >= 1e-4) | (ay <= 1e-12), 1e-12, 3e-8))
         assert np.all(rel < tol), (name, float((rel / tol).max()), cases[int((rel / tol).argmax())])
 
 

@@ -33,12 +33,12 @@ def test_default_file_leaves_out_the_predictive_groups(idata, tmp_path):
 
 
 def test_tree_depth_and_its_saturation_count():
-    """A NUTS tree at depth d has 2^(d-1) .. 2^d - 1 leapfrog steps; a transition that
-    reached max_tree_depth counts as saturated (it was never counted before 2026-12-25:
-    the test was depth > max, which 2^max - 1 steps cannot pass)."""
+    """A NUTS tree at depth d has 2^(d-1) .. 2^d - 1 leapfrog steps; a transition is
+    saturated when all max_tree_depth doublings completed, 2^max - 1 steps (Stan's count;
+    before 2026-12-25 the test was depth > max, which no transition can pass)."""
     from cembond_jax.calibration._arviz import depth_saturated, tree_depth
 
-    steps = np.array([1, 2, 3, 4, 7, 511, 512, 1023])
-    assert tree_depth(steps).tolist() == [1, 2, 2, 3, 3, 9, 10, 10]
-    assert depth_saturated(tree_depth(steps), 10) == 2
-    assert depth_saturated(tree_depth(steps), 3) == 5
+    steps = np.array([1, 2, 3, 4, 7, 511, 512, 1022, 1023])
+    assert tree_depth(steps).tolist() == [1, 2, 2, 3, 3, 9, 10, 10, 10]
+    assert depth_saturated(steps, 10) == 1
+    assert depth_saturated(steps, 3) == 5

@@ -7,9 +7,11 @@ by a Dask task:
 
 * A LocalCluster of ``workers`` spawned processes with one thread each (default), or an
   existing cluster (``scheduler`` address: e.g. dask-jobqueue on Slurm/PBS).
-* The job processes run XLA single-threaded (``XLA_FLAGS``, unless set) so that the workers
-  do not fight over the cores, and share the per-user compilation cache (``_cache.py``):
-  after the first job the others load the compiled programs.
+* The job processes get :data:`SINGLE_THREAD_XLA` as ``XLA_FLAGS`` (unless set), meant to
+  run XLA single-threaded so that the workers do not fight over the cores; measured on
+  jaxlib 0.10 (2026-12-25, docs/performance.md §10) it does not: XLA:CPU's thread pool is
+  unchanged by it. They share the per-user compilation cache (``_cache.py``): after the
+  first job the others load the compiled programs.
 * ``cembond calibrate`` writes its folder atomically, so a folder with ``run.json`` is a
   finished job: a rerun skips it (resume after a kill). A failed job is reported with its
   ``error:`` line and does not stop the others.
@@ -35,6 +37,11 @@ SUMMARY = "batch.csv"
 COLUMNS = ("name", "status", "wall_s", "divergences", "max_r_hat", "min_ess_bulk", "error")
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 SINGLE_THREAD_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+"""The job processes' ``XLA_FLAGS`` where the caller set none. Not single-threaded on jaxlib
+0.10 (measured: a jitted 1500² matmul loop used 1.8× its wall time in CPU on 2 cores with it,
+as without it): the Eigen flag no longer governs XLA:CPU's thread pool, and the second token,
+without ``--``, is ignored (``--intra_op_parallelism_threads`` is an unknown flag that aborts
+the process). Only CPU affinity held a process to one core (``taskset -c 0``: CPU = wall)."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -70,17 +70,20 @@ def hdi(x: np.ndarray, prob: float, axis: int = 0) -> tuple[np.ndarray, np.ndarr
 
 
 def tree_depth(num_steps) -> np.ndarray:
-    """NUTS tree depth of each transition from its leapfrog steps: a tree that finished its
-    d-th doubling has ``2^d − 1`` steps, one stopped inside it (a U-turn) fewer, at least
-    ``2^(d−1)``; so ``floor(log2 n) + 1``."""
+    """NUTS tree depth of each transition from its leapfrog steps, as numpyro and ArviZ
+    count it: a tree that finished its d-th doubling has ``2^d − 1`` steps, one stopped
+    inside it (a U-turn or a divergence) fewer, at least ``2^(d−1)``; so
+    ``floor(log2 n) + 1`` (Stan's ``treedepth__`` is one less for the latter)."""
     n = np.maximum(np.asarray(num_steps), 1)
     return (np.floor(np.log2(n)) + 1).astype(np.int64)
 
 
-def depth_saturated(depth, max_tree_depth: int) -> int:
-    """Transitions that reached ``max_tree_depth`` (Stan's count): their last doubling was
-    the last one allowed, so the trajectory may have been cut short."""
-    return int((np.asarray(depth) >= int(max_tree_depth)).sum())
+def depth_saturated(num_steps, max_tree_depth: int) -> int:
+    """Transitions whose trajectory the depth limit cut short (Stan's count, whose tree
+    depth counts completed doublings only): all ``max_tree_depth`` doublings completed,
+    ``2^max − 1`` leapfrog steps. A tree that stopped by itself inside its last doubling
+    (fewer steps, the same :func:`tree_depth`) was not cut short."""
+    return int((np.asarray(num_steps) >= 2 ** int(max_tree_depth) - 1).sum())
 
 
 def coords_of(data) -> dict:
@@ -349,7 +352,7 @@ def diagnostics_text(idata, summary, *, wall_s: float, chain_method: str, cfg) -
     st = idata.sample_stats
     n_div = int(st["diverging"].values.sum())
     n_tot = int(st["diverging"].size)
-    depth_sat = depth_saturated(st["tree_depth"].values, cfg.max_tree_depth)
+    depth_sat = depth_saturated(st["n_steps"].values, cfg.max_tree_depth)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:

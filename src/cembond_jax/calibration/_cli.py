@@ -149,7 +149,8 @@ def calibrate_cmd(
     figures: bool = typer.Option(True, "--figures/--no-figures", help="Write figures."),
     save_predictive: bool = typer.Option(
         False, "--save-predictive", help="Also store the pointwise log-likelihood (for "
-        "az.loo) and posterior-predictive draws in posterior.nc (about 27 MB instead of 1)."),
+        "az.loo) and posterior-predictive draws in posterior.nc (36 MB instead of 1 on the "
+        "bundled campaign)."),
     out: str = typer.Option(..., "--out", help="Output folder (new, empty, or an earlier "
                             "calibrate output; written atomically)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier output "

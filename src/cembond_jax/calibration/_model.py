@@ -439,7 +439,7 @@ def calibration_model(
     tk = (jnp.asarray(data.times)[:, None] * jnp.exp(tau_c * jnp.asarray(x))[None, :]).ravel()
     kw = dict(R_mm=data.R_mm, n_nodes=n_nodes, smoothing=smoothing, solver=solver,
               solver_opts=solver_opts, law=law, surface=surface, diffusion=law_d)
-    if solver == "diffrax":  # diffrax saves at ascending times; the exact path takes any order
+    if solver != "exact":  # diffrax saves at ascending times; the exact path takes any order
         order = jnp.argsort(tk)
         I_f, r_f, _, ok = forward(i_T, D, x_surf, k, tk[order], **kw)
         inv = jnp.argsort(order)

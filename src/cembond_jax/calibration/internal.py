@@ -35,7 +35,7 @@ from ._priors import numpy_draws as numpy_draws
 
 # and, loaded on first use (the likelihood imports NumPyro; the report's readers need
 # neither): SampleRecords, clock_nodes
-__getattr__, _, _ = lazy_exports(__name__, {
+__getattr__, __dir__, _LAZY = lazy_exports(__name__, {
     "SampleRecords": "cembond_jax.calibration._likelihood",
     "clock_nodes": "cembond_jax.calibration._likelihood"}, globals())
 
@@ -43,4 +43,5 @@ __all__ = ["EFFECTS", "PARAM_ORDER", "Conditions", "Prior", "condition_defaults"
            "condition_label", "decode_attr", "draws_from_idata", "from_netcdf", "grid_axes",
            "label_synthetic", "map_kinetics", "new_series_posterior", "numpy_draws",
            "outside_calibrated", "parse_condition", "plt", "prediction_figure",
-           "predictive_ranks", "resample_index", "sigma_vs_ic_band", "subsample", "time_bands"]
+           "predictive_ranks", "resample_index", "sigma_vs_ic_band", "subsample", "time_bands",
+           *_LAZY]
