@@ -167,6 +167,24 @@ def test_sampler_verdicts_follow_the_thresholds():
     assert one_chain["status"] == "unknown" and "one chain" in one_chain["text"]
 
 
+def test_saturation_is_recounted_from_the_draws():
+    """An older run.json's tree-depth count (always 0 before 2026-12-25) is not trusted:
+    the report counts the transitions of 2^max - 1 leapfrog steps itself."""
+    import types
+
+    import xarray as xr
+
+    from cembond_jax.report._render import _depth_saturated
+
+    steps = np.array([[3, 7, 7, 5], [1, 4, 7, 2]])
+    idata = types.SimpleNamespace(sample_stats=xr.Dataset(
+        {"n_steps": (("chain", "draw"), steps)}))
+    attrs = {"run_config": {"max_tree_depth": 3}, "diagnostics": {"tree_depth_saturated": 0}}
+    assert _depth_saturated(idata, attrs) == 3
+    assert _depth_saturated(idata, {"run_config": {}}) is None
+    assert _depth_saturated(types.SimpleNamespace(sample_stats=None), attrs) is None
+
+
 def test_report_in_a_browser(calibration_run, tmp_path):
     browser = find_browser()
     if browser is None:

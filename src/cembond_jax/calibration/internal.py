@@ -10,6 +10,7 @@ module is the one place that knows where they live.
 
 from .._lazy import lazy_exports
 from ._arviz import PARAM_ORDER as PARAM_ORDER
+from ._arviz import depth_saturated as depth_saturated
 from ._arviz import from_netcdf as from_netcdf
 from ._arviz import predictive_ranks as predictive_ranks
 from ._arviz import resample_index as resample_index
@@ -40,8 +41,8 @@ __getattr__, __dir__, _LAZY = lazy_exports(__name__, {
     "clock_nodes": "cembond_jax.calibration._likelihood"}, globals())
 
 __all__ = ["EFFECTS", "PARAM_ORDER", "Conditions", "Prior", "condition_defaults",
-           "condition_label", "decode_attr", "draws_from_idata", "from_netcdf", "grid_axes",
-           "label_synthetic", "map_kinetics", "new_series_posterior", "numpy_draws",
-           "outside_calibrated", "parse_condition", "plt", "prediction_figure",
+           "condition_label", "decode_attr", "depth_saturated", "draws_from_idata",
+           "from_netcdf", "grid_axes", "label_synthetic", "map_kinetics", "new_series_posterior",
+           "numpy_draws", "outside_calibrated", "parse_condition", "plt", "prediction_figure",
            "predictive_ranks", "resample_index", "sigma_vs_ic_band", "subsample", "time_bands",
            *_LAZY]

@@ -129,11 +129,27 @@ def _provenance_rows(rf: RunFolder) -> list[tuple[str, str]]:
     ]
 
 
+def _depth_saturated(idata, attrs) -> int | None:
+    """The tree-depth saturation count from the draws' leapfrog steps: ``run.json``'s own
+    count was always 0 before 2026-12-25 (docs/calibration.md §5), so an older folder's is
+    recounted here; ``None`` where the steps or the depth limit are not recorded."""
+    st = getattr(idata, "sample_stats", None)
+    limit = (attrs.get("run_config") or {}).get("max_tree_depth")
+    if st is None or "n_steps" not in st.data_vars or limit is None:
+        return None
+    from ..calibration.internal import depth_saturated
+
+    return depth_saturated(st["n_steps"].values, limit)
+
+
 def report_context(rf: RunFolder, *, bands: bool = True) -> dict:
     """Everything the template shows, computed from the run folder's files."""
     a = rf.attrs
     priors = prior_table(a.get("priors"))
-    nums = a.get("diagnostics") or {}
+    nums = dict(a.get("diagnostics") or {})
+    recount = _depth_saturated(rf.idata, a)
+    if recount is not None:
+        nums["tree_depth_saturated"] = recount
     figures = [{"id": f.removesuffix(".png"), "caption": cap,
                 "src": png_data_uri(rf.figures[f]) if f in rf.figures else None}
                for f, cap in FIGURES.items()]
