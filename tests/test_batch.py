@@ -9,6 +9,7 @@ posterior.
 
 import csv
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -91,6 +92,11 @@ def test_failed_job_reported_others_finish(batch):
     assert "1 of 3 jobs failed: bad" in first.stderr
     assert set(mtimes) == {"a", "b"}
     assert (out / "a" / "posterior.nc").is_file() and not (out / "bad").exists()
+    ncpu = len(os.sched_getaffinity(0))
+    if ncpu >= 2:  # each job pinned to its worker's share of the CPUs (about half)
+        pinned = re.findall(r": ok \([0-9.]+ s, CPUs ([0-9,]+)\)", first.stderr)
+        assert len(pinned) == 2, first.stderr
+        assert all(len(p.split(",")) <= (ncpu + 1) // 2 for p in pinned), first.stderr
 
 
 @pytest.mark.slow  # two batch runs of two calibrations: the CI budget
@@ -126,3 +132,17 @@ def test_jobs_start_from_the_callers_xla_flags(monkeypatch, before):
     monkeypatch.setenv(_xla.ADDED_MARK, "1")
     want = _batch.SINGLE_THREAD_XLA if before is None else before
     assert _batch.job_env(no_cache=False)["XLA_FLAGS"] == want
+
+
+def test_cpu_share_partitions_the_cpus_among_the_workers():
+    """A LocalCluster's job processes are pinned to their worker's CPUs (XLA:CPU sizes its
+    thread pool by the affinity): every W-th CPU from the worker's index, all of them for
+    one worker, round-robin when there are more workers than CPUs."""
+    from cembond_jax._batch import cpu_share
+
+    assert cpu_share(0, 1, {0, 1}) == [0, 1]
+    assert [cpu_share(i, 2, {1, 0}) for i in range(2)] == [[0], [1]]
+    assert [cpu_share(i, 2, [0, 1, 2, 3]) for i in range(2)] == [[0, 2], [1, 3]]
+    assert [cpu_share(i, 3, [4, 5]) for i in range(3)] == [[4], [5], [4]]
+    shares = [cpu_share(i, 3, range(8)) for i in range(3)]
+    assert sorted(c for s in shares for c in s) == list(range(8))  # each CPU once

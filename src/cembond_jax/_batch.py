@@ -7,11 +7,14 @@ by a Dask task:
 
 * A LocalCluster of ``workers`` spawned processes with one thread each (default), or an
   existing cluster (``scheduler`` address: e.g. dask-jobqueue on Slurm/PBS).
-* The job processes get :data:`SINGLE_THREAD_XLA` as ``XLA_FLAGS`` (unless set), meant to
-  run XLA single-threaded so that the workers do not fight over the cores; measured on
-  jaxlib 0.10 (2026-12-25, docs/performance.md §10) it does not: XLA:CPU's thread pool is
-  unchanged by it. They share the per-user compilation cache (``_cache.py``): after the
-  first job the others load the compiled programs.
+* On a LocalCluster each job process is pinned to its worker's share of this machine's
+  CPUs (:func:`cpu_share`: worker i of W gets every W-th one, so that one worker keeps
+  them all), so that the workers do not fight over the cores: XLA:CPU sizes its thread
+  pool by the process's CPU affinity. (:data:`SINGLE_THREAD_XLA`, the jobs' ``XLA_FLAGS``
+  unless set, was meant to do it and does not on jaxlib 0.10: docs/performance.md §10.)
+  Jobs on an existing cluster are not pinned: its workers' resources are its own. They
+  share the per-user compilation cache (``_cache.py``): after the first job the others
+  load the compiled programs.
 * ``cembond calibrate`` writes its folder atomically, so a folder with ``run.json`` is a
   finished job: a rerun skips it (resume after a kill). A failed job is reported with its
   ``error:`` line and does not stop the others.
@@ -126,19 +129,58 @@ def job_env(no_cache: bool) -> dict:
     return env
 
 
-def run_job(job: Job, out: str, extra: tuple[str, ...], env: dict) -> dict:
-    """One job in a fresh process (runs on a Dask worker); never raises."""
+def cpu_share(index: int, workers: int, cpus) -> list[int]:
+    """The CPUs of worker ``index`` of ``workers`` among ``cpus``: every ``workers``-th one
+    from its index (one worker: all of them), one CPU shared round-robin where there are
+    more workers than CPUs."""
+    cpus = sorted(cpus)
+    if not cpus or workers < 1:
+        return cpus
+    return cpus[index % workers::workers] or [cpus[index % len(cpus)]]
+
+
+def _my_cpus(workers: int) -> list[int] | None:
+    """This LocalCluster worker's :func:`cpu_share` (its name is its index), or ``None``
+    where that cannot be known (no affinity on this platform, not a worker, a named one)."""
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    try:
+        from dask.distributed import get_worker
+
+        index = get_worker().name
+    except (ImportError, ValueError):
+        return None
+    if not isinstance(index, int):
+        return None
+    return cpu_share(index, workers, os.sched_getaffinity(0))
+
+
+def run_job(job: Job, out: str, extra: tuple[str, ...], env: dict,
+            pin_workers: int | None = None) -> dict:
+    """One job in a fresh process (runs on a Dask worker); never raises. ``pin_workers``
+    (a LocalCluster's worker count) pins the process to this worker's :func:`cpu_share`,
+    set as it starts: Python and XLA start their threads later, with that affinity."""
     cmd = job_command(job, Path(out), extra)
     out_dir = Path(out) / job.name
+    cpus = _my_cpus(pin_workers) if pin_workers else None
     t0 = time.perf_counter()
     try:
-        proc = subprocess.run(cmd, env={**os.environ, **env}, capture_output=True, text=True)
+        proc = subprocess.Popen(cmd, env={**os.environ, **env}, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
     except OSError as exc:
         return {"status": "failed", "wall_s": 0.0, "error": f"{type(exc).__name__}: {exc}"}
+    if cpus:
+        try:
+            os.sched_setaffinity(proc.pid, cpus)
+        except OSError:  # the process already ended, or the CPUs are not ours: run unpinned
+            pass
+    _, stderr = proc.communicate()
     res = {"status": "ok" if proc.returncode == 0 else "failed",
            "wall_s": time.perf_counter() - t0}
+    if cpus:
+        res["cpus"] = cpus
     if proc.returncode != 0:
-        lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+        lines = [ln for ln in stderr.splitlines() if ln.strip()]
         err = [ln for ln in lines if ln.startswith("error:")]
         res["error"] = (err or lines or [f"exit {proc.returncode}"])[-1]
         return res
@@ -182,7 +224,8 @@ def run_batch(jobs: list[Job], out: str | os.PathLike, *, workers: int = 2,
         env = job_env(no_cache)
         client, cluster = _client(workers, scheduler)
         try:
-            futures = {client.submit(run_job, j, str(out), extra, env,
+            pin = workers if scheduler is None else None  # a LocalCluster: this machine's CPUs
+            futures = {client.submit(run_job, j, str(out), extra, env, pin,
                                      key=f"cembond-batch-{j.name}", pure=False): j
                        for j in todo}
             for k, fut in enumerate(as_completed(futures), start=1):
@@ -193,7 +236,9 @@ def run_batch(jobs: list[Job], out: str | os.PathLike, *, workers: int = 2,
                     res = {"status": "failed", "error": f"{type(exc).__name__}: {exc}"}
                 rows[j.name] = {"name": j.name, **res}
                 progress(f"[{k}/{len(todo)}] {j.name}: {res['status']}"
-                         + (f" ({res['wall_s']:.1f} s)" if "wall_s" in res else "")
+                         + (f" ({res['wall_s']:.1f} s" if "wall_s" in res else "")
+                         + (f", CPUs {','.join(map(str, res['cpus']))}" if "cpus" in res else "")
+                         + (")" if "wall_s" in res else "")
                          + (f": {res['error']}" if "error" in res else ""))
         finally:
             client.close()
