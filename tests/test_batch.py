@@ -92,7 +92,7 @@ def test_failed_job_reported_others_finish(batch):
     assert "1 of 3 jobs failed: bad" in first.stderr
     assert set(mtimes) == {"a", "b"}
     assert (out / "a" / "posterior.nc").is_file() and not (out / "bad").exists()
-    ncpu = len(os.sched_getaffinity(0))
+    ncpu = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
     if ncpu >= 2:  # each job pinned to its worker's share of the CPUs (about half)
         pinned = re.findall(r": ok \([0-9.]+ s, CPUs ([0-9,]+)\)", first.stderr)
         assert len(pinned) == 2, first.stderr

@@ -9,9 +9,10 @@ by a Dask task:
   existing cluster (``scheduler`` address: e.g. dask-jobqueue on Slurm/PBS).
 * On a LocalCluster each job process is pinned to its worker's share of this machine's
   CPUs (:func:`cpu_share`: worker i of W gets every W-th one, so that one worker keeps
-  them all), so that the workers do not fight over the cores: XLA:CPU sizes its thread
-  pool by the process's CPU affinity. (:data:`SINGLE_THREAD_XLA`, the jobs' ``XLA_FLAGS``
-  unless set, was meant to do it and does not on jaxlib 0.10: docs/performance.md §10.)
+  them all; the task's thread is pinned and the job inherits it), so that the workers do
+  not fight over the cores: XLA:CPU sizes its thread pool by the process's CPU affinity.
+  (:data:`SINGLE_THREAD_XLA`, the jobs' ``XLA_FLAGS`` unless set, was meant to do it and
+  does not on jaxlib 0.10: docs/performance.md §10.)
   Jobs on an existing cluster are not pinned: its workers' resources are its own. They
   share the per-user compilation cache (``_cache.py``): after the first job the others
   load the compiled programs.
@@ -155,32 +156,38 @@ def _my_cpus(workers: int) -> list[int] | None:
     return cpu_share(index, workers, os.sched_getaffinity(0))
 
 
+def _pin(cpus) -> bool:
+    """Pin the calling thread (this worker's task thread) to ``cpus``: a process it starts
+    inherits the mask from its first instruction. ``False`` where that fails (CPUs outside
+    this process's cpuset, no permission): the job then runs unpinned."""
+    try:
+        os.sched_setaffinity(0, cpus)
+    except OSError:
+        return False
+    return True
+
+
 def run_job(job: Job, out: str, extra: tuple[str, ...], env: dict,
             pin_workers: int | None = None) -> dict:
     """One job in a fresh process (runs on a Dask worker); never raises. ``pin_workers``
-    (a LocalCluster's worker count) pins the process to this worker's :func:`cpu_share`,
-    set as it starts: Python and XLA start their threads later, with that affinity."""
+    (a LocalCluster's worker count) pins the process to this worker's :func:`cpu_share`
+    (inherited from the task's thread, so Python and XLA start with it)."""
     cmd = job_command(job, Path(out), extra)
     out_dir = Path(out) / job.name
     cpus = _my_cpus(pin_workers) if pin_workers else None
+    pinned = bool(cpus) and _pin(cpus)
     t0 = time.perf_counter()
     try:
-        proc = subprocess.Popen(cmd, env={**os.environ, **env}, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
+        proc = subprocess.run(cmd, env={**os.environ, **env}, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE, text=True, errors="replace")
     except OSError as exc:
         return {"status": "failed", "wall_s": 0.0, "error": f"{type(exc).__name__}: {exc}"}
-    if cpus:
-        try:
-            os.sched_setaffinity(proc.pid, cpus)
-        except OSError:  # the process already ended, or the CPUs are not ours: run unpinned
-            pass
-    _, stderr = proc.communicate()
     res = {"status": "ok" if proc.returncode == 0 else "failed",
            "wall_s": time.perf_counter() - t0}
-    if cpus:
+    if pinned:
         res["cpus"] = cpus
     if proc.returncode != 0:
-        lines = [ln for ln in stderr.splitlines() if ln.strip()]
+        lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
         err = [ln for ln in lines if ln.startswith("error:")]
         res["error"] = (err or lines or [f"exit {proc.returncode}"])[-1]
         return res
@@ -224,8 +231,10 @@ def run_batch(jobs: list[Job], out: str | os.PathLike, *, workers: int = 2,
         env = job_env(no_cache)
         client, cluster = _client(workers, scheduler)
         try:
-            pin = workers if scheduler is None else None  # a LocalCluster: this machine's CPUs
-            futures = {client.submit(run_job, j, str(out), extra, env, pin,
+            # a LocalCluster's jobs share this machine's CPUs (a remote worker: no argument,
+            # so an older cembond_jax there still takes the task)
+            pin = {"pin_workers": workers} if scheduler is None else {}
+            futures = {client.submit(run_job, j, str(out), extra, env, **pin,
                                      key=f"cembond-batch-{j.name}", pure=False): j
                        for j in todo}
             for k, fut in enumerate(as_completed(futures), start=1):

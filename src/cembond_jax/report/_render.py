@@ -147,6 +147,7 @@ def report_context(rf: RunFolder, *, bands: bool = True) -> dict:
     a = rf.attrs
     priors = prior_table(a.get("priors"))
     nums = dict(a.get("diagnostics") or {})
+    stored = nums.get("tree_depth_saturated")
     recount = _depth_saturated(rf.idata, a)
     if recount is not None:
         nums["tree_depth_saturated"] = recount
@@ -157,6 +158,11 @@ def report_context(rf: RunFolder, *, bands: bool = True) -> dict:
     n_band = 400
     band_fig = png_data_uri(prediction_bands_figure(rf.idata, n_band)) if bands else None
     verdicts = sampler_verdicts(nums)
+    if recount is not None and stored is not None and stored != recount:
+        for v in verdicts:  # diagnostics.txt, shown below, says otherwise
+            if v["name"] == "tree depth saturated":
+                v["text"] += (f" (recounted from the draws; diagnostics.txt's {stored} comes "
+                              "from the count used before 2026-12-25, which missed them)")
     misfit = misfit_rows(rf.idata)
     return {
         "title": f"cembond calibration: {a.get('campaign') or rf.path.name}",
